@@ -1,0 +1,124 @@
+"""The run configuration of `python -m fova_warp.train` / `evaluate`: one frozen dataclass per part.
+
+A run config is composed from a model/training preset (`small`, `paper-erp`, `paper-cube`, ...),
+an optional dataset preset (`synthetic`, `scannet`, `ddad`, `matterport360`, `kitti360`), an
+optional `--config FILE`, and `--set key.path=value` overrides, applied in that order.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from fova_warp.config import ConfigError, from_dict, merge, parse_override, read_yaml, to_dict
+from fova_warp.model import ModelConfig
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    train: str = "synthetic:indoor-pinhole-train"
+    """Training set as `kind:where` (synthetic:PRESET, folder:PATH, scannet:ROOT, ddad:ROOT, ...)."""
+    test: tuple[str, ...] = ("synthetic:erp-test", "synthetic:fisheye-test")
+    """Zero-shot evaluation sets, same `kind:where` form."""
+    cache: str = "data_cache"
+    """Folder where synthetic presets are built (and reused when already complete)."""
+    num_views: int = 2
+    """Views per sample (reference + sources) taken from each dataset group."""
+    train_size: int | None = None
+    """Override the synthetic training preset's number of samples (None keeps the preset's)."""
+    test_size: int | None = None
+    """Override the synthetic test presets' number of samples."""
+    workers: int = 0
+    """DataLoader worker processes (0 loads in the training process)."""
+    color_jitter: float = 0.2
+    """Brightness/contrast/saturation jitter range shared by the views of a sample (0 disables)."""
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    lr: float = 1e-4
+    """AdamW learning rate."""
+    weight_decay: float = 1e-4
+    """AdamW weight decay."""
+    milestones: tuple[float, ...] = (0.2, 0.4)
+    """Learning-rate drops, as fractions of `train.steps` (the release drops at epochs 20, 40 of 100)."""
+    gamma: float = 0.5
+    """Learning-rate factor at each milestone."""
+    grad_clip: float | None = None
+    """Clip the gradient norm to this value (None: no clipping)."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    steps: int = 1000
+    """Optimiser steps."""
+    batch_size: int = 2
+    """Samples per step, summed over all processes."""
+    era: bool = True
+    """Extrinsic rotation augmentation: one Haar-random rotation per view."""
+    normalise_baseline: bool = True
+    """Divide translations and distances by the reference-to-source baseline."""
+    amp: bool = True
+    """float16 autocast on CUDA (ignored on CPU)."""
+    freeze_bn: bool = False
+    """Keep batch-norm layers in eval mode (used to compare DDP with one process exactly)."""
+    seed: int = 0
+    """Seed of the data order, ERA rotations, colour jitter and initial weights."""
+    log_every: int = 10
+    """Steps between TensorBoard scalars."""
+    checkpoint_every: int = 200
+    """Steps between checkpoints (one is always written at the end and on SIGINT/SIGTERM)."""
+    max_minutes: float | None = None
+    """Stop training (with a checkpoint) after this much wall time."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """'auto' (CUDA when present), 'cpu' or 'cuda'."""
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    clamp: tuple[float, float] | None = None
+    """Clamp prediction and ground truth to [lo, hi] metres before the metrics (release: [0.2, 10])."""
+    max_samples: int | None = None
+    """Evaluate at most this many samples per test set."""
+    figures: int = 1
+    """Figure PNGs written per test set."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    name: str = "run"
+    """Run name, the prefix of the run folder."""
+    runs_dir: str = "runs"
+    """Parent folder of run folders."""
+
+
+def compose(
+    preset: str = "small",
+    data: str | None = None,
+    config_file: str | Path | None = None,
+    overrides: Sequence[str] = (),
+) -> RunConfig:
+    """Preset, then dataset preset, then a config file, then `key=value` overrides."""
+    merged = read_yaml(preset)
+    for extra in (data, config_file):
+        if extra is not None:
+            merged = merge(merged, read_yaml(extra))
+    for text in overrides:
+        merged = merge(merged, parse_override(text))
+    return from_dict(RunConfig, merged, "config")
+
+
+def run_config_from_dict(data: dict) -> RunConfig:
+    """A RunConfig saved by `to_dict` (e.g. inside a checkpoint) back to the dataclass."""
+    return from_dict(RunConfig, data, "saved config")
+
+
+__all__ = ["RunConfig", "DataConfig", "OptimConfig", "TrainConfig", "EvalConfig", "compose", "ConfigError"]
+__all__ += ["run_config_from_dict", "to_dict"]
