@@ -1,0 +1,193 @@
+"""`python -m fova_warp.evaluate`: the paper's metrics for a checkpoint on a dataset.
+
+Predictions are made in the canonical representation without ERA, warped back to the reference
+camera at its full resolution and rescaled by the baseline, then compared with the dataset's
+ground-truth distance: AbsRel, SqRel, RMSE, log-RMSE, delta < 1.25^k, per image then averaged,
+for the coarse and refined outputs, beside the best constant-distance predictor of the same set.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from fova_warp.checkpoint import load_checkpoint
+from fova_warp.config import ConfigError, from_dict
+from fova_warp.data import collate_samples
+from fova_warp.datasets import open_dataset
+from fova_warp.metrics import depth_metrics
+from fova_warp.model import FovaDepth
+from fova_warp.pipeline import canonical_camera, to_canonical, to_reference_camera
+from fova_warp.settings import EvalConfig, RunConfig, run_config_from_dict
+from fova_warp.train import pick_device
+
+METRIC_KEYS = ("abs_rel", "sq_rel", "rmse", "log_rmse", "delta1", "delta2", "delta3")
+
+
+def best_constant(gts: list[np.ndarray], candidates: int = 400) -> float:
+    """The constant distance with the lowest AbsRel averaged over images (a grid search in log space)."""
+    values = np.concatenate(gts)
+    grid = np.geomspace(max(values.min(), 1e-3), values.max(), candidates)
+    score = np.zeros_like(grid)
+    for gt in gts:
+        score += (np.abs(gt[None, :] - grid[:, None]) / gt[None, :]).mean(axis=1)
+    return float(grid[np.argmin(score)])
+
+
+def _mean(rows: list[dict[str, float]]) -> dict[str, float]:
+    return {k: float(np.nanmean([r[k] for r in rows])) for k in METRIC_KEYS}
+
+
+@torch.no_grad()
+def evaluate_dataset(
+    model: FovaDepth,
+    cfg: RunConfig,
+    spec: str,
+    device: torch.device,
+    *,
+    progress: bool = True,
+) -> dict:
+    """Metrics of `model` on dataset `spec`; returns summary, per-image rows and figure material."""
+    model.eval()
+    dataset = open_dataset(spec, cfg.data, split="test")
+    camera = canonical_camera(cfg.model.canonical, cfg.model.height, cfg.model.width)
+    coarse_camera = canonical_camera(cfg.model.canonical, cfg.model.height // 4, cfg.model.width // 4)
+    count = len(dataset) if cfg.eval.max_samples is None else min(len(dataset), cfg.eval.max_samples)
+    rows, gts, gt_maps, figures = [], [], [], []
+    for i in tqdm(range(count), desc=f"eval {spec}", unit="sample", disable=not progress):
+        batch = collate_samples([dataset[i]])
+        if batch.distances is None:
+            raise ValueError(f"dataset {spec!r} sample {batch.names[0]!r} has no ground-truth distance")
+        canon = to_canonical(batch, camera, era=False, normalise=cfg.train.normalise_baseline, device=device)
+        out = model(canon.images, canon.valid, canon.canon_to_world)
+        refined = to_reference_camera(out["refined"].float(), camera, batch, canon).cpu()
+        coarse = to_reference_camera(out["coarse"].float(), coarse_camera, batch, canon).cpu()
+        gt = batch.distances[:, 0].float()
+        gt_maps.append(gt)
+        row = {"name": batch.names[0]}
+        for key, value in depth_metrics(refined, gt, clamp=cfg.eval.clamp).items():
+            row[key] = float(value)
+        for key, value in depth_metrics(coarse, gt, clamp=cfg.eval.clamp).items():
+            row[f"{key}_coarse"] = float(value)
+        rows.append(row)
+        valid = torch.isfinite(gt) & (gt > 0)
+        g = gt[valid].double().numpy()
+        if cfg.eval.clamp is not None:
+            g = np.clip(g, *cfg.eval.clamp)
+        if g.size > 20000:  # the constant's search needs a fair sample, not every pixel
+            g = g[np.random.default_rng(i).choice(g.size, 20000, replace=False)]
+        gts.append(g)
+        if len(figures) < cfg.eval.figures:
+            figures.append({"batch": batch, "canon": canon, "out": out, "refined": refined, "camera": camera})
+    constant = best_constant(gts)
+    const_rows = []
+    for gt in gt_maps:
+        metrics = depth_metrics(torch.full_like(gt, constant), gt, clamp=cfg.eval.clamp)
+        const_rows.append({k: float(v) for k, v in metrics.items()})
+    summary = {
+        "refined": _mean(rows),
+        "coarse": _mean([{k: r[f"{k}_coarse"] for k in METRIC_KEYS} for r in rows]),
+        "constant": _mean(const_rows),
+        "constant_distance_m": constant,
+        "num_images": count,
+    }
+    return {"summary": summary, "rows": rows, "figures": figures}
+
+
+def format_table(results: dict[str, dict]) -> str:
+    """Markdown table: one row per (dataset, predictor)."""
+    head = "| dataset | predictor | " + " | ".join(METRIC_KEYS) + " |"
+    lines = [head, "|" + "---|" * (len(METRIC_KEYS) + 2)]
+    for spec, summary in results.items():
+        for predictor in ("refined", "coarse", "constant"):
+            vals = " | ".join(f"{summary[predictor][k]:.3f}" for k in METRIC_KEYS)
+            label = predictor if predictor != "constant" else f"constant ({summary['constant_distance_m']:.2f} m)"
+            lines.append(f"| {spec} | {label} | {vals} |")
+    return "\n".join(lines)
+
+
+def write_results(results: dict[str, dict], out_dir: Path, title: str) -> None:
+    """metrics.json, per-image CSVs, report.md and figure PNGs into `out_dir`."""
+    from fova_warp.figures import write_sample_figures
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    summaries = {spec: r["summary"] for spec, r in results.items()}
+    (out_dir / "metrics.json").write_text(json.dumps(summaries, indent=2))
+    figure_paths = []
+    for spec, r in results.items():
+        safe = spec.replace(":", "_").replace("/", "_")
+        with open(out_dir / f"per_image_{safe}.csv", "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(r["rows"][0]))
+            writer.writeheader()
+            writer.writerows(r["rows"])
+        for k, fig in enumerate(r["figures"]):
+            figure_paths += write_sample_figures(fig, out_dir / "figures", f"{safe}_{k}")
+    table = format_table(summaries)
+    report = [f"# {title}", "", "Zero-shot metrics (distance along the ray, metres; per image, then mean):", ""]
+    report += [table, ""]
+    report += [f"![{p.stem}](figures/{p.name})" for p in figure_paths]
+    (out_dir / "report.md").write_text("\n".join(report) + "\n")
+
+
+def evaluate_run(cfg: RunConfig, checkpoint: Path, run_dir: Path) -> dict:
+    """Evaluate a finished training run on its configured test sets and write the report."""
+    model = load_model_from(checkpoint, pick_device(cfg.train.device))
+    device = next(model.parameters()).device
+    results = {spec: evaluate_dataset(model, cfg, spec, device) for spec in cfg.data.test}
+    write_results(results, run_dir, f"Run {run_dir.name}")
+    print(format_table({s: r["summary"] for s, r in results.items()}))
+    return results
+
+
+def load_model_from(checkpoint: str | Path, device: torch.device) -> FovaDepth:
+    """FovaDepth with the weights of a checkpoint, on `device`, in eval mode."""
+    from fova_warp.model import load_model
+
+    return load_model(checkpoint).to(device).eval()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m fova_warp.evaluate", description=__doc__.split("\n")[0])
+    p.add_argument("--checkpoint", required=True, help="a checkpoint file or a run folder")
+    p.add_argument("--data", nargs="+", default=None, help="datasets as kind:where (default: the run's test sets)")
+    p.add_argument("--out", default=None, help="output folder (default: <run>/eval-<dataset>)")
+    p.add_argument("--clamp", type=float, nargs=2, default=None, metavar=("LO", "HI"))
+    p.add_argument("--max-samples", type=int, default=None)
+    args = p.parse_args(argv)
+    try:
+        state = load_checkpoint(args.checkpoint)
+        cfg = run_config_from_dict(state["run_config"])
+        ev = from_dict(
+            EvalConfig,
+            {"clamp": args.clamp, "max_samples": args.max_samples, "figures": cfg.eval.figures},
+            "eval",
+        )
+        from dataclasses import replace
+
+        cfg = replace(cfg, eval=ev)
+        specs = args.data or list(cfg.data.test)
+        ckpt_path = Path(args.checkpoint)
+        run_dir = ckpt_path if ckpt_path.is_dir() else ckpt_path.parent.parent
+        out = Path(args.out) if args.out else run_dir / "eval"
+        model = load_model_from(args.checkpoint, pick_device(cfg.train.device))
+        device = next(model.parameters()).device
+        results = {spec: evaluate_dataset(model, cfg, spec, device) for spec in specs}
+    except (ConfigError, FileNotFoundError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    write_results(results, out, f"Evaluation of {args.checkpoint}")
+    print(format_table({s: r["summary"] for s, r in results.items()}))
+    print(f"results: {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,349 @@
+"""`python -m fova_warp.train`: train FovaDepth on pinhole images with ERA, then evaluate zero-shot.
+
+With no arguments it builds (or reuses) the embedded synthetic pinhole training set and the
+synthetic ERP and fisheye test sets, trains the `small` preset on the CPU or GPU, and writes a
+run folder: config.yaml, checkpoints/, TensorBoard logs, metrics.json, report.md and figures.
+Multi-GPU: `torchrun --nproc_per_node=N -m fova_warp.train ...` (DDP through torch.distributed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+import torch.distributed as dist
+import yaml
+from tqdm import tqdm
+
+from fova_warp.checkpoint import load_checkpoint, save_checkpoint
+from fova_warp.config import ConfigError
+from fova_warp.data import Batch, collate_samples
+from fova_warp.datasets import open_dataset
+from fova_warp.losses import distance_loss
+from fova_warp.model import FovaDepth
+from fova_warp.pipeline import canonical_camera, to_canonical
+from fova_warp.settings import RunConfig, compose, run_config_from_dict, to_dict
+from fova_warp.tblog import ScalarWriter
+
+
+class TrainingStopped(RuntimeError):
+    """Training cannot go on (e.g. a non-finite loss); the last good checkpoint is kept."""
+
+
+# ------------------------------------------------------------------------------ distributed
+
+
+def _init_distributed() -> tuple[int, int, int]:
+    """(rank, world size, local rank); initialises the process group under torchrun."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1, 0
+    rank = int(os.environ["RANK"])
+    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+    backend = "nccl" if torch.cuda.is_available() else "gloo"
+    if backend == "nccl":
+        torch.cuda.set_device(local_rank)
+    dist.init_process_group(backend=backend)
+    return rank, world, local_rank
+
+
+def _barrier(world: int) -> None:
+    if world > 1:
+        dist.barrier()
+
+
+def pick_device(choice: str, local_rank: int = 0) -> torch.device:
+    """'auto' -> CUDA when present; 'cuda' without a GPU is an error naming the option."""
+    if choice == "cpu":
+        return torch.device("cpu")
+    if choice == "cuda" or (choice == "auto" and torch.cuda.is_available()):
+        if not torch.cuda.is_available():
+            raise ConfigError("train.device is 'cuda' but no CUDA device is available")
+        return torch.device("cuda", local_rank)
+    return torch.device("cpu")
+
+
+# ------------------------------------------------------------------------------ data order
+
+
+class EpochOrder:
+    """Deterministic sample order: epoch e is a permutation seeded by (seed, e).
+
+    The position (epoch, batch index) is all a resumed run needs to continue on the very batch
+    the interrupted run would have taken next. Each rank takes its slice of every global batch.
+    """
+
+    def __init__(self, size: int, batch_size: int, seed: int, rank: int = 0, world: int = 1) -> None:
+        if size < batch_size:
+            raise ConfigError(f"train.batch_size={batch_size} is larger than the training set ({size} samples)")
+        if batch_size % world:
+            raise ConfigError(f"train.batch_size={batch_size} must be divisible by the {world} processes")
+        self.size, self.batch_size, self.seed, self.rank, self.world = size, batch_size, seed, rank, world
+        self.per_epoch = size // batch_size
+
+    def indices(self, epoch: int, index: int) -> list[int]:
+        gen = torch.Generator().manual_seed(self.seed * 100_003 + epoch)
+        perm = torch.randperm(self.size, generator=gen)
+        start = index * self.batch_size
+        chunk = perm[start : start + self.batch_size]
+        per_rank = self.batch_size // self.world
+        return chunk[self.rank * per_rank : (self.rank + 1) * per_rank].tolist()
+
+    def position(self, step: int) -> tuple[int, int]:
+        return divmod(step, self.per_epoch)
+
+
+def _jitter(batch: Batch, amount: float, gen: torch.Generator) -> Batch:
+    """Brightness/contrast/saturation jitter shared by all views of a sample (the release's ColorJitterBatch)."""
+    if amount <= 0:
+        return batch
+    b = batch.images.shape[0]
+    factors = 1.0 + (torch.rand(b, 3, generator=gen) * 2.0 - 1.0) * amount
+    img = batch.images * factors[:, 0].view(b, 1, 1, 1, 1)
+    mean = img.mean(dim=(-1, -2, -3), keepdim=True)
+    img = (img - mean) * factors[:, 1].view(b, 1, 1, 1, 1) + mean
+    grey = img.mean(dim=-3, keepdim=True)
+    img = (img - grey) * factors[:, 2].view(b, 1, 1, 1, 1) + grey
+    return replace(batch, images=img.clamp(0.0, 1.0))
+
+
+# ------------------------------------------------------------------------------ the loop
+
+
+class _StopFlag:
+    """SIGINT/SIGTERM ask the loop to checkpoint and leave after the current step; a second SIGINT aborts."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+        self._old: dict[int, object] = {}
+
+    def __enter__(self) -> _StopFlag:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: object) -> None:
+        if self.signal is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.signal = signum
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self._old.items():
+            signal.signal(sig, handler)
+
+
+def _rng_state(era_gen: torch.Generator) -> dict[str, torch.Tensor]:
+    state = {"torch": torch.get_rng_state(), "era": era_gen.get_state()}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state()
+    return state
+
+
+def _make_run_dir(cfg: RunConfig) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    run_dir = Path(cfg.runs_dir) / f"{cfg.name}-{stamp}"
+    n = 1
+    while run_dir.exists():
+        n += 1
+        run_dir = Path(cfg.runs_dir) / f"{cfg.name}-{stamp}-{n}"
+    return run_dir
+
+
+def train(
+    cfg: RunConfig,
+    run_dir: Path,
+    *,
+    resume: bool = False,
+    progress: bool = True,
+) -> Path:
+    """Train `cfg` into `run_dir` (resuming from `run_dir/checkpoints/last.pt` if `resume`).
+
+    Returns the path of the final checkpoint. Raises `TrainingStopped` on a non-finite loss,
+    leaving the last good checkpoint in place.
+    """
+    rank, world, local_rank = _init_distributed()
+    device = pick_device(cfg.train.device, local_rank)
+    ckpt_dir = run_dir / "checkpoints"
+    if rank == 0:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+
+    torch.manual_seed(cfg.train.seed)
+    dataset = open_dataset(cfg.data.train, cfg.data, split="train", rank=rank, world=world)
+    order = EpochOrder(len(dataset), cfg.train.batch_size, cfg.train.seed, rank, world)
+    camera = canonical_camera(cfg.model.canonical, cfg.model.height, cfg.model.width)
+
+    model = FovaDepth(cfg.model).to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
+    milestones = sorted({max(1, int(round(m * cfg.train.steps))) for m in cfg.optim.milestones})
+    sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=milestones, gamma=cfg.optim.gamma)
+    use_amp = cfg.train.amp and device.type == "cuda"
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+    era_gen = torch.Generator().manual_seed(cfg.train.seed * 7919 + rank)
+
+    step = 0
+    if resume:
+        state = load_checkpoint(ckpt_dir / "last.pt", map_location="cpu")
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        scaler.load_state_dict(state["scaler"])
+        torch.set_rng_state(state["rng"]["torch"])
+        era_gen.set_state(state["rng"]["era"])
+        if "cuda" in state["rng"] and torch.cuda.is_available():
+            torch.cuda.set_rng_state(state["rng"]["cuda"])
+        step = int(state["step"])
+    net: torch.nn.Module = model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[local_rank] if device.type == "cuda" else None
+        )
+
+    def checkpoint(path_step: int) -> Path:
+        path = ckpt_dir / "last.pt"
+        if rank == 0:
+            save_checkpoint(
+                {
+                    "run_config": to_dict(cfg),
+                    "model_config": to_dict(cfg.model),
+                    "model": model.state_dict(),
+                    "optimizer": opt.state_dict(),
+                    "scheduler": sched.state_dict(),
+                    "scaler": scaler.state_dict(),
+                    "rng": _rng_state(era_gen),
+                    "step": path_step,
+                },
+                path,
+            )
+        _barrier(world)
+        return path
+
+    writer = ScalarWriter(run_dir / "tb") if rank == 0 else None
+    bar = tqdm(total=cfg.train.steps, initial=step, desc="train", unit="step", disable=not progress or rank != 0)
+    started = time.monotonic()
+    last_path = ckpt_dir / "last.pt"
+    with _StopFlag() as stop:
+        while step < cfg.train.steps:
+            epoch, index = order.position(step)
+            batch = collate_samples([dataset[i] for i in order.indices(epoch, index)])
+            batch = _jitter(batch, cfg.data.color_jitter, era_gen)
+            canon = to_canonical(
+                batch,
+                camera,
+                era=cfg.train.era,
+                generator=era_gen,
+                normalise=cfg.train.normalise_baseline,
+                device=device,
+            )
+            net.train()
+            if cfg.train.freeze_bn:
+                for m in net.modules():
+                    if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                        m.eval()
+            with torch.autocast(device.type, dtype=torch.float16, enabled=use_amp):
+                out = net(canon.images, canon.valid, canon.canon_to_world)
+                loss, parts = distance_loss(out, canon.gt)
+            if not torch.isfinite(loss):
+                bar.close()
+                raise TrainingStopped(
+                    f"loss became non-finite ({loss.item()}) at step {step}; the last good checkpoint "
+                    f"{last_path} is kept (resume with --resume {run_dir} after lowering optim.lr?)"
+                )
+            opt.zero_grad(set_to_none=True)
+            scaler.scale(loss).backward()
+            if cfg.optim.grad_clip is not None:
+                scaler.unscale_(opt)
+                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.grad_clip)
+            scaler.step(opt)
+            scaler.update()
+            sched.step()
+            step += 1
+            bar.update(1)
+            bar.set_postfix(loss=f"{loss.item():.4f}")
+            if writer is not None and (step % cfg.train.log_every == 0 or step == 1):
+                scalars = {"train/loss": loss.item(), "train/lr": sched.get_last_lr()[0]}
+                scalars.update({f"train/{k}": float(v) for k, v in parts.items()})
+                writer.add_scalars(step, scalars)
+            out_of_time = cfg.train.max_minutes is not None and (
+                time.monotonic() - started > 60.0 * cfg.train.max_minutes
+            )
+            if step % cfg.train.checkpoint_every == 0 or step == cfg.train.steps or stop.signal or out_of_time:
+                last_path = checkpoint(step)
+            if stop.signal is not None:
+                bar.close()
+                name = signal.Signals(stop.signal).name
+                print(f"{name}: checkpoint at step {step} in {last_path}; resume with --resume {run_dir}")
+                break
+            if out_of_time:
+                print(f"train.max_minutes reached at step {step}; checkpoint {last_path}")
+                break
+    bar.close()
+    if writer is not None:
+        writer.close()
+    return last_path
+
+
+# ------------------------------------------------------------------------------ command line
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m fova_warp.train", description=__doc__.split("\n")[0])
+    p.add_argument("--preset", default="small", help="model/training preset (small, paper-erp, paper-cube, ...)")
+    p.add_argument("--data", default=None, help="dataset preset (synthetic, scannet, ddad, matterport360, kitti360)")
+    p.add_argument("--config", default=None, help="a YAML file merged over the presets")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run from its last checkpoint")
+    p.add_argument("--ablation", choices=["era", "cube_padding", "sampling"], default=None)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="seeds of an --ablation")
+    p.add_argument("--no-eval", action="store_true", help="skip the zero-shot evaluation at the end")
+    p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.resume:
+            run_dir = Path(args.resume)
+            state = load_checkpoint(run_dir / "checkpoints" / "last.pt")
+            cfg = run_config_from_dict(state["run_config"])
+            if args.overrides:
+                raise ConfigError("--set cannot change a resumed run; start a new run instead")
+        else:
+            cfg = compose(args.preset, args.data, args.config, args.overrides)
+            run_dir = None
+        if args.print_config:
+            print(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+            return 0
+        if args.ablation:
+            from fova_warp.ablation import run_ablation
+
+            run_ablation(cfg, args.ablation, args.seeds)
+            return 0
+        run_dir = run_dir or _make_run_dir(cfg)
+        final = train(cfg, run_dir, resume=bool(args.resume))
+        rank = int(os.environ.get("RANK", "0"))
+        if not args.no_eval and rank == 0:
+            from fova_warp.evaluate import evaluate_run
+
+            evaluate_run(cfg, final, run_dir)
+        if rank == 0:
+            print(f"run folder: {run_dir}")
+    except (ConfigError, TrainingStopped, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if dist.is_initialized():
+            dist.destroy_process_group()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
