@@ -1,0 +1,279 @@
+"""The camera protocol shared by every image camera, and the launch of the Warp dispatch.
+
+A camera holds its intrinsics as a float64 numpy row of normalised parameters
+(`kernels.cameras` documents the layout per model); `project`/`unproject` run the real Warp
+kernels on the input's device and dtype. Subclasses only validate their arguments, build the
+row and say how to rebuild themselves at another size.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+import warp as wp
+
+from fova_warp._warp import to_wp, torch_stream, wp_device
+from fova_warp.kernels import cameras as K
+
+_FLOAT_DTYPES = (torch.float32, torch.float64)
+_VEC = {torch.float32: (wp.vec2f, wp.vec3f), torch.float64: (wp.vec2d, wp.vec3d)}
+
+
+# --------------------------------------------------------------------------- argument checks
+
+
+def check_finite(name: str, value: Any) -> float:
+    """`value` as a float; ValueError naming `name` unless it is a finite real number."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a finite number, got {value!r}") from None
+    if not math.isfinite(x):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    return x
+
+
+def check_positive(name: str, value: Any) -> float:
+    x = check_finite(name, value)
+    if x <= 0.0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+    return x
+
+
+def check_size(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+def check_max_angle(value: Any) -> float:
+    """Optional cap on the angle from the optical axis (radians); None means no cap."""
+    if value is None:
+        return math.pi
+    x = check_positive("max_angle", value)
+    if x > math.pi:
+        raise ValueError(f"max_angle must be in (0, pi], got {value!r}")
+    return x
+
+
+def check_tensor(name: str, t: Any, last: int) -> None:
+    if not isinstance(t, torch.Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {type(t).__name__}")
+    if t.dtype not in _FLOAT_DTYPES:
+        raise TypeError(f"{name} must be float32 or float64, got {t.dtype}")
+    if t.ndim == 0 or t.shape[-1] != last:
+        raise ValueError(f"{name} must have shape (..., {last}), got {tuple(t.shape)}")
+
+
+def pixel_centres(n: int, dtype: torch.dtype, device: Any) -> torch.Tensor:
+    """(n,) normalised centres -1 + 1/n ... 1 - 1/n (grid_sample, align_corners=False)."""
+    return (2.0 * torch.arange(n, dtype=torch.float64) + 1.0).div(n).sub(1.0).to(dtype=dtype, device=device)
+
+
+# --------------------------------------------------------------------------- Warp launches
+
+
+def launch_project(model_id: int, prm: torch.Tensor, points: torch.Tensor, points_per_camera: int):
+    """points (N, 3) contiguous, prm (B, NUM_PARAMS) same dtype/device, N = B * points_per_camera."""
+    n = points.shape[0]
+    pixels = torch.empty(n, 2, dtype=points.dtype, device=points.device)
+    distance = torch.empty(n, dtype=points.dtype, device=points.device)
+    valid = torch.empty(n, dtype=torch.bool, device=points.device)
+    if n:
+        v2, v3 = _VEC[points.dtype]
+        with torch_stream(points):
+            wp.launch(
+                K.project_kernel,
+                dim=n,
+                inputs=[model_id, to_wp(prm), points_per_camera, to_wp(points, v3)],
+                outputs=[to_wp(pixels, v2), to_wp(distance), to_wp(valid)],
+                device=wp_device(points),
+            )
+    return pixels, distance, valid
+
+
+def launch_unproject(model_id: int, prm: torch.Tensor, pixels: torch.Tensor, points_per_camera: int):
+    """pixels (N, 2) contiguous -> (dirs (N, 3), valid (N,))."""
+    n = pixels.shape[0]
+    dirs = torch.empty(n, 3, dtype=pixels.dtype, device=pixels.device)
+    valid = torch.empty(n, dtype=torch.bool, device=pixels.device)
+    if n:
+        v2, v3 = _VEC[pixels.dtype]
+        with torch_stream(pixels):
+            wp.launch(
+                K.unproject_kernel,
+                dim=n,
+                inputs=[model_id, to_wp(prm), points_per_camera, to_wp(pixels, v2)],
+                outputs=[to_wp(dirs, v3), to_wp(valid)],
+                device=wp_device(pixels),
+            )
+    return dirs, valid
+
+
+# --------------------------------------------------------------------------- the protocol
+
+
+class Camera:
+    """Base of the image cameras in the kernel dispatch.
+
+    Subclasses set `name` (the calibration file's `model:`), `model_id`, `fields` (constructor
+    arguments that `to_dict` writes, besides width and height), implement `_row()` and
+    `resized()`. Intrinsics are normalised, so `resized` keeps the same rays per pixel.
+    """
+
+    name: ClassVar[str]
+    model_id: ClassVar[int]
+    fields: ClassVar[tuple[str, ...]] = ()
+    optional: ClassVar[dict[str, Any]] = {}
+
+    def __init__(self, width: int, height: int) -> None:
+        self.width = check_size("width", width)
+        self.height = check_size("height", height)
+
+    # --- what a subclass provides
+    def _row(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def resized(self, width: int, height: int) -> Camera:
+        raise NotImplementedError
+
+    # --- shared behaviour
+    def params(self, dtype: torch.dtype = torch.float32, device: Any = "cpu") -> torch.Tensor:
+        """(NUM_PARAMS,) normalised parameters for the kernels, in `dtype` on `device`."""
+        return torch.as_tensor(self._row(), dtype=dtype, device=device)
+
+    def project(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """points (..., 3) float32/float64 -> (pixels (..., 2) normalised, distance (...), valid (...) bool).
+
+        Invalid points (outside the field of view) have NaN pixels.
+        """
+        check_tensor("points", points, 3)
+        flat = points.detach().reshape(-1, 3).contiguous()
+        prm = self.params(points.dtype, points.device).reshape(1, -1)
+        pix, dist, valid = launch_project(self.model_id, prm, flat, max(flat.shape[0], 1))
+        lead = points.shape[:-1]
+        return pix.reshape(*lead, 2), dist.reshape(lead), valid.reshape(lead)
+
+    def unproject(self, pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """pixels (..., 2) normalised float32/float64 -> (unit directions (..., 3), valid (...) bool).
+
+        Invalid pixels (outside the field of view) have NaN directions.
+        """
+        check_tensor("pixels", pixels, 2)
+        flat = pixels.detach().reshape(-1, 2).contiguous()
+        prm = self.params(pixels.dtype, pixels.device).reshape(1, -1)
+        dirs, valid = launch_unproject(self.model_id, prm, flat, max(flat.shape[0], 1))
+        lead = pixels.shape[:-1]
+        return dirs.reshape(*lead, 3), valid.reshape(lead)
+
+    def pixel_grid(self, dtype: torch.dtype = torch.float32, device: Any = "cpu") -> torch.Tensor:
+        """(H, W, 2) normalised pixel centres (u along columns, v along rows)."""
+        v, u = torch.meshgrid(
+            pixel_centres(self.height, dtype, device), pixel_centres(self.width, dtype, device), indexing="ij"
+        )
+        return torch.stack([u, v], dim=-1)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The calibration-file mapping: {"model": name, "width", "height", *fields}."""
+        out: dict[str, Any] = {"model": self.name, "width": self.width, "height": self.height}
+        for key in self.fields:
+            value = getattr(self, key)
+            out[key] = [float(x) for x in value] if isinstance(value, (tuple, list)) else value
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Camera:
+        """Inverse of `to_dict`; ValueError naming a missing or unknown key (listing the valid ones)."""
+        keys = {k: v for k, v in data.items() if k != "model"}
+        valid = ("width", "height", *cls.fields)
+        required = [k for k in valid if k not in cls.optional]
+        unknown = sorted(set(keys) - set(valid))
+        if unknown:
+            raise ValueError(f"unknown key(s) {unknown} for model {cls.name!r}; valid keys: {list(valid)}")
+        missing = [k for k in required if k not in keys]
+        if missing:
+            raise ValueError(f"missing key(s) {missing} for model {cls.name!r}; valid keys: {list(valid)}")
+        return cls(**keys)
+
+    def __repr__(self) -> str:
+        items = ", ".join(f"{k}={v!r}" for k, v in self.to_dict().items() if k != "model")
+        return f"{type(self).__name__}({items})"
+
+
+# --------------------------------------------------------------------------- pixel <-> normalised
+
+
+def norm_focal(f: float, size: int) -> float:
+    return 2.0 * f / size
+
+
+def norm_centre(c: float, size: int) -> float:
+    """OpenCV pixel coordinate (top-left centre 0) -> normalised."""
+    return (2.0 * c + 1.0) / size - 1.0
+
+
+def pixel_focal(fn: float, size: int) -> float:
+    return fn * size / 2.0
+
+
+def pixel_centre(cn: float, size: int) -> float:
+    return ((cn + 1.0) * size - 1.0) / 2.0
+
+
+class AffineCamera(Camera):
+    """A camera whose last step is pixel = (fx x + cx, fy y + cy); stores fx..cy normalised."""
+
+    def __init__(self, fx: float, fy: float, cx: float, cy: float, width: int, height: int) -> None:
+        super().__init__(width, height)
+        check_positive("fx", fx)
+        check_positive("fy", fy)
+        check_finite("cx", cx)
+        check_finite("cy", cy)
+        self._k = (
+            norm_focal(float(fx), self.width),
+            norm_focal(float(fy), self.height),
+            norm_centre(float(cx), self.width),
+            norm_centre(float(cy), self.height),
+        )
+
+    @property
+    def fx(self) -> float:
+        return pixel_focal(self._k[0], self.width)
+
+    @property
+    def fy(self) -> float:
+        return pixel_focal(self._k[1], self.height)
+
+    @property
+    def cx(self) -> float:
+        return pixel_centre(self._k[2], self.width)
+
+    @property
+    def cy(self) -> float:
+        return pixel_centre(self._k[3], self.height)
+
+    def _scaled_intrinsics(self, width: int, height: int) -> dict[str, float]:
+        """Pixel intrinsics of the same normalised camera at another size."""
+        width, height = check_size("width", width), check_size("height", height)
+        fxn, fyn, cxn, cyn = self._k
+        return {
+            "fx": pixel_focal(fxn, width),
+            "fy": pixel_focal(fyn, height),
+            "cx": pixel_centre(cxn, width),
+            "cy": pixel_centre(cyn, height),
+            "width": width,
+            "height": height,
+        }
+
+    def resized(self, width: int, height: int) -> AffineCamera:
+        kwargs = {k: getattr(self, k) for k in self.fields}
+        kwargs.update(self._scaled_intrinsics(width, height))
+        return type(self)(**kwargs)
+
+    def _affine_row(self) -> np.ndarray:
+        row = np.zeros(K.NUM_PARAMS)
+        row[:4] = self._k
+        return row
