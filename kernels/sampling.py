@@ -1,0 +1,243 @@
+"""Sampling kernels of the two canonical representations: cube map at directions, ERP at (u, v).
+
+Bilinear and nearest, forward and a hand-written backward (atomic scatter to the map). The tap
+geometry lives in `cube_taps` / `erp_taps` so the forward, the backward and the warping kernels
+resolve texels in exactly one way. Seams come from kernels/spherical.py (`cube_tap`,
+`erp_wrap_texel`). Layouts: cube `(B*6, C, W, W)`, ERP `(B, C, H, W)`, dirs/uv `(B, N)` vectors,
+output `(B, C, N)`. One thread per (b, n) with the channel loop inside (CPU kernels are serial).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import warp as wp
+
+from . import spherical as sph
+
+# The generated adjoints are never used (backward kernels are written by hand); skipping them
+# halves compile time.
+wp.set_module_options({"enable_backward": False})
+
+vec8i = wp.types.vector(length=8, dtype=wp.int32)
+
+# Up to 8 texels per cube sample: 4 bilinear taps, each resolved into 2 texels whose mean is its
+# value (the same texel twice except past a corner, see spherical.cube_tap).
+CUBE_TEXELS = wp.constant(8)
+ERP_TEXELS = wp.constant(4)
+
+
+@wp.func
+def _vec8_like(s: Any, a: Any, b: Any, c: Any, d: Any, e: Any, f: Any, g: Any, h: Any):
+    return wp.vector(
+        type(s)(a),
+        type(s)(b),
+        type(s)(c),
+        type(s)(d),
+        type(s)(e),
+        type(s)(f),
+        type(s)(g),
+        type(s)(h),
+        length=8,
+        dtype=type(s),
+    )
+
+
+@wp.func
+def _vec4_like(s: Any, a: Any, b: Any, c: Any, d: Any):
+    return wp.vector(type(s)(a), type(s)(b), type(s)(c), type(s)(d), length=4, dtype=type(s))
+
+
+@wp.func
+def cube_taps(d: Any, w: int, nearest: int):
+    """Direction -> (ok, count, faces, xs, ys, weights) of the texels a cube sample reads.
+
+    `weights` sum to 1 over the first `count` entries; `ok` is False for a zero or non-finite
+    direction. Texel centres sit at normalised face coordinates (2x+1)/W - 1.
+    """
+    s = d[0]
+    zero = type(s)(0.0)
+    half = type(s)(0.5)
+    one = type(s)(1.0)
+    r = wp.length(d)
+    z8 = vec8i(0, 0, 0, 0, 0, 0, 0, 0)
+    if not (r > zero and wp.isfinite(r)):
+        return False, 0, z8, z8, z8, _vec8_like(s, 0, 0, 0, 0, 0, 0, 0, 0)
+    face, ab = sph.cube_dir_to_face_uv(d)
+    if nearest != 0:
+        x, y = sph.cube_nearest_texel(face, ab, w)
+        fs = vec8i(face, 0, 0, 0, 0, 0, 0, 0)
+        return (
+            True,
+            1,
+            fs,
+            vec8i(x, 0, 0, 0, 0, 0, 0, 0),
+            vec8i(y, 0, 0, 0, 0, 0, 0, 0),
+            _vec8_like(s, 1, 0, 0, 0, 0, 0, 0, 0),
+        )
+    ww = type(s)(w)
+    px = (ab[0] + one) * half * ww - half
+    py = (ab[1] + one) * half * ww - half
+    x0 = int(wp.floor(px))
+    y0 = int(wp.floor(py))
+    ax = px - type(s)(x0)
+    ay = py - type(s)(y0)
+    fa, xa, ya, fb, xb, yb = sph.cube_tap(face, x0, y0, w, s)
+    fc, xc, yc, fd, xd, yd = sph.cube_tap(face, x0 + 1, y0, w, s)
+    fe, xe, ye, ff, xf, yf = sph.cube_tap(face, x0, y0 + 1, w, s)
+    fg, xg, yg, fh, xh, yh = sph.cube_tap(face, x0 + 1, y0 + 1, w, s)
+    w00 = half * (one - ax) * (one - ay)
+    w10 = half * ax * (one - ay)
+    w01 = half * (one - ax) * ay
+    w11 = half * ax * ay
+    return (
+        True,
+        8,
+        vec8i(fa, fb, fc, fd, fe, ff, fg, fh),
+        vec8i(xa, xb, xc, xd, xe, xf, xg, xh),
+        vec8i(ya, yb, yc, yd, ye, yf, yg, yh),
+        _vec8_like(s, w00, w00, w10, w10, w01, w01, w11, w11),
+    )
+
+
+@wp.func
+def erp_taps(uv: Any, w: int, h: int, nearest: int):
+    """Normalised ERP (u, v) -> (ok, count, xs, ys, weights) of the texels an ERP sample reads.
+
+    u wraps with period 2; a v past a pole continues over it (v -> +-2 - v, u -> u + 1), so any
+    finite (u, v) is a point of the sphere. `ok` is False for non-finite input.
+    """
+    s = uv[0]
+    half = type(s)(0.5)
+    one = type(s)(1.0)
+    two = type(s)(2.0)
+    z4 = wp.vec4i(0, 0, 0, 0)
+    if not (wp.isfinite(uv[0]) and wp.isfinite(uv[1])):
+        return False, 0, z4, z4, _vec4_like(s, 0, 0, 0, 0)
+    u = uv[0]
+    v = uv[1]
+    if v > one:
+        v = two - v
+        u = u + one
+    elif v < -one:
+        v = -two - v
+        u = u + one
+    v = wp.clamp(v, -one, one)
+    u = u - two * wp.floor((u + one) * half)  # into [-1, 1)
+    ww = type(s)(w)
+    hh = type(s)(h)
+    if nearest != 0:
+        xn, yn = sph.erp_wrap_texel(int(wp.floor((u + one) * half * ww)), 0, w, h)
+        yn = wp.clamp(int(wp.floor((v + one) * half * hh)), 0, h - 1)
+        return True, 1, wp.vec4i(xn, 0, 0, 0), wp.vec4i(yn, 0, 0, 0), _vec4_like(s, 1, 0, 0, 0)
+    px = (u + one) * half * ww - half
+    py = (v + one) * half * hh - half
+    x0 = int(wp.floor(px))
+    y0 = int(wp.floor(py))
+    ax = px - type(s)(x0)
+    ay = py - type(s)(y0)
+    xa, ya = sph.erp_wrap_texel(x0, y0, w, h)
+    xb, yb = sph.erp_wrap_texel(x0 + 1, y0, w, h)
+    xc, yc = sph.erp_wrap_texel(x0, y0 + 1, w, h)
+    xd, yd = sph.erp_wrap_texel(x0 + 1, y0 + 1, w, h)
+    return (
+        True,
+        4,
+        wp.vec4i(xa, xb, xc, xd),
+        wp.vec4i(ya, yb, yc, yd),
+        _vec4_like(s, (one - ax) * (one - ay), ax * (one - ay), (one - ax) * ay, ax * ay),
+    )
+
+
+# ------------------------------------------------------------------------------------ kernels
+
+
+@wp.kernel
+def sample_cube_fwd(
+    cube: wp.array4d(dtype=Any),
+    dirs: wp.array2d(dtype=Any),
+    nearest: int,
+    # outputs
+    out: wp.array3d(dtype=Any),
+):
+    b, n = wp.tid()
+    d = dirs[b, n]
+    ok, count, fs, xs, ys, wts = cube_taps(d, cube.shape[2], nearest)
+    base = b * 6
+    for c in range(cube.shape[1]):
+        acc = type(d[0])(0.0)
+        if ok:
+            for k in range(count):
+                if wts[k] != type(d[0])(0.0):  # a zero-weight NaN neighbour must not poison the sample
+                    acc += wts[k] * cube[base + fs[k], c, ys[k], xs[k]]
+        else:
+            acc = type(d[0])(wp.nan)
+        out[b, c, n] = acc
+
+
+@wp.kernel
+def sample_cube_bwd(
+    grad_out: wp.array3d(dtype=Any),
+    dirs: wp.array2d(dtype=Any),
+    nearest: int,
+    # outputs
+    grad_cube: wp.array4d(dtype=Any),
+):
+    b, n = wp.tid()
+    d = dirs[b, n]
+    ok, count, fs, xs, ys, wts = cube_taps(d, grad_cube.shape[2], nearest)
+    base = b * 6
+    if ok:
+        for c in range(grad_out.shape[1]):
+            g = grad_out[b, c, n]
+            for k in range(count):
+                wp.atomic_add(grad_cube, base + fs[k], c, ys[k], xs[k], wts[k] * g)
+
+
+@wp.kernel
+def sample_erp_fwd(
+    erp: wp.array4d(dtype=Any),
+    uv: wp.array2d(dtype=Any),
+    nearest: int,
+    # outputs
+    out: wp.array3d(dtype=Any),
+):
+    b, n = wp.tid()
+    p = uv[b, n]
+    ok, count, xs, ys, wts = erp_taps(p, erp.shape[3], erp.shape[2], nearest)
+    for c in range(erp.shape[1]):
+        acc = type(p[0])(0.0)
+        if ok:
+            for k in range(count):
+                if wts[k] != type(p[0])(0.0):
+                    acc += wts[k] * erp[b, c, ys[k], xs[k]]
+        else:
+            acc = type(p[0])(wp.nan)
+        out[b, c, n] = acc
+
+
+@wp.kernel
+def sample_erp_bwd(
+    grad_out: wp.array3d(dtype=Any),
+    uv: wp.array2d(dtype=Any),
+    nearest: int,
+    # outputs
+    grad_erp: wp.array4d(dtype=Any),
+):
+    b, n = wp.tid()
+    p = uv[b, n]
+    ok, count, xs, ys, wts = erp_taps(p, grad_erp.shape[3], grad_erp.shape[2], nearest)
+    if ok:
+        for c in range(grad_out.shape[1]):
+            g = grad_out[b, c, n]
+            for k in range(count):
+                wp.atomic_add(grad_erp, b, c, ys[k], xs[k], wts[k] * g)
+
+
+for _s, _v2, _v3 in ((wp.float32, wp.vec2f, wp.vec3f), (wp.float64, wp.vec2d, wp.vec3d)):
+    _a3 = wp.array3d(dtype=_s)
+    _a4 = wp.array4d(dtype=_s)
+    wp.overload(sample_cube_fwd, {"cube": _a4, "dirs": wp.array2d(dtype=_v3), "out": _a3})
+    wp.overload(sample_cube_bwd, {"grad_out": _a3, "dirs": wp.array2d(dtype=_v3), "grad_cube": _a4})
+    wp.overload(sample_erp_fwd, {"erp": _a4, "uv": wp.array2d(dtype=_v2), "out": _a3})
+    wp.overload(sample_erp_bwd, {"grad_out": _a3, "uv": wp.array2d(dtype=_v2), "grad_erp": _a4})
