@@ -28,7 +28,7 @@ ERP_TEXELS = wp.constant(4)
 
 
 @wp.func
-def _vec8_like(s: Any, a: Any, b: Any, c: Any, d: Any, e: Any, f: Any, g: Any, h: Any):
+def vec8_like(s: Any, a: Any, b: Any, c: Any, d: Any, e: Any, f: Any, g: Any, h: Any):
     return wp.vector(
         type(s)(a),
         type(s)(b),
@@ -44,7 +44,7 @@ def _vec8_like(s: Any, a: Any, b: Any, c: Any, d: Any, e: Any, f: Any, g: Any, h
 
 
 @wp.func
-def _vec4_like(s: Any, a: Any, b: Any, c: Any, d: Any):
+def vec4_like(s: Any, a: Any, b: Any, c: Any, d: Any):
     return wp.vector(type(s)(a), type(s)(b), type(s)(c), type(s)(d), length=4, dtype=type(s))
 
 
@@ -62,7 +62,7 @@ def cube_taps(d: Any, w: int, nearest: int):
     r = wp.length(d)
     z8 = vec8i(0, 0, 0, 0, 0, 0, 0, 0)
     if not (r > zero and wp.isfinite(r)):
-        return False, 0, z8, z8, z8, _vec8_like(s, 0, 0, 0, 0, 0, 0, 0, 0)
+        return False, 0, z8, z8, z8, vec8_like(s, 0, 0, 0, 0, 0, 0, 0, 0)
     face, ab = sph.cube_dir_to_face_uv(d)
     if nearest != 0:
         x, y = sph.cube_nearest_texel(face, ab, w)
@@ -73,7 +73,7 @@ def cube_taps(d: Any, w: int, nearest: int):
             fs,
             vec8i(x, 0, 0, 0, 0, 0, 0, 0),
             vec8i(y, 0, 0, 0, 0, 0, 0, 0),
-            _vec8_like(s, 1, 0, 0, 0, 0, 0, 0, 0),
+            vec8_like(s, 1, 0, 0, 0, 0, 0, 0, 0),
         )
     ww = type(s)(w)
     px = (ab[0] + one) * half * ww - half
@@ -96,7 +96,7 @@ def cube_taps(d: Any, w: int, nearest: int):
         vec8i(fa, fb, fc, fd, fe, ff, fg, fh),
         vec8i(xa, xb, xc, xd, xe, xf, xg, xh),
         vec8i(ya, yb, yc, yd, ye, yf, yg, yh),
-        _vec8_like(s, w00, w00, w10, w10, w01, w01, w11, w11),
+        vec8_like(s, w00, w00, w10, w10, w01, w01, w11, w11),
     )
 
 
@@ -113,7 +113,7 @@ def erp_taps(uv: Any, w: int, h: int, nearest: int):
     two = type(s)(2.0)
     z4 = wp.vec4i(0, 0, 0, 0)
     if not (wp.isfinite(uv[0]) and wp.isfinite(uv[1])):
-        return False, 0, z4, z4, _vec4_like(s, 0, 0, 0, 0)
+        return False, 0, z4, z4, vec4_like(s, 0, 0, 0, 0)
     u = uv[0]
     v = uv[1]
     if v > one:
@@ -129,7 +129,7 @@ def erp_taps(uv: Any, w: int, h: int, nearest: int):
     if nearest != 0:
         xn, yn = sph.erp_wrap_texel(int(wp.floor((u + one) * half * ww)), 0, w, h)
         yn = wp.clamp(int(wp.floor((v + one) * half * hh)), 0, h - 1)
-        return True, 1, wp.vec4i(xn, 0, 0, 0), wp.vec4i(yn, 0, 0, 0), _vec4_like(s, 1, 0, 0, 0)
+        return True, 1, wp.vec4i(xn, 0, 0, 0), wp.vec4i(yn, 0, 0, 0), vec4_like(s, 1, 0, 0, 0)
     px = (u + one) * half * ww - half
     py = (v + one) * half * hh - half
     x0 = int(wp.floor(px))
@@ -145,7 +145,47 @@ def erp_taps(uv: Any, w: int, h: int, nearest: int):
         4,
         wp.vec4i(xa, xb, xc, xd),
         wp.vec4i(ya, yb, yc, yd),
-        _vec4_like(s, (one - ax) * (one - ay), ax * (one - ay), (one - ax) * ay, ax * ay),
+        vec4_like(s, (one - ax) * (one - ay), ax * (one - ay), (one - ax) * ay, ax * ay),
+    )
+
+
+@wp.func
+def image_taps(uv: Any, w: int, h: int, nearest: int):
+    """Normalised pixel (u, v) of a plain image -> (ok, count, xs, ys, weights), border-clamped.
+
+    Taps past the image border read the border texel (grid_sample's padding_mode="border");
+    whether (u, v) lies inside the image at all is the caller's decision.
+    """
+    s = uv[0]
+    half = type(s)(0.5)
+    one = type(s)(1.0)
+    z4 = wp.vec4i(0, 0, 0, 0)
+    if not (wp.isfinite(uv[0]) and wp.isfinite(uv[1])):
+        return False, 0, z4, z4, vec4_like(s, 0, 0, 0, 0)
+    ww = type(s)(w)
+    hh = type(s)(h)
+    u = wp.clamp(uv[0], -one, one)  # keeps the float -> int conversion in range
+    v = wp.clamp(uv[1], -one, one)
+    if nearest != 0:
+        xn = wp.clamp(int(wp.floor((u + one) * half * ww)), 0, w - 1)
+        yn = wp.clamp(int(wp.floor((v + one) * half * hh)), 0, h - 1)
+        return True, 1, wp.vec4i(xn, 0, 0, 0), wp.vec4i(yn, 0, 0, 0), vec4_like(s, 1, 0, 0, 0)
+    px = (u + one) * half * ww - half
+    py = (v + one) * half * hh - half
+    x0 = int(wp.floor(px))
+    y0 = int(wp.floor(py))
+    ax = px - type(s)(x0)
+    ay = py - type(s)(y0)
+    xa = wp.clamp(x0, 0, w - 1)
+    xb = wp.clamp(x0 + 1, 0, w - 1)
+    ya = wp.clamp(y0, 0, h - 1)
+    yb = wp.clamp(y0 + 1, 0, h - 1)
+    return (
+        True,
+        4,
+        wp.vec4i(xa, xb, xa, xb),
+        wp.vec4i(ya, ya, yb, yb),
+        vec4_like(s, (one - ax) * (one - ay), ax * (one - ay), (one - ax) * ay, ax * ay),
     )
 
 
