@@ -1,0 +1,379 @@
+"""The sphere-sweep cost volume as a torch op over kernels/sweep.py, and its distance hypotheses.
+
+`build_cost_volume` checks its inputs once, flattens them into the kernels' layouts (views, no
+copies of the feature maps) and calls a `torch.library.custom_op` whose backward is itself a
+custom op, so networks train through it and `torch.compile` sees around it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import warp as wp
+
+from fova_warp._warp import to_wp, torch_stream, wp_device
+from fova_warp.kernels import sweep as _k
+
+__all__ = ["build_cost_volume", "reciprocal_tangent_distances", "inverse_distances", "normalise_baseline"]
+
+_FLOATS = (torch.float16, torch.float32, torch.float64)
+_FUSIONS = {"gwc": 0, "variance": 1}
+_MAT33 = {torch.float32: wp.mat33f, torch.float64: wp.mat33d}
+_VEC3 = {torch.float32: wp.vec3f, torch.float64: wp.vec3d}
+_FWD = (_k.sweep_gwc_fwd, _k.sweep_variance_fwd)
+_BWD = (_k.sweep_gwc_bwd, _k.sweep_variance_bwd)
+
+
+def _compute_dtype(dtype: torch.dtype) -> torch.dtype:
+    return torch.float64 if dtype == torch.float64 else torch.float32
+
+
+def _dummy_valid(device: torch.device) -> torch.Tensor:
+    return torch.ones((1, 1), dtype=torch.uint8, device=device)
+
+
+def _geometry_args(
+    src_valid: torch.Tensor | None, rot: torch.Tensor, trans: torch.Tensor, distances: torch.Tensor
+) -> list:
+    valid = src_valid if src_valid is not None else _dummy_valid(rot.device)
+    return [
+        to_wp(valid),
+        to_wp(rot, dtype=_MAT33[rot.dtype]),
+        to_wp(trans, dtype=_VEC3[trans.dtype]),
+        to_wp(distances),
+    ]
+
+
+# ---------------------------------------------------------------------------- the custom ops
+
+
+@torch.library.custom_op("fova_warp::sweep", mutates_args=())
+def _sweep(
+    ref: torch.Tensor,
+    src: torch.Tensor,
+    src_valid: torch.Tensor | None,
+    rot: torch.Tensor,
+    trans: torch.Tensor,
+    distances: torch.Tensor,
+    cube: bool,
+    width: int,
+    height: int,
+    groups: int,
+    fusion: int,
+    per_view: bool,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    bf, _, npix = ref.shape
+    b, f, d, _ = distances.shape
+    v = rot.shape[0] // b
+    vout = v if per_view else 1
+    out = torch.empty((b * vout * f, groups, d, npix), dtype=ref.dtype, device=ref.device)
+    valid = torch.empty((b * vout * f, d, npix), dtype=torch.uint8, device=ref.device)
+    if out.numel() == 0:
+        return out, valid
+    with torch_stream(ref):
+        wp.launch(
+            _FWD[fusion],
+            dim=bf * d * npix,
+            inputs=[
+                to_wp(ref),
+                to_wp(src),
+                *_geometry_args(src_valid, rot, trans, distances),
+                int(cube),
+                width,
+                height,
+                v,
+                groups,
+                int(per_view),
+                int(src_valid is not None),
+            ],
+            outputs=[to_wp(out), to_wp(valid)],
+            device=wp_device(ref),
+        )
+    return out, valid
+
+
+@_sweep.register_fake
+def _(ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view):
+    b, f, d, npix = distances.shape
+    vout = rot.shape[0] // b if per_view else 1
+    return (
+        ref.new_empty((b * vout * f, groups, d, npix)),
+        ref.new_empty((b * vout * f, d, npix), dtype=torch.uint8),
+    )
+
+
+@torch.library.custom_op("fova_warp::sweep_backward", mutates_args=())
+def _sweep_backward(
+    grad_out: torch.Tensor,
+    ref: torch.Tensor,
+    src: torch.Tensor,
+    src_valid: torch.Tensor | None,
+    rot: torch.Tensor,
+    trans: torch.Tensor,
+    distances: torch.Tensor,
+    cube: bool,
+    width: int,
+    height: int,
+    groups: int,
+    fusion: int,
+    per_view: bool,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    comp = _compute_dtype(ref.dtype)
+    # Scatter-adds accumulate in the compute dtype (float32 for float16 features).
+    grad_ref = torch.zeros(ref.shape, dtype=comp, device=ref.device)
+    grad_src = torch.zeros(src.shape, dtype=comp, device=ref.device)
+    bf, _, npix = ref.shape
+    d = distances.shape[2]
+    if grad_out.numel() > 0:
+        with torch_stream(ref):
+            wp.launch(
+                _BWD[fusion],
+                dim=bf * d * npix,
+                inputs=[
+                    to_wp(ref),
+                    to_wp(src),
+                    *_geometry_args(src_valid, rot, trans, distances),
+                    int(cube),
+                    width,
+                    height,
+                    rot.shape[0] // distances.shape[0],
+                    groups,
+                    int(per_view),
+                    int(src_valid is not None),
+                    to_wp(grad_out),
+                ],
+                outputs=[to_wp(grad_ref), to_wp(grad_src)],
+                device=wp_device(ref),
+            )
+    return grad_ref.to(ref.dtype), grad_src.to(ref.dtype)
+
+
+@_sweep_backward.register_fake
+def _(grad_out, ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view):
+    return ref.new_empty(ref.shape), src.new_empty(src.shape)
+
+
+def _sweep_setup(ctx, inputs, output):
+    ref, src, src_valid, rot, trans, distances, *flags = inputs
+    ctx.save_for_backward(ref, src, src_valid, rot, trans, distances)
+    ctx.flags = flags
+
+
+def _sweep_grad(ctx, grad_out, grad_valid):
+    ref, src, src_valid, rot, trans, distances = ctx.saved_tensors
+    grad_ref, grad_src = _sweep_backward(grad_out.contiguous(), ref, src, src_valid, rot, trans, distances, *ctx.flags)
+    return grad_ref, grad_src, None, None, None, None, None, None, None, None, None, None
+
+
+_sweep.register_autograd(_sweep_grad, setup_context=_sweep_setup)
+
+
+# ------------------------------------------------------------------------------- public API
+
+
+def _check_features(ref_feat: object, src_feats: object) -> tuple[bool, int, int, int, int, int]:
+    """-> (cube, B, V, C, height, width) after checking both feature maps."""
+    if not isinstance(ref_feat, torch.Tensor):
+        raise TypeError(f"ref_feat must be a torch.Tensor, got {type(ref_feat).__name__}")
+    if not isinstance(src_feats, torch.Tensor):
+        raise TypeError(f"src_feats must be a torch.Tensor, got {type(src_feats).__name__}")
+    if ref_feat.dtype not in _FLOATS:
+        raise TypeError(f"ref_feat must be float16, float32 or float64, got {ref_feat.dtype}")
+    if src_feats.dtype != ref_feat.dtype:
+        raise TypeError(f"src_feats must have ref_feat's dtype {ref_feat.dtype}, got {src_feats.dtype}")
+    if src_feats.device != ref_feat.device:
+        raise ValueError(f"src_feats must be on ref_feat's device {ref_feat.device}, got {src_feats.device}")
+    if ref_feat.ndim == 4:
+        cube = False
+        b, c, h, w = ref_feat.shape
+        if w % 2:
+            raise ValueError(f"ref_feat: an ERP needs an even width (pole crossing), got {tuple(ref_feat.shape)}")
+    elif ref_feat.ndim == 5 and ref_feat.shape[1] == 6 and ref_feat.shape[3] == ref_feat.shape[4]:
+        cube = True
+        b, _, c, h, w = ref_feat.shape
+    else:
+        raise ValueError(f"ref_feat must be an ERP (B, C, H, W) or a cube (B, 6, C, W, W), got {tuple(ref_feat.shape)}")
+    if src_feats.ndim != ref_feat.ndim + 1 or src_feats.shape[0] != b or src_feats.shape[2:] != ref_feat.shape[1:]:
+        want = "(B, V, 6, C, W, W)" if cube else "(B, V, C, H, W)"
+        raise ValueError(
+            f"src_feats must be {want} matching ref_feat {tuple(ref_feat.shape)}, got {tuple(src_feats.shape)}"
+        )
+    v = src_feats.shape[1]
+    if v < 1:
+        raise ValueError(f"src_feats must hold at least one source view, got {tuple(src_feats.shape)}")
+    return cube, b, v, c, h, w
+
+
+def _check_float(name: str, t: object, device: torch.device) -> torch.Tensor:
+    if not isinstance(t, torch.Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {type(t).__name__}")
+    if not t.is_floating_point():
+        raise TypeError(f"{name} must be floating point, got {t.dtype}")
+    if t.device != device:
+        raise ValueError(f"{name} must be on ref_feat's device {device}, got {t.device}")
+    return t
+
+
+def _distance_view(distances: torch.Tensor, cube: bool, b: int, h: int, w: int, comp: torch.dtype):
+    """(D,), (B, D) or per pixel -> (B, F, D, Pf) in the compute dtype (broadcast, not copied)."""
+    f, npix = (6, w * w) if cube else (1, h * w)
+    dist = distances.detach().to(comp)
+    per_pixel = (b, 6, None, w, w) if cube else (b, None, h, w)
+    if dist.ndim == 1:
+        return dist.view(1, 1, -1, 1).expand(b, f, dist.shape[0], npix)
+    if dist.ndim == 2 and dist.shape[0] == b:
+        return dist.view(b, 1, -1, 1).expand(b, f, dist.shape[1], npix)
+    if dist.ndim == len(per_pixel) and all(s is None or s == n for s, n in zip(per_pixel, dist.shape, strict=True)):
+        if cube:
+            return dist.reshape(b, 6, dist.shape[2], npix)
+        return dist.reshape(b, 1, dist.shape[1], npix)
+    want = "(B, 6, D, W, W)" if cube else "(B, D, H, W)"
+    raise ValueError(f"distances must be (D,), (B, D) or {want} with B={b}, got {tuple(distances.shape)}")
+
+
+def build_cost_volume(
+    ref_feat: torch.Tensor,
+    src_feats: torch.Tensor,
+    src_from_ref: torch.Tensor,
+    distances: torch.Tensor,
+    *,
+    fusion: str = "gwc",
+    groups: int = 8,
+    src_valid: torch.Tensor | None = None,
+    per_view: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sphere-sweep cost volume between a reference and V source feature maps (paper Eq. 2-3).
+
+    ref_feat: ERP (B, C, H, W) (W even) or cube (B, 6, C, W, W), float16/32/64; float16 is
+        accumulated in float32.
+    src_feats: (B, V, C, H, W) or (B, V, 6, C, W, W), V >= 1, ref_feat's dtype and device.
+    src_from_ref: (B, V, 4, 4) floating; X_src = R X_ref + t maps the reference's canonical frame
+        into each source's canonical frame (only the top 3x4 is used).
+    distances: hypotheses along the reference rays, > 0: (D,), (B, D) or per pixel
+        (B, D, H, W) / (B, 6, D, W, W). No gradient flows to them or to the poses.
+    fusion: "gwc" (mean over each group's C/G channels of ref * source, averaged over the
+        sources that see the point) or "variance" (per-channel variance over the reference and
+        the sources that see it, averaged within each group).
+    groups: G, dividing C.
+    src_valid: optional (B, V, H, W) / (B, V, 6, W, W) bool, the source pixels holding data.
+    per_view: keep the source axis instead of averaging over sources.
+
+    A source sees a point when the point is not at its centre and all of its bilinear taps land
+    on pixels marked valid. Returns (volume, valid), volume of ref_feat's dtype:
+      ERP  (B, G, D, H, W) and (B, D, H, W) bool; with per_view (B, V, G, D, H, W), (B, V, D, H, W);
+      cube (B, 6, G, D, W, W) and (B, 6, D, W, W); with per_view (B, V, 6, G, D, W, W), (B, V, 6, D, W, W).
+    `valid` is where at least one source (per_view: that source) saw the point; the volume is 0
+    elsewhere. Differentiable w.r.t. ref_feat and src_feats; the warped (B, V, C, D, ...) volume
+    is never formed.
+    """
+    cube, b, v, c, h, w = _check_features(ref_feat, src_feats)
+    device = ref_feat.device
+    if fusion not in _FUSIONS:
+        raise ValueError(f"fusion must be one of {sorted(_FUSIONS)}, got {fusion!r}")
+    if isinstance(groups, bool) or not isinstance(groups, int) or groups < 1 or c % groups:
+        raise ValueError(f"groups must be a positive integer dividing C={c}, got {groups!r}")
+    _check_float("src_from_ref", src_from_ref, device)
+    if src_from_ref.shape != (b, v, 4, 4):
+        raise ValueError(f"src_from_ref must be (B, V, 4, 4) = ({b}, {v}, 4, 4), got {tuple(src_from_ref.shape)}")
+    _check_float("distances", distances, device)
+    if distances.numel() == 0:
+        raise ValueError(f"distances must hold at least one hypothesis, got {tuple(distances.shape)}")
+    comp = _compute_dtype(ref_feat.dtype)
+    dist = _distance_view(distances, cube, b, h, w, comp)
+    pose = src_from_ref.detach()
+    bad_pose, bad_dist = torch.stack(
+        [~torch.isfinite(pose).all(), ~(torch.isfinite(distances) & (distances > 0)).all()]
+    ).tolist()
+    if bad_pose:
+        raise ValueError("src_from_ref must be finite")
+    if bad_dist:
+        raise ValueError("distances must be finite and > 0")
+    f = 6 if cube else 1
+    valid_rows = None
+    if src_valid is not None:
+        if not isinstance(src_valid, torch.Tensor):
+            raise TypeError(f"src_valid must be a torch.Tensor or None, got {type(src_valid).__name__}")
+        if src_valid.dtype != torch.bool:
+            raise TypeError(f"src_valid must be bool, got {src_valid.dtype}")
+        want = (b, v, 6, w, w) if cube else (b, v, h, w)
+        if tuple(src_valid.shape) != want:
+            raise ValueError(f"src_valid must have shape {want}, got {tuple(src_valid.shape)}")
+        if src_valid.device != device:
+            raise ValueError(f"src_valid must be on ref_feat's device {device}, got {src_valid.device}")
+        valid_rows = src_valid.contiguous().view(torch.uint8).reshape(b * v * f, -1)
+    rot = pose[:, :, :3, :3].to(comp).reshape(b * v, 3, 3).contiguous()
+    trans = pose[:, :, :3, 3].to(comp).reshape(b * v, 3).contiguous()
+    npix = dist.shape[-1]
+    out, valid = _sweep(
+        ref_feat.contiguous().reshape(b * f, c, npix),
+        src_feats.contiguous().reshape(b * v * f, c, npix),
+        valid_rows,
+        rot,
+        trans,
+        dist,
+        cube,
+        w,
+        h,
+        groups,
+        _FUSIONS[fusion],
+        per_view,
+    )
+    d = dist.shape[2]
+    lead = (b, v) if per_view else (b,)
+    spatial = (6, groups, d, w, w) if cube else (groups, d, h, w)
+    vspatial = (6, d, w, w) if cube else (d, h, w)
+    return out.reshape(*lead, *spatial), valid.view(torch.bool).reshape(*lead, *vspatial)
+
+
+# ------------------------------------------------------------------------------ hypotheses
+
+
+def _check_range(d_min: float, d_max: float, num: int) -> None:
+    if not (math.isfinite(d_min) and math.isfinite(d_max) and 0 < d_min < d_max):
+        raise ValueError(f"d_min and d_max must be finite with 0 < d_min < d_max, got {d_min}, {d_max}")
+    if isinstance(num, bool) or not isinstance(num, int) or num < 2:
+        raise ValueError(f"num must be an integer >= 2, got {num!r}")
+
+
+def reciprocal_tangent_distances(
+    d_min: float, d_max: float, num: int, *, dtype: torch.dtype = torch.float32, device="cpu"
+) -> torch.Tensor:
+    """(num,) increasing hypotheses d = f(x) = 2 / (pi tan(pi x / 2)), x uniform between
+    f^-1(d_max) and f^-1(d_min) (paper Sec. 4.5): dense near d_min, sparse towards d_max; the
+    ends are exactly d_min and d_max."""
+    _check_range(d_min, d_max, num)
+    inv = lambda d: 2.0 / math.pi * math.atan(2.0 / (math.pi * d))  # noqa: E731
+    x = torch.linspace(inv(d_min), inv(d_max), num, dtype=torch.float64)
+    d = 2.0 / (math.pi * torch.tan(math.pi * x / 2.0))
+    d[0], d[-1] = d_min, d_max
+    return d.to(dtype=dtype, device=device)
+
+
+def inverse_distances(
+    d_min: float, d_max: float, num: int, *, dtype: torch.dtype = torch.float32, device="cpu"
+) -> torch.Tensor:
+    """(num,) increasing hypotheses uniform in inverse distance between 1/d_min and 1/d_max."""
+    _check_range(d_min, d_max, num)
+    d = 1.0 / torch.linspace(1.0 / d_min, 1.0 / d_max, num, dtype=torch.float64)
+    d[0], d[-1] = d_min, d_max
+    return d.to(dtype=dtype, device=device)
+
+
+def normalise_baseline(cam_to_world: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Scale each sample's scene so that views 0 and 1 are one unit apart (indoor models).
+
+    cam_to_world: (B, V, 4, 4) floating, V >= 2. Returns (cam_to_world with every translation
+    divided by the sample's baseline, baseline (B,) = ||t_1 - t_0||); multiply predicted
+    distances by the baseline to return to the original units.
+    """
+    if not isinstance(cam_to_world, torch.Tensor) or not cam_to_world.is_floating_point():
+        raise TypeError("cam_to_world must be a floating torch.Tensor")
+    if cam_to_world.ndim != 4 or cam_to_world.shape[1] < 2 or cam_to_world.shape[2:] != (4, 4):
+        raise ValueError(f"cam_to_world must be (B, V, 4, 4) with V >= 2, got {tuple(cam_to_world.shape)}")
+    baseline = torch.linalg.vector_norm(cam_to_world[:, 1, :3, 3] - cam_to_world[:, 0, :3, 3], dim=-1)
+    if not bool((torch.isfinite(baseline) & (baseline > 0)).all()):
+        raise ValueError("cam_to_world: views 0 and 1 must be at distinct, finite positions")
+    scaled = cam_to_world.clone()
+    scaled[:, :, :3, 3] = cam_to_world[:, :, :3, 3] / baseline[:, None, None]
+    return scaled, baseline
