@@ -36,6 +36,11 @@ def check_finite(name: str, value: Any) -> float:
     return x
 
 
+def check_finite_all(**values: Any) -> tuple[float, ...]:
+    """check_finite on each keyword argument, in order."""
+    return tuple(check_finite(name, v) for name, v in values.items())
+
+
 def check_positive(name: str, value: Any) -> float:
     x = check_finite(name, value)
     if x <= 0.0:
@@ -77,11 +82,15 @@ def pixel_centres(n: int, dtype: torch.dtype, device: Any) -> torch.Tensor:
 
 
 def launch_project(model_id: int, prm: torch.Tensor, points: torch.Tensor, points_per_camera: int):
-    """points (N, 3) contiguous, prm (B, NUM_PARAMS) same dtype/device, N = B * points_per_camera."""
+    """points (N, 3) contiguous, prm (B, NUM_PARAMS) same dtype/device, N = B * points_per_camera.
+
+    -> (pixels (N, 2), distance (N,), valid (N,) bool, Newton iterations (N,) int32).
+    """
     n = points.shape[0]
     pixels = torch.empty(n, 2, dtype=points.dtype, device=points.device)
     distance = torch.empty(n, dtype=points.dtype, device=points.device)
     valid = torch.empty(n, dtype=torch.bool, device=points.device)
+    iterations = torch.empty(n, dtype=torch.int32, device=points.device)
     if n:
         v2, v3 = _VEC[points.dtype]
         with torch_stream(points):
@@ -89,17 +98,18 @@ def launch_project(model_id: int, prm: torch.Tensor, points: torch.Tensor, point
                 K.project_kernel,
                 dim=n,
                 inputs=[model_id, to_wp(prm), points_per_camera, to_wp(points, v3)],
-                outputs=[to_wp(pixels, v2), to_wp(distance), to_wp(valid)],
+                outputs=[to_wp(pixels, v2), to_wp(distance), to_wp(valid), to_wp(iterations)],
                 device=wp_device(points),
             )
-    return pixels, distance, valid
+    return pixels, distance, valid, iterations
 
 
 def launch_unproject(model_id: int, prm: torch.Tensor, pixels: torch.Tensor, points_per_camera: int):
-    """pixels (N, 2) contiguous -> (dirs (N, 3), valid (N,))."""
+    """pixels (N, 2) contiguous -> (dirs (N, 3), valid (N,), Newton iterations (N,) int32)."""
     n = pixels.shape[0]
     dirs = torch.empty(n, 3, dtype=pixels.dtype, device=pixels.device)
     valid = torch.empty(n, dtype=torch.bool, device=pixels.device)
+    iterations = torch.empty(n, dtype=torch.int32, device=pixels.device)
     if n:
         v2, v3 = _VEC[pixels.dtype]
         with torch_stream(pixels):
@@ -107,10 +117,10 @@ def launch_unproject(model_id: int, prm: torch.Tensor, pixels: torch.Tensor, poi
                 K.unproject_kernel,
                 dim=n,
                 inputs=[model_id, to_wp(prm), points_per_camera, to_wp(pixels, v2)],
-                outputs=[to_wp(dirs, v3), to_wp(valid)],
+                outputs=[to_wp(dirs, v3), to_wp(valid), to_wp(iterations)],
                 device=wp_device(pixels),
             )
-    return dirs, valid
+    return dirs, valid, iterations
 
 
 # --------------------------------------------------------------------------- the protocol
@@ -153,7 +163,7 @@ class Camera:
         check_tensor("points", points, 3)
         flat = points.detach().reshape(-1, 3).contiguous()
         prm = self.params(points.dtype, points.device).reshape(1, -1)
-        pix, dist, valid = launch_project(self.model_id, prm, flat, max(flat.shape[0], 1))
+        pix, dist, valid, _ = launch_project(self.model_id, prm, flat, max(flat.shape[0], 1))
         lead = points.shape[:-1]
         return pix.reshape(*lead, 2), dist.reshape(lead), valid.reshape(lead)
 
@@ -165,7 +175,7 @@ class Camera:
         check_tensor("pixels", pixels, 2)
         flat = pixels.detach().reshape(-1, 2).contiguous()
         prm = self.params(pixels.dtype, pixels.device).reshape(1, -1)
-        dirs, valid = launch_unproject(self.model_id, prm, flat, max(flat.shape[0], 1))
+        dirs, valid, _ = launch_unproject(self.model_id, prm, flat, max(flat.shape[0], 1))
         lead = pixels.shape[:-1]
         return dirs.reshape(*lead, 3), valid.reshape(lead)
 
@@ -181,6 +191,8 @@ class Camera:
         out: dict[str, Any] = {"model": self.name, "width": self.width, "height": self.height}
         for key in self.fields:
             value = getattr(self, key)
+            if value is None and key in self.optional:
+                continue
             out[key] = [float(x) for x in value] if isinstance(value, (tuple, list)) else value
         return out
 
@@ -277,3 +289,28 @@ class AffineCamera(Camera):
         row = np.zeros(K.NUM_PARAMS)
         row[:4] = self._k
         return row
+
+
+# --------------------------------------------------------------------------- field-of-view bounds
+
+UNBOUNDED = 1e30  # stands for "no bound" in a parameter row (finite in float32 too)
+# Bound on the undistorted image-plane radius of the radial-tangential models (89.4 degrees for
+# a pinhole): the polynomials are never calibrated out there, and the undistortion's bracket
+# must be finite.
+RADIUS_CAP = 100.0
+
+
+def smallest_positive_root(coeffs: list[float]) -> float:
+    """Smallest real root > 0 of sum coeffs[k] x^k (ascending), or inf if there is none."""
+    c = np.trim_zeros(np.asarray(coeffs, dtype=np.float64), "b")
+    if len(c) < 2:
+        return math.inf
+    roots = np.polynomial.polynomial.polyroots(c)
+    real = roots.real[(np.abs(roots.imag) <= 1e-9 * np.maximum(1.0, np.abs(roots.real))) & (roots.real > 0)]
+    return float(real.min()) if real.size else math.inf
+
+
+def radial_fold(k: list[float]) -> float:
+    """Radius where r (1 + k[0] r^2 + k[1] r^4 + ...) stops increasing (inf if never)."""
+    s = smallest_positive_root([1.0] + [(2 * i + 3) * ki for i, ki in enumerate(k)])  # in s = r^2
+    return math.sqrt(s)
