@@ -1,0 +1,77 @@
+"""`python -m fova_warp.train --ablation era|cube_padding|sampling --seeds 0 1`: the paper's ablations.
+
+Trains the same config with the switch on and off, on the same data and budget, for each seed,
+evaluates every run zero-shot on the configured test sets, and writes `ablation-<switch>.md`
+and `.json` (means and per-seed values) under `runs_dir`.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from fova_warp.settings import RunConfig
+
+SWITCHES = {
+    # name: (label on, label off, config transform for "off")
+    "era": ("with ERA", "without ERA", lambda c: replace(c, train=replace(c.train, era=False))),
+    "cube_padding": (
+        "cube padding",
+        "zero padding per face",
+        lambda c: replace(c, model=replace(c.model, cube_padding=False)),
+    ),
+    "sampling": (
+        "reciprocal tangent",
+        "inverse distance",
+        lambda c: replace(c, model=replace(c.model, sampling="inverse")),
+    ),
+}
+
+
+def run_ablation(cfg: RunConfig, switch: str, seeds: list[int]) -> dict:
+    """Train and evaluate `cfg` with `switch` on and off for every seed; returns the summary."""
+    from fova_warp.evaluate import evaluate_dataset, load_model_from
+    from fova_warp.train import pick_device, train
+
+    if switch not in SWITCHES:
+        raise ValueError(f"switch must be one of {sorted(SWITCHES)}, got {switch!r}")
+    if switch == "cube_padding" and cfg.model.canonical != "cube":
+        raise ValueError("the cube_padding ablation needs a cube model (e.g. --preset small-cube)")
+    label_on, label_off, turn_off = SWITCHES[switch]
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    root = Path(cfg.runs_dir) / f"ablation-{switch}-{stamp}"
+    results: dict[str, dict[str, list[dict]]] = {label_on: {}, label_off: {}}
+    for seed in seeds:
+        for label, variant in ((label_on, cfg), (label_off, turn_off(cfg))):
+            variant = replace(variant, train=replace(variant.train, seed=seed))
+            run_dir = root / f"{label.replace(' ', '_')}-seed{seed}"
+            final = train(variant, run_dir)
+            model = load_model_from(final, pick_device(variant.train.device))
+            device = next(model.parameters()).device
+            for spec in variant.data.test:
+                summary = evaluate_dataset(model, variant, spec, device)["summary"]
+                results[label].setdefault(spec, []).append(summary["refined"])
+    table = _table(results, seeds)
+    (root / f"ablation-{switch}.md").write_text(f"# Ablation: {switch}, seeds {seeds}\n\n{table}\n")
+    (root / f"ablation-{switch}.json").write_text(json.dumps(results, indent=2))
+    print(table)
+    print(f"ablation folder: {root}")
+    return results
+
+
+def _table(results: dict[str, dict[str, list[dict]]], seeds: list[int]) -> str:
+    keys = ("abs_rel", "sq_rel", "rmse", "delta1")
+    lines = ["| dataset | variant | " + " | ".join(f"{k} (mean ± sd)" for k in keys) + " |"]
+    lines.append("|" + "---|" * (len(keys) + 2))
+    for label, per_set in results.items():
+        for spec, rows in per_set.items():
+            cells = []
+            for k in keys:
+                vals = np.array([r[k] for r in rows])
+                cells.append(f"{vals.mean():.3f} ± {vals.std():.3f}")
+            lines.append(f"| {spec} | {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines[:2] + sorted(lines[2:], key=lambda s: s.split("|")[1]))
