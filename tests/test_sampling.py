@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from fova_warp.ops import sampling as ops
 from fova_warp.ops.sampling import cube_wp_views, erp_wp_views, sample_cube, sample_erp
 
 FACE_AXES = np.array(
@@ -310,3 +311,13 @@ def test_sample_erp_rejects_bad_inputs_naming_the_argument():
         sample_erp(erp.long(), uv)
     with pytest.raises(ValueError, match="mode"):
         sample_erp(erp, uv, "cubic")
+
+
+def test_custom_ops_pass_torch_library_opcheck(rng):
+    # schema, fake-tensor and autograd registration: what torch.compile relies on
+    cube = torch.from_numpy(rng.normal(size=(1, 6, 2, 3, 3))).requires_grad_(True)
+    dirs = torch.from_numpy(rng.normal(size=(1, 7, 3)))
+    torch.library.opcheck(ops._sample_cube, (cube, dirs, 0))
+    erp = torch.from_numpy(rng.normal(size=(1, 2, 4, 8))).requires_grad_(True)
+    uv = torch.from_numpy(rng.uniform(-1, 1, size=(1, 7, 2)))
+    torch.library.opcheck(ops._sample_erp, (erp, uv, 1))

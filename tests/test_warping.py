@@ -7,7 +7,9 @@ import pytest
 import torch
 from test_sampling import FACE_AXES, ref_sample_cube, ref_sample_erp
 
-from fova_warp.cameras import Equirect, Pinhole
+from fova_warp.cameras import Equirect, KannalaBrandt, Mei, Pinhole
+from fova_warp.ops import warping as ops
+from fova_warp.ops.sampling import sample_cube
 from fova_warp.ops.warping import era_rotations, warp_from_canonical, warp_image, warp_to_canonical
 
 try:  # the cube camera lands with the rest of the camera models
@@ -232,11 +234,33 @@ def test_warp_gradcheck_float64_tiny_cube_source(rng):
     assert torch.autograd.gradcheck(lambda t: warp_image(t, Cube(3), Equirect(8, 4), rot)[0], (cube,))
 
 
+def test_warp_custom_op_passes_torch_library_opcheck(rng):
+    src, dst = Equirect(8, 4), Pinhole(2.0, 2.0, 2.5, 1.5, 6, 4)
+    img = torch.from_numpy(rng.normal(size=(1, 2, 4, 8))).requires_grad_(True)
+    prm = (src.params(torch.float64)[None], dst.params(torch.float64)[None])
+    rot = torch.from_numpy(random_rotations(rng, 1))
+    torch.library.opcheck(ops._warp_image, (img, *prm, rot, src.model_id, dst.model_id, 4, 6, 0))
+
+
 # -------------------------------------------------------------------------------- round trips
 
 
 def _smooth_erp(w: int, h: int) -> np.ndarray:
     return smooth_of_direction(ref_rays(("erp", w, h)))
+
+
+@needs_cube
+def test_sampling_a_cube_warped_from_a_smooth_erp_recovers_the_function(rng):
+    d = rng.normal(size=(3000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    errs = []
+    for w in (8, 16, 32):
+        erp = torch.from_numpy(_smooth_erp(16 * w, 8 * w))[None]
+        cube, _ = warp_image(erp, Equirect(16 * w, 8 * w), Cube(w))
+        got = sample_cube(cube, torch.from_numpy(d)[None]).numpy()[0]
+        errs.append(np.abs(got - smooth_of_direction(d)).max())
+    print("ERP -> cube -> sample max error for W = 8, 16, 32:", errs)
+    assert errs[0] < 0.1 and errs[1] < 0.6 * errs[0] and errs[2] < 0.6 * errs[1]
 
 
 @needs_cube
@@ -396,6 +420,35 @@ def test_warp_from_canonical_returns_the_original_image(rng):
         moved = view.canon_to_world.clone()
         moved[:, :3, 3] += 1.0
         warp_from_canonical(view.distance, Equirect(256, 128), Pinhole(*k), moved, pose)
+
+
+def _fisheyes() -> list:
+    half = np.radians(95.0)  # a 190 degree lens whose image circle touches the borders
+    kb = KannalaBrandt(32 / half, 32 / half, 31.5, 31.5, 64, 64, max_angle=half)
+    return [kb, Mei(40.0, 40.0, 31.5, 31.5, 64, 64, xi=1.2)]
+
+
+@pytest.mark.parametrize("fisheye", _fisheyes(), ids=lambda c: type(c).__name__)
+def test_fisheye_to_era_canonical_and_back_reproduces_the_image(rng, fisheye):
+    rays, ray_ok = fisheye.unproject(fisheye.pixel_grid(torch.float64))
+    img = torch.from_numpy(smooth_of_direction(rays.numpy()))[None]  # NaN outside the lens
+    pose = torch.from_numpy(_pose(rng, 1))
+    canon = Equirect(512, 256)
+    view = warp_to_canonical(img, None, fisheye, pose, canon, era_rotations(1, torch.Generator().manual_seed(5)))
+    # the canonical view covers the lens's field of view: (1 - cos theta_max) / 2 of the sphere
+    lat_weight = np.cos((np.arange(256) + 0.5) / 256 * np.pi - np.pi / 2)[:, None]
+    covered = (view.valid[0].numpy() * lat_weight).sum() / (lat_weight.sum() * 512)
+    expect = (1 - np.cos(fisheye.theta_max)) / 2 if isinstance(fisheye, KannalaBrandt) else None
+    print(f"{type(fisheye).__name__}: canonical ERP covers {covered:.3f} of the sphere (expected {expect})")
+    if expect is not None:
+        assert abs(covered - expect) < 0.01
+    back, valid = warp_from_canonical(view.image, canon, fisheye, view.canon_to_world, pose, "bilinear")
+    np.testing.assert_array_equal(valid[0].numpy(), ray_ok.numpy())
+    ok = (valid[0] & torch.isfinite(back[0]).all(0)).numpy()
+    assert ok.sum() > 0.9 * ray_ok.sum().item()
+    value = psnr(back[0].numpy()[:, ok], img[0].numpy()[:, ok])
+    print(f"{type(fisheye).__name__} 64x64 -> ERA ERP 256x512 -> fisheye PSNR {value:.1f} dB")
+    assert value > 35
 
 
 # ----------------------------------------------------------------------------------- checks
