@@ -73,6 +73,19 @@ def check_tensor(name: str, t: Any, last: int) -> None:
         raise ValueError(f"{name} must have shape (..., {last}), got {tuple(t.shape)}")
 
 
+def check_keys(model: str, data: dict[str, Any], required, optional) -> dict[str, Any]:
+    """`data` less its "model" key; ValueError on a missing or unknown key, listing the valid ones."""
+    keys = {k: v for k, v in data.items() if k != "model"}
+    valid = [*required, *optional]
+    unknown = sorted(set(keys) - set(valid), key=str)
+    if unknown:
+        raise ValueError(f"unknown key(s) {unknown} for model {model!r}; valid keys: {valid}")
+    missing = [k for k in required if k not in keys]
+    if missing:
+        raise ValueError(f"missing key(s) {missing} for model {model!r}; valid keys: {valid}")
+    return keys
+
+
 def pixel_centres(n: int, dtype: torch.dtype, device: Any) -> torch.Tensor:
     """(n,) normalised centres -1 + 1/n ... 1 - 1/n (grid_sample, align_corners=False)."""
     return (2.0 * torch.arange(n, dtype=torch.float64) + 1.0).div(n).sub(1.0).to(dtype=dtype, device=device)
@@ -199,16 +212,8 @@ class Camera:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Camera:
         """Inverse of `to_dict`; ValueError naming a missing or unknown key (listing the valid ones)."""
-        keys = {k: v for k, v in data.items() if k != "model"}
-        valid = ("width", "height", *cls.fields)
-        required = [k for k in valid if k not in cls.optional]
-        unknown = sorted(set(keys) - set(valid))
-        if unknown:
-            raise ValueError(f"unknown key(s) {unknown} for model {cls.name!r}; valid keys: {list(valid)}")
-        missing = [k for k in required if k not in keys]
-        if missing:
-            raise ValueError(f"missing key(s) {missing} for model {cls.name!r}; valid keys: {list(valid)}")
-        return cls(**keys)
+        required = [k for k in ("width", "height", *cls.fields) if k not in cls.optional]
+        return cls(**check_keys(cls.name, data, required, tuple(cls.optional)))
 
     def __repr__(self) -> str:
         items = ", ".join(f"{k}={v!r}" for k, v in self.to_dict().items() if k != "model")
