@@ -1,0 +1,33 @@
+"""PyTorch networks of FoVA-Depth (no Warp here): padding-aware layers for ERP and cube, ResNet34,
+feature extractor, cost regulariser, view weighting and refinement."""
+
+from .features import FEATURE_CHANNELS, FeatureNet
+from .layers import Conv2d, Conv3d, MaxPool2d, UpsampleBilinear2d, upsample_nearest
+from .padding import CubeFaces, CubePadMaps, ErpPadding, Padding, cube_pad_index
+from .refinement import FusionBlock, RefinementNet, ResidualConvUnit
+from .regulariser import CostRegulariser, ViewWeighting, soft_argmin
+from .resnet import ResNet34, WeightsReport, load_resnet34_weights
+
+__all__ = [
+    "FEATURE_CHANNELS",
+    "Conv2d",
+    "Conv3d",
+    "CostRegulariser",
+    "CubeFaces",
+    "CubePadMaps",
+    "ErpPadding",
+    "FeatureNet",
+    "FusionBlock",
+    "MaxPool2d",
+    "Padding",
+    "RefinementNet",
+    "ResNet34",
+    "ResidualConvUnit",
+    "UpsampleBilinear2d",
+    "ViewWeighting",
+    "WeightsReport",
+    "cube_pad_index",
+    "load_resnet34_weights",
+    "soft_argmin",
+    "upsample_nearest",
+]

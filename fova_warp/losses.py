@@ -1,0 +1,72 @@
+"""Training loss of FovaDepth: L1 on log distance, for the coarse and the refined prediction."""
+
+from __future__ import annotations
+
+import torch
+
+EPS = 1e-3  # floor under distances inside the log (the release clamps at 0.1 baseline units)
+
+
+def _check_pair(name: str, pred: torch.Tensor, gt: torch.Tensor) -> None:
+    if not isinstance(pred, torch.Tensor) or not isinstance(gt, torch.Tensor):
+        raise TypeError(f"{name} and gt must be torch.Tensors")
+    if pred.dim() < 3 or pred.shape[:-2] != gt.shape[:-2]:
+        raise ValueError(f"{name} {tuple(pred.shape)} and gt {tuple(gt.shape)} must agree but for the last two axes")
+    h, w = pred.shape[-2:]
+    if gt.shape[-2] % h or gt.shape[-1] % w or gt.shape[-2] // h != gt.shape[-1] // w:
+        raise ValueError(f"gt {tuple(gt.shape)} must be an integer multiple of {name} {tuple(pred.shape)}")
+
+
+def downsample_nearest(gt: torch.Tensor, factor: int) -> torch.Tensor:
+    """`(..., H, W)` -> `(..., H/f, W/f)`: the texel nearest each block's centre (offset f // 2).
+
+    The coarse prediction's rays go through the centres of f x f blocks; torch's nearest picks
+    the block's top-left texel, 1.5 texels off at f = 4, where this picks one 0.5 texel off.
+    """
+    if factor == 1:
+        return gt
+    o = factor // 2
+    return gt[..., o::factor, o::factor]
+
+
+def log_l1(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """Mean over samples of the per-sample mean |log pred - log gt| over valid ground truth.
+
+    pred `(B, ...)`, gt of the same shape (any float dtype). GT that is NaN, infinite, zero or
+    negative is masked (predictions there may be NaN, e.g. culled cube faces). Samples without
+    valid GT are left out of the batch mean; with none at all the loss is 0 (still a graph).
+    """
+    mask = torch.isfinite(gt) & (gt > 0)
+    p = torch.where(mask, pred.float(), 1.0).clamp(min=EPS)  # select before log: no NaN gradients
+    g = torch.where(mask, gt.float(), 1.0).clamp(min=EPS)
+    err = (torch.log(p) - torch.log(g)).abs() * mask
+    count = mask.flatten(1).sum(1)
+    per_sample = err.flatten(1).sum(1) / count.clamp(min=1)
+    has = count > 0
+    return (per_sample * has).sum() / has.sum().clamp(min=1)
+
+
+def distance_loss(
+    outputs: dict[str, torch.Tensor | None], gt: torch.Tensor
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """FovaDepth's training loss: log-L1 of the coarse and of the refined distance, summed.
+
+    outputs: `FovaDepth.forward`'s dict (`coarse` ERP `(B, 1, h, w)` / cube `(B, 6, 1, w, w)`,
+      `refined` at full resolution or None).
+    gt: reference canonical distance at full resolution, ERP `(B, 1, H, W)` / cube
+      `(B, 6, 1, W, W)`, NaN (or <= 0) where unknown; nearest-downsampled for the coarse term.
+    Returns `(loss, parts)`: the scalar float32 loss and the detached terms `{"coarse", "refined"}`.
+    """
+    if not isinstance(outputs, dict) or "coarse" not in outputs:
+        raise TypeError("outputs must be FovaDepth's output dict (with 'coarse')")
+    coarse, refined = outputs["coarse"], outputs.get("refined")
+    _check_pair("coarse", coarse, gt)
+    gt = gt.detach()
+    parts = {"coarse": log_l1(coarse, downsample_nearest(gt, gt.shape[-1] // coarse.shape[-1]))}
+    if refined is not None:
+        _check_pair("refined", refined, gt)
+        if refined.shape != gt.shape:
+            raise ValueError(f"refined {tuple(refined.shape)} must have gt's shape {tuple(gt.shape)}")
+        parts["refined"] = log_l1(refined, gt)
+    loss = sum(parts.values())
+    return loss, {k: v.detach() for k, v in parts.items()}

@@ -1,0 +1,75 @@
+"""Padding-aware layers: each written once, told the representation by the padding rule at call time.
+
+`layer(x, pad)` with `pad` an `ErpPadding`, a `CubeFaces` or None (plain zeros). The conv
+classes subclass torch's, so parameter names (and torchvision's ResNet keys) are unchanged.
+Kernel sizes are odd and padding is "same" (k // 2); what the rule leaves unpadded the op pads
+itself: zeros for convs (ERP latitude, 3D hypothesis axis), -inf for max-pool, clamping for
+bilinear upsampling.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .padding import Padding, pad_or_default
+
+
+class Conv2d(nn.Conv2d):
+    """`(N, C, H, W)` -> `(N, C', H/s, W/s)`; a k x k conv with "same" padding from the rule."""
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int, stride: int = 1, bias: bool = False):
+        if kernel_size % 2 != 1:
+            raise ValueError(f"kernel_size must be odd, got {kernel_size}")
+        super().__init__(in_channels, out_channels, kernel_size, stride=stride, padding=0, bias=bias)
+
+    def forward(self, x: torch.Tensor, pad: Padding | None = None) -> torch.Tensor:  # type: ignore[override]
+        x, rest = pad_or_default(pad, x, self.kernel_size[0] // 2)
+        return F.conv2d(x, self.weight, self.bias, self.stride, rest)
+
+
+class Conv3d(nn.Conv3d):
+    """`(N, C, D, H, W)` -> `(N, C', D/s, H/s, W/s)`; spatial padding per hypothesis slice from the
+    rule, zeros along the hypothesis axis."""
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int, stride: int = 1, bias: bool = False):
+        if kernel_size % 2 != 1:
+            raise ValueError(f"kernel_size must be odd, got {kernel_size}")
+        super().__init__(in_channels, out_channels, kernel_size, stride=stride, padding=0, bias=bias)
+
+    def forward(self, x: torch.Tensor, pad: Padding | None = None) -> torch.Tensor:  # type: ignore[override]
+        p = self.kernel_size[0] // 2
+        x, (ph, pw) = pad_or_default(pad, x, p)
+        return F.conv3d(x, self.weight, self.bias, self.stride, (p, ph, pw))
+
+
+class MaxPool2d(nn.Module):
+    """`(N, C, H, W)` -> `(N, C, H/s, W/s)`; neighbours' real values in the padding (cube culled
+    neighbours give 0, harmless after a ReLU), -inf where the rule has no neighbour."""
+
+    def __init__(self, kernel_size: int = 3, stride: int = 2) -> None:
+        super().__init__()
+        self.kernel_size = kernel_size
+        self.stride = stride
+
+    def forward(self, x: torch.Tensor, pad: Padding | None = None) -> torch.Tensor:
+        x, rest = pad_or_default(pad, x, self.kernel_size // 2)
+        return F.max_pool2d(x, self.kernel_size, self.stride, rest)
+
+
+class UpsampleBilinear2d(nn.Module):
+    """`(N, C, H, W)` -> `(N, C, 2H, 2W)`, bilinear (align_corners=False) across seams: pad 1 from
+    the rule, upsample x2, crop 2 where padded (borders without a neighbour clamp, as torch)."""
+
+    def forward(self, x: torch.Tensor, pad: Padding | None = None) -> torch.Tensor:
+        h, w = x.shape[-2:]
+        xp, (rh, rw) = pad_or_default(pad, x, 1)
+        y = F.interpolate(xp, scale_factor=2.0, mode="bilinear", align_corners=False)
+        ch, cw = 2 * (1 - rh), 2 * (1 - rw)
+        return y[..., ch : ch + 2 * h, cw : cw + 2 * w]
+
+
+def upsample_nearest(x: torch.Tensor, scale: int) -> torch.Tensor:
+    """`(N, C, *S)` -> `(N, C, *(scale * S))`: nearest needs no neighbours, so no padding rule."""
+    return F.interpolate(x, scale_factor=float(scale), mode="nearest")
