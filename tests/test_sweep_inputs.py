@@ -1,0 +1,141 @@
+"""build_cost_volume's input checks, and the hypothesis generators and baseline normalisation."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from fova_warp.ops.sweep import (
+    build_cost_volume,
+    inverse_distances,
+    normalise_baseline,
+    reciprocal_tangent_distances,
+)
+
+
+def _erp_inputs(b=1, v=2, c=8, h=4, w=8):
+    pose = torch.eye(4, dtype=torch.float64).repeat(b, v, 1, 1)
+    pose[:, :, 0, 3] = 0.2
+    return torch.randn(b, c, h, w), torch.randn(b, v, c, h, w), pose, torch.tensor([1.0, 2.0])
+
+
+def _call(**over):
+    ref, src, pose, dist = _erp_inputs()
+    args = {"ref_feat": ref, "src_feats": src, "src_from_ref": pose, "distances": dist}
+    kwargs = {k: over.pop(k) for k in ("fusion", "groups", "src_valid", "per_view") if k in over}
+    args.update(over)
+    return build_cost_volume(args["ref_feat"], args["src_feats"], args["src_from_ref"], args["distances"], **kwargs)
+
+
+def test_valid_call_runs():
+    vol, valid = _call(groups=4)
+    assert vol.shape == (1, 4, 2, 4, 8) and valid.shape == (1, 2, 4, 8) and valid.dtype == torch.bool
+
+
+@pytest.mark.parametrize(
+    "over, name",
+    [
+        ({"src_feats": torch.randn(1, 2, 8, 4, 6)}, "src_feats"),
+        ({"src_feats": torch.randn(2, 2, 8, 4, 8)}, "src_feats"),
+        ({"src_feats": torch.randn(1, 0, 8, 4, 8)}, "src_feats"),
+        ({"ref_feat": torch.randn(1, 8, 4, 7), "src_feats": torch.randn(1, 2, 8, 4, 7)}, "ref_feat"),
+        ({"ref_feat": torch.randn(1, 5, 8, 4, 4), "src_feats": torch.randn(1, 2, 5, 8, 4, 4)}, "ref_feat"),
+        ({"src_from_ref": torch.eye(4).repeat(1, 3, 1, 1)}, "src_from_ref"),
+        ({"src_from_ref": torch.eye(4).repeat(1, 2, 1, 1)[..., :3, :]}, "src_from_ref"),
+        ({"distances": torch.ones(3, 2)}, "distances"),
+        ({"distances": torch.ones(1, 2, 4, 6)}, "distances"),
+        ({"distances": torch.ones(0)}, "distances"),
+        ({"src_valid": torch.ones(1, 2, 4, 6, dtype=torch.bool)}, "src_valid"),
+        ({"groups": 3}, "groups"),
+        ({"groups": 0}, "groups"),
+        ({"fusion": "sum"}, "fusion"),
+    ],
+)
+def test_mismatched_shapes_and_options_raise_value_error_naming_the_argument(over, name):
+    with pytest.raises(ValueError, match=name):
+        _call(**over)
+
+
+def test_non_finite_poses_and_bad_distances_raise_value_error():
+    ref, src, pose, dist = _erp_inputs()
+    bad = pose.clone()
+    bad[0, 1, 0, 3] = float("nan")
+    with pytest.raises(ValueError, match="src_from_ref"):
+        build_cost_volume(ref, src, bad, dist)
+    for d in (torch.tensor([1.0, float("inf")]), torch.tensor([1.0, float("nan")]), torch.tensor([0.0, 1.0])):
+        with pytest.raises(ValueError, match="distances"):
+            build_cost_volume(ref, src, pose, d)
+
+
+def test_dtype_and_device_mix_are_rejected_naming_the_argument():
+    ref, src, pose, dist = _erp_inputs()
+    with pytest.raises(TypeError, match="src_feats"):
+        build_cost_volume(ref, src.double(), pose, dist)
+    with pytest.raises(TypeError, match="ref_feat"):
+        build_cost_volume(ref.int(), src.int(), pose, dist)
+    with pytest.raises(TypeError, match="src_valid"):
+        build_cost_volume(ref, src, pose, dist, src_valid=torch.ones(1, 2, 4, 8))
+    with pytest.raises(TypeError, match="src_from_ref"):
+        build_cost_volume(ref, src, pose.long(), dist)
+    with pytest.raises(TypeError, match="distances"):
+        build_cost_volume(ref, src, pose, [1.0, 2.0])
+    meta = torch.device("meta")
+    with pytest.raises(ValueError, match="src_feats"):
+        build_cost_volume(ref, src.to(meta), pose, dist)
+    with pytest.raises(ValueError, match="src_from_ref"):
+        build_cost_volume(ref, src, pose.to(meta), dist)
+    with pytest.raises(ValueError, match="distances"):
+        build_cost_volume(ref, src, pose, dist.to(meta))
+    with pytest.raises(ValueError, match="src_valid"):
+        build_cost_volume(ref, src, pose, dist, src_valid=torch.ones(1, 2, 4, 8, dtype=torch.bool, device=meta))
+
+
+def test_volume_is_zero_and_invalid_where_no_source_sees():
+    ref, src, pose, dist = _erp_inputs()
+    src_valid = torch.zeros(1, 2, 4, 8, dtype=torch.bool)
+    for fusion in ("gwc", "variance"):
+        vol, valid = build_cost_volume(ref, src, pose, dist, fusion=fusion, groups=2, src_valid=src_valid)
+        assert not valid.any() and (vol == 0).all()
+
+
+def test_reciprocal_tangent_hypotheses_follow_the_formula():
+    d = reciprocal_tangent_distances(0.1, 1000.0, 48, dtype=torch.float64)
+    assert d.shape == (48,) and (d[1:] > d[:-1]).all()
+    assert d[0] == 0.1 and d[-1] == 1000.0
+    x = 2 / math.pi * torch.atan(2 / (math.pi * d))  # f^-1: equally spaced
+    torch.testing.assert_close(x[1:] - x[:-1], (x[1] - x[0]).expand(47), rtol=1e-9, atol=1e-12)
+    torch.testing.assert_close(2 / (math.pi * torch.tan(math.pi * x / 2)), d, rtol=1e-12, atol=0)
+    assert reciprocal_tangent_distances(0.5, 10.0, 8).dtype == torch.float32
+
+
+def test_inverse_distance_hypotheses_are_uniform_in_inverse_distance():
+    d = inverse_distances(0.5, 20.0, 16, dtype=torch.float64)
+    assert (d[1:] > d[:-1]).all() and d[0] == 0.5 and d[-1] == 20.0
+    inv = 1 / d
+    torch.testing.assert_close(inv[:-1] - inv[1:], (inv[0] - inv[1]).expand(15), rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("args", [(0.0, 1.0, 4), (2.0, 1.0, 4), (0.1, float("inf"), 4), (0.1, 1.0, 1)])
+def test_hypothesis_generators_reject_bad_ranges(args):
+    for fn in (reciprocal_tangent_distances, inverse_distances):
+        with pytest.raises(ValueError):
+            fn(*args)
+
+
+def test_normalise_baseline_scales_translations_to_unit_baseline(rng):
+    c2w = torch.eye(4, dtype=torch.float64).repeat(2, 3, 1, 1)
+    c2w[:, :, :3, 3] = torch.from_numpy(rng.normal(size=(2, 3, 3)))
+    scaled, baseline = normalise_baseline(c2w)
+    torch.testing.assert_close(baseline, (c2w[:, 1, :3, 3] - c2w[:, 0, :3, 3]).norm(dim=-1))
+    unit = (scaled[:, 1, :3, 3] - scaled[:, 0, :3, 3]).norm(dim=-1)
+    torch.testing.assert_close(unit, torch.ones(2, dtype=torch.float64))
+    torch.testing.assert_close(scaled[:, :, :3, 3] * baseline[:, None, None], c2w[:, :, :3, 3])
+    torch.testing.assert_close(scaled[:, :, :3, :3], c2w[:, :, :3, :3])
+    with pytest.raises(ValueError, match="cam_to_world"):
+        normalise_baseline(c2w[:, :1])
+    same = c2w.clone()
+    same[:, 1] = same[:, 0]
+    with pytest.raises(ValueError, match="cam_to_world"):
+        normalise_baseline(same)
