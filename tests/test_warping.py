@@ -7,17 +7,10 @@ import pytest
 import torch
 from test_sampling import FACE_AXES, ref_sample_cube, ref_sample_erp
 
-from fova_warp.cameras import Equirect, KannalaBrandt, Mei, Pinhole
+from fova_warp.cameras import Cube, Equirect, KannalaBrandt, Mei, Pinhole, Sphere
 from fova_warp.ops import warping as ops
 from fova_warp.ops.sampling import sample_cube
 from fova_warp.ops.warping import era_rotations, warp_from_canonical, warp_image, warp_to_canonical
-
-try:  # the cube camera lands with the rest of the camera models
-    from fova_warp.cameras import Cube
-except ImportError:  # pragma: no cover
-    Cube = None
-needs_cube = pytest.mark.skipif(Cube is None, reason="fova_warp.cameras.Cube not there yet")
-
 
 # ------------------------------------------------------------------ float64 numpy references
 
@@ -158,9 +151,7 @@ CUBE_CASES = [(ERP, ("cube", 5)), (("cube", 5), ERP), (("cube", 4), PIN), (("cub
 
 
 @pytest.mark.parametrize("mode", ["bilinear", "nearest"])
-@pytest.mark.parametrize(
-    "src,dst", CASES + [pytest.param(s, d, marks=needs_cube) for s, d in CUBE_CASES], ids=lambda c: c[0]
-)
+@pytest.mark.parametrize("src,dst", CASES + CUBE_CASES, ids=lambda c: c[0])
 def test_warp_image_matches_float64_reference(rng, src, dst, mode):
     b = 2
     shape = (b, 6, 2, src[1], src[1]) if src[0] == "cube" else (b, 2, *ref_rays(src).shape[:2])
@@ -227,7 +218,6 @@ def test_warp_gradcheck_float64_tiny(rng):
     )
 
 
-@needs_cube
 def test_warp_gradcheck_float64_tiny_cube_source(rng):
     cube = torch.from_numpy(rng.normal(size=(1, 6, 1, 3, 3))).requires_grad_(True)
     rot = torch.from_numpy(random_rotations(rng, 1))
@@ -249,7 +239,6 @@ def _smooth_erp(w: int, h: int) -> np.ndarray:
     return smooth_of_direction(ref_rays(("erp", w, h)))
 
 
-@needs_cube
 def test_sampling_a_cube_warped_from_a_smooth_erp_recovers_the_function(rng):
     d = rng.normal(size=(3000, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
@@ -263,7 +252,6 @@ def test_sampling_a_cube_warped_from_a_smooth_erp_recovers_the_function(rng):
     assert errs[0] < 0.1 and errs[1] < 0.6 * errs[0] and errs[2] < 0.6 * errs[1]
 
 
-@needs_cube
 def test_erp_to_cube_to_erp_reproduces_the_image():
     erp = torch.from_numpy(_smooth_erp(128, 64))[None]
     cube, cube_valid = warp_image(erp, Equirect(128, 64), Cube(48))
@@ -409,8 +397,8 @@ def test_warp_from_canonical_returns_the_original_image(rng):
     dist = torch.from_numpy(np.stack([(3.0 / rays[..., 2])[None]] * 2))
     canon_rot = era_rotations(2, generator=torch.Generator().manual_seed(2))
     view = warp_to_canonical(dist, dist, Pinhole(*k), pose, Equirect(256, 128), canon_rot)
-    back, valid = warp_from_canonical(view.distance, Equirect(256, 128), Pinhole(*k), view.canon_to_world, pose)
-    assert back.shape == (2, 1, 36, 48) and valid.all()
+    back = warp_from_canonical(view.distance, Equirect(256, 128), Pinhole(*k), view.canon_to_world, pose)
+    assert back.shape == (2, 1, 36, 48)
     ok = torch.isfinite(back)
     assert ok.float().mean() > 0.9
     rel = (back[ok] / dist[ok] - 1).abs()
@@ -442,9 +430,9 @@ def test_fisheye_to_era_canonical_and_back_reproduces_the_image(rng, fisheye):
     print(f"{type(fisheye).__name__}: canonical ERP covers {covered:.3f} of the sphere (expected {expect})")
     if expect is not None:
         assert abs(covered - expect) < 0.01
-    back, valid = warp_from_canonical(view.image, canon, fisheye, view.canon_to_world, pose, "bilinear")
-    np.testing.assert_array_equal(valid[0].numpy(), ray_ok.numpy())
-    ok = (valid[0] & torch.isfinite(back[0]).all(0)).numpy()
+    back = warp_from_canonical(view.image, canon, fisheye, view.canon_to_world, pose, "bilinear")
+    assert torch.isnan(back[0][:, ~ray_ok]).all()  # outside the image circle
+    ok = (ray_ok & torch.isfinite(back[0]).all(0)).numpy()
     assert ok.sum() > 0.9 * ray_ok.sum().item()
     value = psnr(back[0].numpy()[:, ok], img[0].numpy()[:, ok])
     print(f"{type(fisheye).__name__} 64x64 -> ERA ERP 256x512 -> fisheye PSNR {value:.1f} dB")
@@ -464,6 +452,10 @@ def test_bad_inputs_raise_errors_naming_the_argument(rng):
         warp_image(img.int(), erp_cam, pin)
     with pytest.raises(TypeError, match="src_camera"):
         warp_image(img, "erp", pin)
+    with pytest.raises(TypeError, match="dst_camera"):
+        warp_image(img, erp_cam, Sphere())
+    with pytest.raises(ValueError, match="image"):
+        warp_image(torch.rand(2, 6, 3, 5, 5), Cube(4), pin)
     with pytest.raises(TypeError, match="dst_camera"):
         warp_image(img, erp_cam, [pin, erp_cam])
     with pytest.raises(ValueError, match="dst_camera"):

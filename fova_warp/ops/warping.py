@@ -15,8 +15,8 @@ from typing import Any
 import torch
 import warp as wp
 
-from fova_warp import cameras as _cameras
 from fova_warp._warp import to_wp, torch_stream, wp_device
+from fova_warp.cameras import Camera, Cube, Equirect
 from fova_warp.kernels import cameras as _kcam
 from fova_warp.kernels import warping as _k
 from fova_warp.ops.sampling import check_tensor, mode_flag
@@ -74,10 +74,6 @@ class _CameraBatch:
         return rows.expand(batch, -1).contiguous() if len(self.cameras) == 1 else rows
 
 
-def _cube_class() -> type | None:
-    return getattr(_cameras, "Cube", None)
-
-
 def _camera_batch(name: str, camera: Any, batch: int | None = None) -> _CameraBatch:
     """One camera or a list of `batch` cameras of one class and size -> their kernel description."""
     cams = tuple(camera) if isinstance(camera, (list, tuple)) else (camera,)
@@ -88,10 +84,9 @@ def _camera_batch(name: str, camera: Any, batch: int | None = None) -> _CameraBa
     cls = type(cams[0])
     if any(type(c) is not cls for c in cams):
         raise TypeError(f"{name} must all be of one class, got {sorted({type(c).__name__ for c in cams})}")
-    cube = _cube_class()
-    if cube is not None and isinstance(cams[0], cube):
+    if isinstance(cams[0], Cube):
         model = int(_k.MODEL_CUBE)
-    elif isinstance(cams[0], _cameras.Camera):
+    elif isinstance(cams[0], Camera):
         model = int(cams[0].model_id)
     else:
         raise TypeError(f"{name} must be an image camera (fova_warp.cameras) or a Cube, got {cls.__name__}")
@@ -335,8 +330,7 @@ class CanonicalView:
 
 
 def _check_canonical(name: str, canonical: Any) -> None:
-    cube = _cube_class()
-    if not isinstance(canonical, _cameras.Equirect) and not (cube is not None and isinstance(canonical, cube)):
+    if not isinstance(canonical, (Equirect, Cube)):
         raise TypeError(f"{name} must be an Equirect or a Cube camera, got {type(canonical).__name__}")
 
 
@@ -389,7 +383,7 @@ def warp_from_canonical(
     canon_to_world: torch.Tensor,
     cam_to_world: torch.Tensor,
     mode: str = "nearest",
-) -> tuple[torch.Tensor, torch.Tensor]:
+) -> torch.Tensor:
     """Warp a canonical map (e.g. a predicted distance) back into the original camera, fisheye included.
 
     canon_map: (B, C, H, W) ERP or (B, 6, C, W, W) cube of `canonical`'s size.
@@ -397,11 +391,12 @@ def warp_from_canonical(
     canon_to_world, cam_to_world: (B, 4, 4) poses sharing their translation (the canonical frame
         is centred on the camera), else ValueError.
     mode: "nearest" (default, for distances: ranges are unchanged by the rotation) or "bilinear".
-    Returns (warped (B, C, H', W'), valid (B, H', W')) in the camera's image, NaN where invalid.
+    Returns (B, C, H', W') in the camera's image, NaN at pixels the camera cannot unproject
+    (outside a fisheye's image circle) and wherever the map itself is NaN. ERP and cube cover
+    the whole sphere, so there is no other invalid case and no separate mask.
     """
     _check_canonical("canonical", canonical)
-    cube = _cube_class()
-    lead = (None, 6, None, None, None) if cube is not None and isinstance(canonical, cube) else (None,) * 4
+    lead = (None, 6, None, None, None) if isinstance(canonical, Cube) else (None,) * 4
     check_tensor("canon_map", canon_map, lead)
     batch = canon_map.shape[0]
     canon = check_poses("canon_to_world", canon_to_world, batch).detach().double()
@@ -414,4 +409,5 @@ def warp_from_canonical(
             f"centred on the camera); max gap {gap.max().item():.3g}"
         )
     dst_to_src = (canon[:, :3, :3].transpose(1, 2) @ pose[:, :3, :3]).to(canon_map.device)
-    return warp_image(canon_map, canonical, camera, dst_to_src, mode)
+    warped, _ = warp_image(canon_map, canonical, camera, dst_to_src, mode)
+    return warped
