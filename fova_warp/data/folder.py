@@ -1,0 +1,334 @@
+"""The generic on-disk format: a folder of frames, their calibration and poses, and groups.
+
+Users can store their own captures this way; the synthetic presets are written in it.
+
+Layout::
+
+    my_capture/
+      dataset.yaml          format: fova-folder, version: 1, depth: distance | depth, depth_scale: 1.0
+      cameras/
+        front.yaml          one calibration file per camera (fova_warp.cameras.save_camera)
+      frames.txt            one line per frame: <frame> <camera> <16 numbers: cam_to_world, row-major>
+      groups.txt            one line per sample: <reference frame> <source frame> [<source frame> ...]
+      images/<frame>.png    8-bit RGB (PNG or JPEG: .png, .jpg, .jpeg are looked up in that order)
+      distance/<frame>.npy  optional (H, W) float32 map; NaN (or <= 0) = unknown
+
+`depth: distance` means the maps hold range along each pixel's ray (what the model uses);
+`depth: depth` means z-depth along the optical axis, converted to distance at load time. Stored
+values times `depth_scale` are metres (e.g. 0.001 for millimetres). Poses map camera
+coordinates (OpenCV axes: x right, y down, z forward) to world coordinates. Blank lines and
+lines starting with `#` are ignored in the text files. Example::
+
+    # dataset.yaml
+    format: fova-folder
+    version: 1
+    depth: distance
+    depth_scale: 1.0
+
+    # cameras/front.yaml
+    model: pinhole
+    width: 640
+    height: 480
+    fx: 500.0
+    fy: 500.0
+    cx: 319.5
+    cy: 239.5
+
+    # frames.txt
+    f000 front 1 0 0 0  0 1 0 0  0 0 1 0  0 0 0 1
+    f001 front 1 0 0 0.3  0 1 0 0  0 0 1 0  0 0 0 1
+
+    # groups.txt
+    f000 f001
+    f001 f000
+
+Then `FolderDataset("my_capture")[0]` is a `Sample` with view 0 = f000, view 1 = f001.
+`write_folder_dataset` writes the same layout from Python.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+import yaml
+
+from fova_warp.data.sample import Sample, depth_to_distance
+
+FORMAT_NAME = "fova-folder"
+FORMAT_VERSION = 1
+DEPTH_KINDS = ("distance", "depth")
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
+_META_KEYS = ("format", "version", "depth", "depth_scale", "name", "synth")
+
+
+class DatasetFileError(ValueError):
+    """A missing, unreadable or malformed dataset file; the message names the file and the sample."""
+
+
+@dataclass(frozen=True)
+class FolderMeta:
+    depth: str = "distance"
+    depth_scale: float = 1.0
+    name: str = ""
+    synth: dict | None = None
+
+
+def read_image(path: Path, sample: str = "") -> torch.Tensor:
+    """8-bit or 16-bit RGB file -> (3, H, W) float32 in [0, 1]."""
+    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.is_file() else None
+    if raw is None:
+        why = "missing" if not path.exists() else "corrupt or not an image"
+        raise DatasetFileError(f"{_what(sample)}cannot read image {path} ({why})")
+    if raw.ndim == 2:
+        raw = np.repeat(raw[..., None], 3, 2)
+    if raw.shape[2] == 4:
+        raw = raw[..., :3]
+    scale = 65535.0 if raw.dtype == np.uint16 else 255.0
+    rgb = np.ascontiguousarray(raw[..., ::-1]).astype(np.float32) / scale
+    return torch.from_numpy(rgb).permute(2, 0, 1).contiguous()
+
+
+def write_image(path: Path, image: torch.Tensor) -> None:
+    """(3, H, W) float in [0, 1] -> 8-bit RGB file (PNG or JPEG by extension)."""
+    arr = (image.detach().clamp(0, 1).permute(1, 2, 0).cpu().numpy() * 255.0 + 0.5).astype(np.uint8)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), np.ascontiguousarray(arr[..., ::-1])):
+        raise OSError(f"could not write image {path}")
+
+
+def load_npy(path: Path, sample: str = "", **kw: Any) -> Any:
+    if not path.is_file():
+        raise DatasetFileError(f"{_what(sample)}missing file {path}")
+    try:
+        return np.load(path, **kw)
+    except Exception as e:  # numpy raises several types for truncated or foreign files
+        raise DatasetFileError(f"{_what(sample)}corrupt file {path}: {e}") from e
+
+
+def _what(sample: str) -> str:
+    return f"sample {sample!r}: " if sample else ""
+
+
+def _lines(path: Path) -> list[list[str]]:
+    out = []
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if line and not line.startswith("#"):
+            out.append(line.split())
+    return out
+
+
+def read_meta(root: Path) -> FolderMeta:
+    path = root / "dataset.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{root} is not a {FORMAT_NAME} dataset: expected {path} (see fova_warp.data.folder for the layout)"
+        )
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise DatasetFileError(f"corrupt file {path}: {e}") from e
+    if not isinstance(data, dict):
+        raise DatasetFileError(f"{path}: expected a mapping")
+    unknown = sorted(set(data) - set(_META_KEYS))
+    if unknown:
+        raise DatasetFileError(f"{path}: unknown key(s) {unknown}; valid keys: {list(_META_KEYS)}")
+    if data.get("format", FORMAT_NAME) != FORMAT_NAME:
+        raise DatasetFileError(f"{path}: format must be {FORMAT_NAME!r}, got {data.get('format')!r}")
+    if int(data.get("version", FORMAT_VERSION)) != FORMAT_VERSION:
+        raise DatasetFileError(f"{path}: version {data.get('version')!r} is not supported (expected {FORMAT_VERSION})")
+    depth = data.get("depth", "distance")
+    if depth not in DEPTH_KINDS:
+        raise DatasetFileError(f"{path}: depth must be one of {DEPTH_KINDS}, got {depth!r}")
+    scale = float(data.get("depth_scale", 1.0))
+    if not (np.isfinite(scale) and scale > 0):
+        raise DatasetFileError(f"{path}: depth_scale must be a positive number, got {data.get('depth_scale')!r}")
+    return FolderMeta(depth=depth, depth_scale=scale, name=str(data.get("name", "")), synth=data.get("synth"))
+
+
+def read_frames(path: Path) -> dict[str, tuple[str, np.ndarray]]:
+    """frames.txt -> {frame: (camera name, cam_to_world (4, 4) float64)}."""
+    if not path.is_file():
+        raise FileNotFoundError(f"expected the frame list {path}")
+    frames: dict[str, tuple[str, np.ndarray]] = {}
+    for k, parts in enumerate(_lines(path)):
+        if len(parts) != 18:
+            raise DatasetFileError(
+                f"{path}: line {k + 1} has {len(parts)} fields; expected <frame> <camera> and 16 pose numbers"
+            )
+        try:
+            T = np.array([float(x) for x in parts[2:]], np.float64).reshape(4, 4)
+        except ValueError as e:
+            raise DatasetFileError(f"{path}: frame {parts[0]!r}: bad pose number ({e})") from e
+        if not np.all(np.isfinite(T)) or not np.allclose(T[3], [0, 0, 0, 1]):
+            raise DatasetFileError(f"{path}: frame {parts[0]!r}: pose must be finite with last row 0 0 0 1")
+        if parts[0] in frames:
+            raise DatasetFileError(f"{path}: frame {parts[0]!r} listed twice")
+        frames[parts[0]] = (parts[1], T)
+    return frames
+
+
+class FolderDataset(torch.utils.data.Dataset):
+    """Samples of a fova-folder dataset (layout in this module's docstring).
+
+    root: the dataset folder. views: keep only the first `views` frames of each group (None: all).
+    Item i is the `Sample` of line i of groups.txt, named by its reference frame.
+    """
+
+    def __init__(self, root: str | Path, views: int | None = None) -> None:
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise FileNotFoundError(f"dataset root {self.root} does not exist (expected a folder with dataset.yaml)")
+        self.meta = read_meta(self.root)
+        self.frames = read_frames(self.root / "frames.txt")
+        gpath = self.root / "groups.txt"
+        if not gpath.is_file():
+            raise FileNotFoundError(f"expected the group list {gpath}")
+        self.groups: list[list[str]] = []
+        for k, parts in enumerate(_lines(gpath)):
+            if len(parts) < 2:
+                raise DatasetFileError(f"{gpath}: line {k + 1}: a group needs a reference and at least one source")
+            missing = [f for f in parts if f not in self.frames]
+            if missing:
+                raise DatasetFileError(f"{gpath}: line {k + 1}: frame(s) {missing} are not in frames.txt")
+            self.groups.append(parts if views is None else parts[:views])
+        if views is not None and views < 2:
+            raise ValueError(f"views: expected None or >= 2, got {views}")
+        self._cameras: dict[str, Any] = {}
+
+    def __len__(self) -> int:
+        return len(self.groups)
+
+    def camera(self, name: str, sample: str = "") -> Any:
+        if name not in self._cameras:
+            from fova_warp.cameras import load_camera
+
+            path = self.root / "cameras" / f"{name}.yaml"
+            if not path.is_file():
+                raise DatasetFileError(f"{_what(sample)}missing calibration file {path}")
+            try:
+                self._cameras[name] = load_camera(path)
+            except (ValueError, TypeError, KeyError, yaml.YAMLError) as e:
+                raise DatasetFileError(f"{_what(sample)}bad calibration file {path}: {e}") from e
+        return self._cameras[name]
+
+    def image_path(self, frame: str) -> Path:
+        for ext in IMAGE_EXTENSIONS:
+            p = self.root / "images" / f"{frame}{ext}"
+            if p.is_file():
+                return p
+        return self.root / "images" / f"{frame}.png"
+
+    def load_frame(self, frame: str, sample: str) -> tuple[torch.Tensor, torch.Tensor | None, Any, np.ndarray]:
+        cam_name, T = self.frames[frame]
+        cam = self.camera(cam_name, sample)
+        image = read_image(self.image_path(frame), sample)
+        if tuple(image.shape[1:]) != (cam.height, cam.width):
+            raise DatasetFileError(
+                f"{_what(sample)}image {self.image_path(frame)} is {image.shape[2]}x{image.shape[1]} but camera "
+                f"{cam_name!r} is {cam.width}x{cam.height}"
+            )
+        dpath = self.root / "distance" / f"{frame}.npy"
+        dist = None
+        if dpath.exists():
+            arr = load_npy(dpath, sample)
+            if arr.shape != (cam.height, cam.width):
+                raise DatasetFileError(f"{_what(sample)}{dpath}: expected ({cam.height}, {cam.width}), got {arr.shape}")
+            d = torch.from_numpy(np.asarray(arr, np.float32) * np.float32(self.meta.depth_scale))
+            d = torch.where(torch.isfinite(d) & (d > 0), d, torch.full_like(d, float("nan")))
+            if self.meta.depth == "depth":
+                d = depth_to_distance(d, cam)
+            dist = d[None]
+        return image, dist, cam, T
+
+    def __getitem__(self, index: int) -> Sample:
+        group = self.groups[index]
+        name = group[0]
+        views = [self.load_frame(f, name) for f in group]
+        if any(v[1] is None for v in views) and not all(v[1] is None for v in views):
+            distances = torch.stack(
+                [v[1] if v[1] is not None else torch.full((1, *v[0].shape[1:]), float("nan")) for v in views]
+            )
+        elif views[0][1] is None:
+            distances = None
+        else:
+            distances = torch.stack([v[1] for v in views])
+        shapes = {tuple(v[0].shape) for v in views}
+        if len(shapes) > 1:
+            raise DatasetFileError(f"sample {name!r}: views have different image sizes {sorted(shapes)}")
+        return Sample(
+            images=torch.stack([v[0] for v in views]),
+            distances=distances,
+            cameras=[v[2] for v in views],
+            cam_to_world=torch.from_numpy(np.stack([v[3] for v in views])),
+            name=name,
+        )
+
+
+def format_pose(T: np.ndarray | torch.Tensor) -> str:
+    """(4, 4) pose -> 16 numbers, row-major, with full float64 precision."""
+    a = np.asarray(T.detach().cpu() if isinstance(T, torch.Tensor) else T, np.float64).reshape(-1)
+    return " ".join(repr(float(x)) for x in a)
+
+
+def write_meta(
+    root: Path, depth: str = "distance", depth_scale: float = 1.0, name: str = "", synth: dict | None = None
+) -> None:
+    if depth not in DEPTH_KINDS:
+        raise ValueError(f"depth: expected one of {DEPTH_KINDS}, got {depth!r}")
+    data: dict[str, Any] = {
+        "format": FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        "depth": depth,
+        "depth_scale": float(depth_scale),
+    }
+    if name:
+        data["name"] = name
+    if synth is not None:
+        data["synth"] = synth
+    tmp = root / "dataset.yaml.tmp"
+    tmp.write_text(yaml.safe_dump(data, sort_keys=False))
+    tmp.replace(root / "dataset.yaml")  # atomic: a complete dataset.yaml marks a complete dataset
+
+
+def write_folder_dataset(
+    root: str | Path, samples: Iterable[Sample], camera_names: Sequence[str] | None = None, name: str = ""
+) -> Path:
+    """Write samples in the folder format (distances as `depth: distance`); returns the root.
+
+    Frames are named `<sample name>_v<k>` and each sample becomes one group. Cameras are
+    deduplicated by their calibration; camera_names (optional) names them in order of first use.
+    """
+    from fova_warp.cameras import save_camera
+
+    root = Path(root)
+    (root / "images").mkdir(parents=True, exist_ok=True)
+    (root / "cameras").mkdir(exist_ok=True)
+    cams: dict[str, str] = {}  # calibration yaml text -> camera name
+    frame_lines, group_lines = [], []
+    for s in samples:
+        frames = []
+        for k in range(s.num_views):
+            frame = f"{s.name}_v{k}"
+            key = yaml.safe_dump(s.cameras[k].to_dict(), sort_keys=True)
+            if key not in cams:
+                cname = camera_names[len(cams)] if camera_names and len(cams) < len(camera_names) else f"cam{len(cams)}"
+                cams[key] = cname
+                save_camera(s.cameras[k], root / "cameras" / f"{cname}.yaml")
+            write_image(root / "images" / f"{frame}.png", s.images[k])
+            if s.distances is not None:
+                (root / "distance").mkdir(exist_ok=True)
+                np.save(root / "distance" / f"{frame}.npy", s.distances[k, 0].numpy().astype(np.float32))
+            frame_lines.append(f"{frame} {cams[key]} {format_pose(s.cam_to_world[k])}")
+            frames.append(frame)
+        group_lines.append(" ".join(frames))
+    (root / "frames.txt").write_text("\n".join(frame_lines) + "\n")
+    (root / "groups.txt").write_text("\n".join(group_lines) + "\n")
+    write_meta(root, name=name)
+    return root
