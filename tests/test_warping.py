@@ -175,6 +175,8 @@ def test_warp_image_float32_agrees_with_float64(rng):
     torch.testing.assert_close(w32.double(), w64, atol=1e-5, rtol=0)
     w16, _ = warp_image(torch.from_numpy(img).half(), Equirect(16, 8), Pinhole(*PIN[1]), rot.float())
     assert w16.dtype == torch.float16
+    w16, _ = warp_image(torch.from_numpy(img).half(), Equirect(16, 8), Pinhole(*PIN[1]))
+    assert w16.dtype == torch.float16
     torch.testing.assert_close(w16.double(), w64, atol=2e-3, rtol=0)
 
 
@@ -462,6 +464,8 @@ def test_bad_inputs_raise_errors_naming_the_argument(rng):
         warp_image(img, erp_cam, [pin, pin, pin])
     with pytest.raises(ValueError, match="dst_camera"):
         warp_image(img, erp_cam, [pin, Pinhole(9, 8, 7, 5, 16, 10)])
+    with pytest.raises(ValueError, match="src_camera"):
+        warp_image(torch.rand(2, 3, 8, 15), Equirect(15, 8), pin)
     with pytest.raises(ValueError, match="dst_to_src"):
         warp_image(img, erp_cam, pin, rot * 1.1)
     with pytest.raises(ValueError, match="dst_to_src"):

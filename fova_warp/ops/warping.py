@@ -74,13 +74,11 @@ class _CameraBatch:
         return rows.expand(batch, -1).contiguous() if len(self.cameras) == 1 else rows
 
 
-def _camera_batch(name: str, camera: Any, batch: int | None = None) -> _CameraBatch:
-    """One camera or a list of `batch` cameras of one class and size -> their kernel description."""
+def _camera_batch(name: str, camera: Any) -> _CameraBatch:
+    """One camera or a list of cameras of one class and size -> their kernel description."""
     cams = tuple(camera) if isinstance(camera, (list, tuple)) else (camera,)
     if not cams:
         raise ValueError(f"{name} must be a camera or a non-empty list of cameras")
-    if batch is not None and len(cams) not in (1, batch):
-        raise ValueError(f"{name} must be one camera or a list of {batch} (the batch size), got {len(cams)}")
     cls = type(cams[0])
     if any(type(c) is not cls for c in cams):
         raise TypeError(f"{name} must all be of one class, got {sorted({type(c).__name__ for c in cams})}")
@@ -231,10 +229,13 @@ def warp_image(
         check_tensor("image", image, (None, 6, None, src.width, src.width))
     else:
         check_tensor("image", image, (None, None, src.height, src.width))
+    if src.model == int(_kcam.MODEL_ERP) and src.width % 2:
+        raise ValueError(f"src_camera: an Equirect source needs an even width (taps over a pole), got {src.width}")
     batch = image.shape[0]
     for name, cams in (("src_camera", src), ("dst_camera", dst)):
         if len(cams.cameras) not in (1, batch):
-            raise ValueError(f"{name} must be one camera or a list of {batch} (the batch size)")
+            n = len(cams.cameras)
+            raise ValueError(f"{name} must be one camera or a list of {batch} (the batch size), got {n}")
     nearest = mode_flag(mode)
     if dst_to_src is None:
         rot = torch.eye(3, dtype=image.dtype, device=image.device).expand(batch, 3, 3)
@@ -243,7 +244,7 @@ def warp_image(
         if rot.device != image.device:
             raise ValueError(f"dst_to_src must be on {image.device} like image, got {rot.device}")
     if image.dtype == torch.float16:
-        warped, valid = warp_image(image.float(), src_camera, dst_camera, rot, mode)
+        warped, valid = warp_image(image.float(), src_camera, dst_camera, dst_to_src, mode)
         return warped.half(), valid
     dtype, device = image.dtype, image.device
     planes = image.reshape(-1, *image.shape[-3:]) if src.is_cube else image
