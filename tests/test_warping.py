@@ -175,9 +175,9 @@ def test_warp_image_float32_agrees_with_float64(rng):
     torch.testing.assert_close(w32.double(), w64, atol=1e-5, rtol=0)
     w16, _ = warp_image(torch.from_numpy(img).half(), Equirect(16, 8), Pinhole(*PIN[1]), rot.float())
     assert w16.dtype == torch.float16
-    w16, _ = warp_image(torch.from_numpy(img).half(), Equirect(16, 8), Pinhole(*PIN[1]))
-    assert w16.dtype == torch.float16
     torch.testing.assert_close(w16.double(), w64, atol=2e-3, rtol=0)
+    w16, _ = warp_image(torch.from_numpy(img).half(), Equirect(16, 8), Pinhole(*PIN[1]))  # no rotation
+    assert w16.dtype == torch.float16
 
 
 def test_warp_image_per_sample_intrinsics_equal_separate_calls(rng):
