@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from fova_warp.checkpoint import load_checkpoint
 from fova_warp.config import ConfigError, from_dict
-from fova_warp.data import collate_samples
+from fova_warp.data.sample import collate_samples
 from fova_warp.datasets import open_dataset
 from fova_warp.metrics import depth_metrics
 from fova_warp.model import FovaDepth

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import torch
 
 from fova_warp.cameras import Cube, Equirect
-from fova_warp.data import Batch
+from fova_warp.data.sample import Batch
 from fova_warp.ops.sweep import normalise_baseline
 from fova_warp.ops.warping import era_rotations, warp_from_canonical, warp_to_canonical
 

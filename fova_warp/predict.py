@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from fova_warp.cameras import load_camera
-from fova_warp.data import Sample, collate_samples
+from fova_warp.data.sample import Sample, collate_samples
 from fova_warp.figures import colorize_distance, to_bgr
 from fova_warp.pipeline import canonical_camera, to_canonical, to_reference_camera
 

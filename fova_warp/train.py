@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from fova_warp.checkpoint import load_checkpoint, save_checkpoint
 from fova_warp.config import ConfigError
-from fova_warp.data import Batch, collate_samples
+from fova_warp.data.sample import Batch, collate_samples
 from fova_warp.datasets import open_dataset
 from fova_warp.losses import distance_loss
 from fova_warp.model import FovaDepth
