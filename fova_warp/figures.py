@@ -1,0 +1,124 @@
+"""Pictures of predictions: colourised distance, error maps, ERP and cube-cross panels.
+
+Distances are drawn in inverse distance with the turbo colour map (near = red, far = blue, NaN
+black); errors as AbsRel on [0, 0.5] with inferno. Panels carry a label strip so a figure reads
+without a caption.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from fova_warp.cameras import Cube, Equirect
+from fova_warp.ops.warping import warp_image
+from fova_warp.viz import cube_cross
+
+
+def to_bgr(image: torch.Tensor | np.ndarray) -> np.ndarray:
+    """`(3, H, W)` RGB in [0, 1] (NaN black) -> `(H, W, 3)` uint8 BGR."""
+    img = image.detach().cpu().float().numpy() if isinstance(image, torch.Tensor) else np.asarray(image)
+    img = np.nan_to_num(img, nan=0.0).clip(0.0, 1.0).transpose(1, 2, 0)[..., ::-1]
+    return np.ascontiguousarray((img * 255.0 + 0.5).astype(np.uint8))
+
+
+def colorize_distance(distance: np.ndarray, lo: float | None = None, hi: float | None = None) -> np.ndarray:
+    """`(H, W)` distances -> `(H, W, 3)` uint8 BGR, colour by inverse distance between `lo` and `hi`."""
+    d = np.asarray(distance, dtype=np.float64)
+    ok = np.isfinite(d) & (d > 0)
+    if not ok.any():
+        return np.zeros((*d.shape, 3), np.uint8)
+    lo = float(np.percentile(d[ok], 2)) if lo is None else lo
+    hi = float(np.percentile(d[ok], 98)) if hi is None else hi
+    inv = np.where(ok, 1.0 / np.maximum(d, 1e-6), 0.0)
+    t = (inv - 1.0 / hi) / max(1.0 / lo - 1.0 / hi, 1e-12)
+    img = cv2.applyColorMap((np.clip(t, 0, 1) * 255).astype(np.uint8), cv2.COLORMAP_TURBO)
+    img[~ok] = 0
+    return img
+
+
+def colorize_error(pred: np.ndarray, gt: np.ndarray, vmax: float = 0.5) -> np.ndarray:
+    """AbsRel per pixel on [0, vmax] -> `(H, W, 3)` uint8 BGR; pixels without both values black."""
+    ok = np.isfinite(pred) & np.isfinite(gt) & (gt > 0)
+    err = np.where(ok, np.abs(pred - gt) / np.where(ok, gt, 1.0), 0.0)
+    img = cv2.applyColorMap((np.clip(err / vmax, 0, 1) * 255).astype(np.uint8), cv2.COLORMAP_INFERNO)
+    img[~ok] = 0
+    return img
+
+
+def canonical_picture(canon: np.ndarray) -> np.ndarray:
+    """A canonical single-channel map, ERP `(1, H, W)` or cube `(6, 1, W, W)`, -> a 2D picture (cube as a cross)."""
+    if canon.ndim == 3:
+        return canon[0]
+    return cube_cross(canon, background=np.nan)[0]
+
+
+def _labelled(img: np.ndarray, label: str) -> np.ndarray:
+    strip = np.full((18, img.shape[1], 3), 255, np.uint8)
+    cv2.putText(strip, label, (3, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.vstack([strip, img])
+
+
+def panel_row(panels: list[tuple[str, np.ndarray]], height: int = 192) -> np.ndarray:
+    """Label each BGR picture, scale to a common height, and place them side by side."""
+    out = []
+    for label, img in panels:
+        scale = height / img.shape[0]
+        resized = cv2.resize(img, (max(1, round(img.shape[1] * scale)), height), interpolation=cv2.INTER_NEAREST)
+        out.append(_labelled(resized, label))
+        out.append(np.full((height + 18, 4, 3), 255, np.uint8))
+    return np.hstack(out[:-1])
+
+
+def _to_layout(x: torch.Tensor, src: Equirect | Cube, dst: Equirect | Cube) -> np.ndarray:
+    """A canonical `(1, C, ...)` map in `src`'s layout -> numpy in `dst`'s layout (nearest, no rotation)."""
+    if type(src) is type(dst):
+        return x[0].detach().cpu().float().numpy()
+    warped, _ = warp_image(x.detach().float().cpu(), src, dst, mode="nearest")
+    return warped[0].numpy()
+
+
+def write_sample_figures(fig: dict, folder: Path, stem: str) -> list[Path]:
+    """Reference-camera, ERP and cube-cross figures of one evaluated sample; returns the PNG paths."""
+    folder.mkdir(parents=True, exist_ok=True)
+    batch, canon, out, camera = fig["batch"], fig["canon"], fig["out"], fig["camera"]
+    gt = batch.distances[0, 0, 0].numpy()
+    pred = fig["refined"][0, 0].numpy()
+    lo, hi = (float(np.nanpercentile(gt, q)) for q in (2, 98)) if np.isfinite(gt).any() else (None, None)
+    paths = []
+    row = panel_row(
+        [
+            ("reference image", to_bgr(batch.images[0, 0])),
+            ("prediction", colorize_distance(pred, lo, hi)),
+            ("ground truth", colorize_distance(gt, lo, hi)),
+            ("AbsRel error [0, 0.5]", colorize_error(pred, gt)),
+        ]
+    )
+    paths.append(folder / f"{stem}_camera.png")
+    cv2.imwrite(str(paths[-1]), row)
+    baseline = float(canon.baseline[0])
+    if isinstance(camera, Cube):
+        layouts = {"erp": Equirect(4 * camera.width, 2 * camera.width), "cube": camera}
+    else:
+        layouts = {"erp": camera, "cube": Cube(camera.height // 2)}
+    for name, layout in layouts.items():
+        image = _to_layout(canon.images[:1, 0].float(), camera, layout)
+        p = _to_layout(out["refined"][:1].float() * baseline, camera, layout)
+        panels = [
+            ("canonical image", to_bgr(_picture(image))),
+            ("canonical prediction", colorize_distance(_picture(p)[0], lo, hi)),
+        ]
+        if canon.gt is not None:
+            g = _to_layout(canon.gt[:1].float() * baseline, camera, layout)
+            panels.append(("canonical ground truth", colorize_distance(_picture(g)[0], lo, hi)))
+        paths.append(folder / f"{stem}_{name}.png")
+        cv2.imwrite(str(paths[-1]), panel_row(panels))
+    return paths
+
+
+def _picture(x: np.ndarray) -> np.ndarray:
+    """ERP `(C, H, W)` or cube `(6, C, W, W)` -> `(C, H', W')` (cube as a cross)."""
+    return x if x.ndim == 3 else cube_cross(x, background=np.nan)
