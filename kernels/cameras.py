@@ -68,7 +68,8 @@ def machine_eps(s: Any):
 
 @wp.func
 def edge_slack(s: Any):
-    """Relative slack on field-of-view bounds, so points rounded onto the edge stay valid."""
+    """1 + relative slack on field-of-view bounds, so that points rounded across the edge stay
+    valid (and are treated as on it): 64 units of roundoff."""
     return type(s)(1.0) + type(s)(64.0) * machine_eps(s)
 
 
@@ -112,8 +113,8 @@ def poly_eval(c: Any, n: int, x: Any):
 def poly_root_increasing(c: Any, n: int, lo: Any, hi: Any, x0: Any):
     """Root of p(x) = sum_{k<n} c[k] x^k in [lo, hi], p increasing there, p(lo) <= 0 <= p(hi).
 
-    Newton from x0, kept inside a shrinking bracket (bisection where a step would leave it);
-    stops when the residual or the step reaches the working precision. -> (root, iterations).
+    Newton from x0, kept inside a shrinking bracket; stops when the residual or the step reaches
+    the working precision. -> (root, iterations).
     """
     eps = machine_eps(x0)
     zero = type(x0)(0.0)
@@ -122,6 +123,10 @@ def poly_root_increasing(c: Any, n: int, lo: Any, hi: Any, x0: Any):
     b = hi
     done = bool(False)  # noqa: UP018  (Warp: a loop-carried variable must be declared dynamic)
     iters = int(0)  # noqa: UP018
+    f_hi, _d, _s = poly_eval(c, n, hi)
+    if f_hi <= zero:  # the root is at the bracket's end (or rounded just past it)
+        x = hi
+        done = True
     for _it in range(NEWTON_MAX_ITERS):
         if not done:
             f, df, scale = poly_eval(c, n, x)
@@ -132,11 +137,18 @@ def poly_root_increasing(c: Any, n: int, lo: Any, hi: Any, x0: Any):
                     b = x
                 else:
                     a = x
+                # a Newton step that overshoots the bracket goes to the end it overshot (from
+                # there a convex or concave p converges without overshooting); bisect if x is
+                # that end already
                 xn = type(x0)(0.5) * (a + b)
                 if df > zero:
                     xn_newton = x - f / df
-                    if xn_newton > a and xn_newton < b:
+                    if xn_newton >= a and xn_newton <= b:
                         xn = xn_newton
+                    elif xn_newton > b and x != b:
+                        xn = b
+                    elif xn_newton < a and x != a:
+                        xn = a
                 step = wp.abs(xn - x)
                 x = xn
                 iters += 1
@@ -165,6 +177,7 @@ def radtan_undistort(xd: Any, yd: Any, k1: Any, k2: Any, p1: Any, p2: Any, k3: A
     precision and the solution lies within r_max.
     """
     eps = machine_eps(xd)
+    r_lim = r_max * edge_slack(xd)
     zero = type(xd)(0.0)
     one = type(xd)(1.0)
     two = type(xd)(2.0)
@@ -180,18 +193,23 @@ def radtan_undistort(xd: Any, yd: Any, k1: Any, k2: Any, p1: Any, p2: Any, k3: A
         c[5] = k2
         c[7] = k3
         # r (1 + k1 r^2 + ...) at r_max: a distorted radius beyond it has no radial solution
-        rd_max, _d, _s = poly_eval(c, 8, r_max)
+        rd_max, _d, _s = poly_eval(c, 8, r_lim)
         c[0] = -wp.min(rd, rd_max)
-        r0, iters = poly_root_increasing(c, 8, zero, r_max, rd)
+        r0, iters = poly_root_increasing(c, 8, zero, r_lim, rd)
         x = xd * r0 / rd
         y = yd * r0 / rd
     done = bool(False)  # noqa: UP018
+    accept = type(xd)(64.0) * eps * target
+    prev_res = type(xd)(wp.inf)
     for _it in range(NEWTON_MAX_ITERS):
         if not done:
             ex, ey = radtan_distort(x, y, k1, k2, p1, p2, k3)
             fx = ex - xd
             fy = ey - yd
-            if wp.max(wp.abs(fx), wp.abs(fy)) <= type(xd)(8.0) * eps * target:
+            res = wp.max(wp.abs(fx), wp.abs(fy))
+            # stop at the working precision, or once acceptable and no longer improving (the
+            # rounding floor of float32 may sit above 8 eps)
+            if res <= type(xd)(8.0) * eps * target or (res <= accept and res >= prev_res):
                 done = True
             else:
                 r2 = x * x + y * y
@@ -209,15 +227,16 @@ def radtan_undistort(xd: Any, yd: Any, k1: Any, k2: Any, p1: Any, p2: Any, k3: A
                     x = x - sx
                     y = y - sy
                     r = wp.sqrt(x * x + y * y)
-                    if r > r_max:  # stay on the side of the fold where the model is one-to-one
-                        x = x * r_max / r
-                        y = y * r_max / r
+                    if r > r_lim:  # stay on the side of the fold where the model is one-to-one
+                        x = x * r_lim / r
+                        y = y * r_lim / r
                     iters += 1
+                    prev_res = res
                     if wp.max(wp.abs(sx), wp.abs(sy)) <= type(xd)(2.0) * eps * (one + r):
                         done = True
     ex, ey = radtan_distort(x, y, k1, k2, p1, p2, k3)
     res = wp.max(wp.abs(ex - xd), wp.abs(ey - yd))
-    ok = res <= type(xd)(64.0) * eps * target and wp.sqrt(x * x + y * y) <= r_max * edge_slack(xd)
+    ok = res <= accept and wp.sqrt(x * x + y * y) <= r_lim
     return x, y, iters, ok
 
 
@@ -247,7 +266,7 @@ def radtan_project(prm: wp.array(dtype=Any), p: Any):
         return invalid_pixel(p[0]), d, False, 0
     x = p[0] / p[2]
     y = p[1] / p[2]
-    if not (wp.sqrt(x * x + y * y) <= prm[9]):
+    if not (wp.sqrt(x * x + y * y) <= prm[9] * edge_slack(x)):
         return invalid_pixel(p[0]), d, False, 0
     xd, yd = radtan_distort(x, y, prm[4], prm[5], prm[6], prm[7], prm[8])
     return affine_to_pixel(prm, xd, yd), d, True, 0
@@ -270,7 +289,7 @@ def kb_project(prm: wp.array(dtype=Any), p: Any):
     d = wp.length(p)
     r = wp.sqrt(p[0] * p[0] + p[1] * p[1])
     theta = wp.atan2(r, p[2])
-    if not (d > type(d)(0.0) and theta <= prm[8]):
+    if not (d > type(d)(0.0) and theta <= prm[8] * edge_slack(d)):
         return invalid_pixel(d), d, False, 0
     t2 = theta * theta
     theta_d = theta * (type(d)(1.0) + t2 * (prm[4] + t2 * (prm[5] + t2 * (prm[6] + t2 * prm[7]))))
@@ -309,7 +328,7 @@ def mei_project(prm: wp.array(dtype=Any), p: Any):
     if not (d > type(d)(0.0)):
         return invalid_pixel(d), d, False, 0
     q = p / d
-    if not (q[2] >= prm[9]):
+    if not (q[2] >= prm[9] - (edge_slack(d) - type(d)(1.0))):
         return invalid_pixel(d), d, False, 0
     den = q[2] + prm[4]
     xd, yd = radtan_distort(q[0] / den, q[1] / den, prm[5], prm[6], prm[7], prm[8], type(d)(0.0))
@@ -338,7 +357,7 @@ def mei_unproject(prm: wp.array(dtype=Any), uv: Any):
 def ds_project(prm: wp.array(dtype=Any), p: Any):
     d1 = wp.length(p)
     zero = type(d1)(0.0)
-    if not (d1 > zero and p[2] >= prm[6] * d1):
+    if not (d1 > zero and p[2] >= (prm[6] - (edge_slack(d1) - type(d1)(1.0))) * d1):
         return invalid_pixel(d1), d1, False, 0
     xi = prm[4]
     alpha = prm[5]
@@ -389,7 +408,7 @@ def ocam_project(prm: wp.array(dtype=Any), p: Any):
     zero = type(d)(0.0)
     norm = wp.sqrt(p[0] * p[0] + p[1] * p[1])
     alpha = wp.atan2(norm, p[2])  # angle from the optical axis (OCam's forward is its -z)
-    if not (d > zero and alpha <= prm[10]):
+    if not (d > zero and alpha <= prm[10] * edge_slack(d)):
         return invalid_pixel(d), d, False, 0
     if norm == zero:
         return ocam_to_pixel(prm, prm[2], prm[3]), d, True, 0
@@ -406,9 +425,11 @@ def ocam_project(prm: wp.array(dtype=Any), p: Any):
     rho0 = prm[9] * alpha / prm[10]
     n_inv = int(prm[8])
     if n_inv > 0:
-        rho0 = zero
+        seed = zero
         for j in range(n_inv):
-            rho0 = rho0 * t + prm[OCAM_INVPOL + n_inv - 1 - j]
+            seed = seed * t + prm[OCAM_INVPOL + n_inv - 1 - j]
+        if seed >= zero and seed <= prm[9]:  # a fit may stray outside its range: then keep the linear guess
+            rho0 = seed
     rho, iters = poly_root_increasing(c, wp.max(n_ss, 2), zero, prm[9], rho0)
     # OCam's sensor axes: x along rows (our y), y along columns (our x); then its affine c, d, e
     xs = p[1] / norm * rho

@@ -319,3 +319,37 @@ def radial_fold(k: list[float]) -> float:
     """Radius where r (1 + k[0] r^2 + k[1] r^4 + ...) stops increasing (inf if never)."""
     s = smallest_positive_root([1.0] + [(2 * i + 3) * ki for i, ki in enumerate(k)])  # in s = r^2
     return math.sqrt(s)
+
+
+def radtan_fold(k1: float, k2: float, k3: float, p1: float, p2: float, r_cap: float) -> float:
+    """Radius (<= r_cap) where OpenCV's radial-tangential map first folds in some direction.
+
+    The map is one-to-one while its Jacobian determinant stays positive; with p1 = p2 = 0 this
+    is `radial_fold`. Found on a grid of 256 directions x 4000 radii, then bisected.
+    """
+    if p1 == 0.0 and p2 == 0.0:
+        return min(radial_fold([k1, k2, k3]), r_cap)
+    phi = np.linspace(0.0, 2.0 * np.pi, 256, endpoint=False)
+
+    def det(r: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        x, y = r * np.cos(phi), r * np.sin(phi)
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        g = 2 * (k1 + r2 * (2 * k2 + 3 * r2 * k3))
+        jxx = radial + g * x * x + 2 * p1 * y + 6 * p2 * x
+        jxy = g * x * y + 2 * p1 * x + 2 * p2 * y
+        jyy = radial + g * y * y + 6 * p1 * y + 2 * p2 * x
+        return jxx * jyy - jxy * jxy
+
+    r = np.linspace(0.0, r_cap, 4001)
+    bad = det(r[None, :], phi[:, None]) <= 0
+    rows = bad.any(axis=1)
+    if not rows.any():
+        return r_cap
+    first = bad[rows].argmax(axis=1)
+    lo, hi, phi = r[first - 1], r[first], phi[rows]
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        folded = det(mid, phi) <= 0
+        lo, hi = np.where(folded, lo, mid), np.where(folded, mid, hi)
+    return float(lo.min())

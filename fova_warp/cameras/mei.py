@@ -13,7 +13,7 @@ import numpy as np
 
 from fova_warp.kernels import cameras as K
 
-from .base import RADIUS_CAP, AffineCamera, check_finite, check_finite_all, check_max_angle, radial_fold
+from .base import RADIUS_CAP, AffineCamera, check_finite, check_finite_all, check_max_angle, radtan_fold
 
 
 def lift_z(m: float, xi: float) -> float:
@@ -32,8 +32,8 @@ class Mei(AffineCamera):
     """Mei(fx, fy, cx, cy, width, height, xi, k1=0, k2=0, p1=0, p2=0, max_angle=None); xi >= 0.
 
     The field of view ends where the projection stops being one-to-one: cos(theta) > -xi for
-    xi <= 1, cos(theta) >= -1/xi for xi > 1 (the sphere folds), where the radial distortion
-    of m stops increasing, at |m| = RADIUS_CAP, or at `max_angle`, whichever comes first.
+    xi <= 1, cos(theta) >= -1/xi for xi > 1 (the sphere folds), where the distortion of m
+    first folds (see RadTan), at |m| = RADIUS_CAP, or at `max_angle`, whichever comes first.
     """
 
     name = "mei"
@@ -51,7 +51,7 @@ class Mei(AffineCamera):
         xi = self.xi
         theta_sphere = math.acos(-xi) if xi <= 1.0 else math.acos(-1.0 / xi)
         theta_cap = min(theta_sphere, check_max_angle(max_angle))
-        self.m_max = min(radial_fold([self.k1, self.k2]), RADIUS_CAP, sphere_radius(theta_cap, xi))
+        self.m_max = min(radtan_fold(self.k1, self.k2, 0.0, self.p1, self.p2, RADIUS_CAP), sphere_radius(theta_cap, xi))
         self.theta_max = math.acos(max(-1.0, min(1.0, lift_z(self.m_max, xi))))
 
     def _row(self) -> np.ndarray:
