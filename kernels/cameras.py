@@ -482,6 +482,8 @@ def erp_unproject(prm: wp.array(dtype=Any), uv: Any):
 @wp.func
 def camera_project_iters(model: int, prm: wp.array(dtype=Any), p: Any):
     """camera_project, plus the number of Newton iterations taken (0 for closed forms)."""
+    if not wp.isfinite(p):
+        return invalid_pixel(p[0]), wp.length(p), False, 0
     if model == MODEL_PINHOLE:
         return pinhole_project(prm, p)
     if model == MODEL_RADTAN:
@@ -502,6 +504,8 @@ def camera_project_iters(model: int, prm: wp.array(dtype=Any), p: Any):
 @wp.func
 def camera_unproject_iters(model: int, prm: wp.array(dtype=Any), uv: Any):
     """camera_unproject, plus the number of Newton iterations taken (0 for closed forms)."""
+    if not wp.isfinite(uv):
+        return invalid_dir(uv[0]), False, 0
     if model == MODEL_PINHOLE:
         return pinhole_unproject(prm, uv)
     if model == MODEL_RADTAN:

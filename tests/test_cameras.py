@@ -382,6 +382,11 @@ def test_points_outside_the_field_of_view_are_invalid_with_nan_pixels():
         assert len(beyond) > 10 and not valid.any() and uv.isnan().all(), name
     _, _, valid = Equirect(8, 4).project(t64(np.zeros((1, 3))))
     assert not valid.any()
+    for name in CASES:  # non-finite input is never a valid point or pixel
+        cam = CASES[name]()
+        _, _, valid = cam.project(t64(np.array([[np.nan, 0.0, 1.0], [0.0, np.inf, 1.0]])))
+        _, valid_pix = cam.unproject(t64(np.array([[np.nan, 0.0], [0.0, -np.inf]])))
+        assert not valid.any() and not valid_pix.any(), name
 
 
 def test_radtan_fold_bounds_the_field_of_view():

@@ -171,7 +171,8 @@ class Camera:
     def project(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """points (..., 3) float32/float64 -> (pixels (..., 2) normalised, distance (...), valid (...) bool).
 
-        Invalid points (outside the field of view) have NaN pixels.
+        Invalid points (outside the field of view, or not finite) have NaN pixels. Runs the
+        Warp kernel on the input's device in its dtype; no gradient flows through it.
         """
         check_tensor("points", points, 3)
         flat = points.detach().reshape(-1, 3).contiguous()
@@ -183,7 +184,8 @@ class Camera:
     def unproject(self, pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """pixels (..., 2) normalised float32/float64 -> (unit directions (..., 3), valid (...) bool).
 
-        Invalid pixels (outside the field of view) have NaN directions.
+        Invalid pixels (outside the field of view, or not finite) have NaN directions; no
+        gradient flows through it.
         """
         check_tensor("pixels", pixels, 2)
         flat = pixels.detach().reshape(-1, 2).contiguous()
