@@ -93,6 +93,8 @@ def test_folder_round_trip(tmp_path, rng):
             assert torch.equal(r.distances.isnan(), s.distances.isnan())
             assert torch.equal(r.distances.nan_to_num(), s.distances.nan_to_num())
     assert FolderDataset(tmp_path, views=2)[0].num_views == 2
+    with pytest.raises(ValueError, match="only 2 frames"):
+        FolderDataset(tmp_path, views=3)
 
 
 def test_folder_converts_depth_kind_and_scale(tmp_path, rng):

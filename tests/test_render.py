@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from fova_warp.cameras import Equirect, Mei, Pinhole
+from fova_warp.cameras import Cube, Equirect, Mei, Pinhole
 from fova_warp.data.render import WarpWorld, camera_rays, pixel_spread, render_rays, render_view
 from fova_warp.data.scenes import FreeSpace, Light, Material, SceneBuilder, indoor_scene, street_scene
 from fova_warp.data.synthetic import look_rotation, pose
@@ -243,31 +243,39 @@ def test_render_view_distance_is_the_exact_hit_of_each_pixel_ray():
     assert float(view.image.min()) >= 0.0 and float(view.image.max()) <= 1.0
 
 
-def test_pinhole_and_erp_renders_agree_with_camera_projection():
-    """A surface point seen by a pinhole pixel appears in an ERP elsewhere where Equirect.project
-    says, at the distance the ERP render reports there."""
+@pytest.mark.parametrize("target", ["erp", "cube", "fisheye"])
+def test_pinhole_and_wide_renders_agree_with_camera_projection(target):
+    """A surface point seen by a pinhole pixel appears in an ERP / cube / fisheye render elsewhere
+    where that camera's `project` says, at the distance the render reports there."""
     world = geometry_world()
     fs = world.scene.free_space.bounds
     c0 = np.array([(fs[0] + fs[1]) / 2, -1.4, (fs[4] + fs[5]) / 2])
     pin = Pinhole(30.0, 30.0, 19.5, 14.5, 40, 30)
     T_pin = pose(look_rotation(np.array([0.6, 0.2, 0.8])), c0)
-    erp = Equirect(512, 256)
-    T_erp = pose(look_rotation(np.array([-0.3, 0.0, 1.0])), c0 + np.array([0.2, -0.1, 0.15]))
+    cam = {
+        "erp": Equirect(512, 256),
+        "cube": Cube(128),
+        "fisheye": Mei(120.0, 120.0, 127.5, 127.5, 256, 256, xi=2.2, k1=0.017, k2=1.65, max_angle=math.radians(95)),
+    }[target]
+    T_wide = pose(look_rotation(np.array([-0.3, 0.0, 1.0])), c0 + np.array([0.2, -0.1, 0.15]))
     o, d, ok = camera_rays(pin, torch.from_numpy(T_pin))
     hits = render_rays(world, o, d, shade=False)
     X = (o.double() + d.double() * hits.distance[..., None].double())[ok & hits.valid]  # (N, 3) world
-    Te = torch.from_numpy(T_erp)
-    local = (X - Te[:3, 3]) @ Te[:3, :3]
-    pix, dist, valid = erp.project(local)
-    assert valid.all()
-    view = render_view(world, erp, Te)
-    # nearest ERP pixel of each projection (normalised -> column/row)
-    col = ((pix[:, 0] + 1) * erp.width / 2 - 0.5).round().long().clamp(0, erp.width - 1)
-    row = ((pix[:, 1] + 1) * erp.height / 2 - 0.5).round().long().clamp(0, erp.height - 1)
-    got = view.distance[0, row, col].double()
-    # a pixel is 2*pi/512 wide: the nearest centre's distance differs by at most a footprint,
-    # except at depth edges and where the ERP sees an occluder in front
-    rel = (got - dist).abs() / dist
+    Tw = torch.from_numpy(T_wide)
+    local = (X - Tw[:3, 3]) @ Tw[:3, :3]
+    pix, dist, valid = cam.project(local)
+    assert float(valid.double().mean()) > 0.5
+    view = render_view(world, cam, Tw)
+    w = cam.width
+    ab = pix[valid][:, -2:]  # (a, b) on a cube face, else the image's normalised (u, v)
+    col = ((ab[:, 0] + 1) * w / 2 - 0.5).round().long().clamp(0, w - 1)
+    row = ((ab[:, 1] + 1) * cam.height / 2 - 0.5).round().long().clamp(0, cam.height - 1)
+    dmap = view.distance[:, 0] if target == "cube" else view.distance
+    face = pix[valid][:, 0].long() if target == "cube" else torch.zeros_like(col)
+    got = dmap[face, row, col].double()
+    # the nearest pixel centre's distance differs by about a footprint, except at depth edges
+    # and where the wide camera sees an occluder in front
+    rel = (got - dist[valid]).abs() / dist[valid]
     assert float(rel.median()) < 0.01
     assert float((rel < 0.05).double().mean()) > 0.9
 

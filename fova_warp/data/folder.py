@@ -182,6 +182,8 @@ class FolderDataset(torch.utils.data.Dataset):
     """
 
     def __init__(self, root: str | Path, views: int | None = None) -> None:
+        if views is not None and (not isinstance(views, int) or views < 2):
+            raise ValueError(f"views: expected None or an int >= 2, got {views!r}")
         self.root = Path(root)
         if not self.root.is_dir():
             raise FileNotFoundError(f"dataset root {self.root} does not exist (expected a folder with dataset.yaml)")
@@ -197,9 +199,12 @@ class FolderDataset(torch.utils.data.Dataset):
             missing = [f for f in parts if f not in self.frames]
             if missing:
                 raise DatasetFileError(f"{gpath}: line {k + 1}: frame(s) {missing} are not in frames.txt")
+            if views is not None and len(parts) < views:
+                raise ValueError(
+                    f"views: {views} asked, but {gpath} line {k + 1} has only {len(parts)} frames "
+                    "(build 3-view synthetic sets with views=3)"
+                )
             self.groups.append(parts if views is None else parts[:views])
-        if views is not None and views < 2:
-            raise ValueError(f"views: expected None or >= 2, got {views}")
         self._cameras: dict[str, Any] = {}
 
     def __len__(self) -> int:

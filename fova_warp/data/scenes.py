@@ -138,11 +138,20 @@ class SceneBuilder:
         self.triangles(p[[0, 1, 2, 0, 2, 3]].reshape(2, 3, 3), t[[0, 1, 2, 0, 2, 3]].reshape(2, 3, 2), m)
 
     def box(
-        self, center, size, m: int, yaw: float = 0.0, obstacle: bool = True, inward: bool = False, faces: str = "xXyYzZ"
+        self,
+        center,
+        size,
+        m: int,
+        yaw: float = 0.0,
+        obstacle: bool = True,
+        inward: bool = False,
+        faces: str = "xXyYzZ",
+        tile: float | None = None,
     ) -> None:
         """Box of `size` (sx, sy, sz) around `center`, rotated by `yaw` about the vertical axis.
 
-        faces picks sides: x/X = -x/+x, y/Y = -y (top)/+y (bottom), z/Z = -z/+z.
+        faces picks sides: x/X = -x/+x, y/Y = -y (top)/+y (bottom), z/Z = -z/+z. tile splits
+        each side into a grid of cells at most `tile` metres wide (finer meshes, same surface).
         """
         c = np.asarray(center, np.float64)
         h = np.asarray(size, np.float64) / 2
@@ -160,7 +169,15 @@ class SceneBuilder:
             o, a, b = sides[key]
             if inward:
                 o, a, b = o, b, a
-            self.quad(o, a, b, m, uv0=(float(c @ a) * 0.1, float(c @ b) * 0.1))
+            uv0 = (float(c @ a) * 0.1, float(c @ b) * 0.1)
+            na = 1 if tile is None else max(1, math.ceil(np.linalg.norm(a) / tile))
+            nb = 1 if tile is None else max(1, math.ceil(np.linalg.norm(b) / tile))
+            la, lb = np.linalg.norm(a), np.linalg.norm(b)
+            for i in range(na):
+                for j in range(nb):
+                    self.quad(
+                        o + a * i / na + b * j / nb, a / na, b / nb, m, uv0=(uv0[0] + la * i / na, uv0[1] + lb * j / nb)
+                    )
         if obstacle:
             ext = np.abs(R) @ h
             self.obstacles.append(tuple(np.stack([c - ext, c + ext], 1).reshape(-1)))
@@ -583,6 +600,7 @@ def street_scene(seed: int | np.random.Generator, texture_size: int = 128, detai
     tyre_m = b.material("asphalt", rng, 32, tint=np.array([0.3, 0.3, 0.3]))
     far_m = [b.material(str(rng.choice(["plaster", "stone", "noise"])), rng, ts // 2) for _ in range(2)]
     hill_m = b.material("foliage", rng, ts // 2, scale=20.0)
+    frame_m = b.material("plaster", rng, 32) if detail >= 2 else -1
 
     road_w = rng.uniform(6.0, 12.0)
     walk_w = rng.uniform(2.0, 4.0)
@@ -615,7 +633,9 @@ def street_scene(seed: int | np.random.Generator, texture_size: int = 128, detai
             gap = rng.uniform(0.0, 4.0) if rng.uniform() < 0.3 else 0.0
             fm = int(rng.choice(facade_ms))
             cx = facade_x + side * d / 2
-            b.box((cx, -h / 2, z + w / 2), (d, h, w), fm, obstacle=False, faces="xXyzZ")
+            b.box(
+                (cx, -h / 2, z + w / 2), (d, h, w), fm, obstacle=False, faces="xXyzZ", tile=1.0 if detail >= 3 else None
+            )
             # windows: dark glass panels standing slightly proud of the facade, with a door
             floors = int(h // 3.0)
             cols = int(w // 2.5)
@@ -632,6 +652,12 @@ def street_scene(seed: int | np.random.Generator, texture_size: int = 128, detai
                         obstacle=False,
                         faces="xX" + "yYzZ" * (detail >= 1),
                     )
+                    if detail >= 2:  # frames and sills: the geometric clutter of real facades
+                        fx_ = face_x - side * 0.08
+                        for dy, size in ((-0.72, (0.25, 0.06, 1.3)), (0.72, (0.12, 0.06, 1.2))):
+                            b.box((fx_, -(fl * 3.0 + 1.4) - dy, wz_), size, frame_m, obstacle=False)
+                        for dz in (-0.6, 0.6):
+                            b.box((fx_, -(fl * 3.0 + 1.4), wz_ + dz), (0.12, 1.5, 0.08), frame_m, obstacle=False)
             b.box((face_x, -1.1, z + w * rng.uniform(0.2, 0.8)), (0.1, 2.2, 1.2), door_m, obstacle=False)
             z += w + gap
         # poles, trees and parked cars on this side

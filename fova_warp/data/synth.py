@@ -194,14 +194,16 @@ def colourise_distance(distance: np.ndarray, d_min: float | None = None, d_max: 
 
 
 def write_contact_sheet(root: str | Path, path: str | Path, rows: int = 6) -> Path:
-    """PNG grid of the first `rows` groups of a folder dataset: its views, then the reference distance.
+    """PNG grid of `rows` groups spread over a folder dataset: its views, then the reference distance.
 
     Reads groups.txt, images/ and distance/ only, so it works before dataset.yaml exists.
     """
     root = Path(root)
     groups = [line.split() for line in (root / "groups.txt").read_text().splitlines() if line.strip()]
+    # spread over the dataset, so the rows show different worlds
+    picks = sorted({round(i * (len(groups) - 1) / max(rows - 1, 1)) for i in range(rows)}) if groups else []
     tiles = []
-    for group in groups[:rows]:
+    for group in (groups[i] for i in picks):
         row = [
             np.ascontiguousarray(
                 (read_image(root / "images" / f"{f}.png").permute(1, 2, 0).numpy() * 255).round()
