@@ -31,7 +31,6 @@ class World:
     face_material: wp.array(dtype=wp.int32)
     corner_uv: wp.array(dtype=wp.vec2)
     corner_normal: wp.array(dtype=wp.vec3)
-    num_faces: int
     # analytic spheres: (centre, radius), material
     spheres: wp.array(dtype=wp.vec4)
     sphere_material: wp.array(dtype=wp.int32)

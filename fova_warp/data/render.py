@@ -14,7 +14,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from fova_warp._warp import to_wp
+from fova_warp._warp import to_wp, torch_stream
 from fova_warp.data.scenes import Scene
 from fova_warp.data.textures import mip_chain
 from fova_warp.kernels import render as K
@@ -42,12 +42,14 @@ class WarpWorld:
     """A `Scene` on a Warp device: BVH, textures (mip-mapped), materials and lights."""
 
     def __init__(self, scene: Scene, device: str = "cpu") -> None:
+        """scene: the world; device: a Warp device ("cpu", "cuda:0") to build and render on."""
         if not isinstance(scene, Scene):
             raise TypeError(f"scene: expected a fova_warp.data.scenes.Scene, got {type(scene).__name__}")
         if scene.num_triangles == 0:
             raise ValueError("scene: expected at least one triangle")
         self.scene = scene
-        self.device = device
+        self.device = str(wp.get_device(device))
+        self.torch_device = wp.device_to_torch(self.device)
         sizes = {m.texture.shape[0] for m in scene.materials}
         tex_size = max(sizes)
         chains = [mip_chain(_upsample_to(m.texture, tex_size)) for m in scene.materials]
@@ -62,7 +64,6 @@ class WarpWorld:
         w.face_material = wp.array(scene.face_material, dtype=wp.int32, device=device)
         w.corner_uv = wp.array(scene.corner_uv, dtype=wp.vec2, device=device)
         w.corner_normal = wp.array(scene.corner_normal, dtype=wp.vec3, device=device)
-        w.num_faces = f
         spheres = scene.spheres if len(scene.spheres) else np.zeros((1, 4), np.float32)
         w.spheres = wp.array(spheres, dtype=wp.vec4, device=device)
         smat = scene.sphere_material if len(scene.spheres) else np.zeros(1, np.int32)
@@ -106,18 +107,19 @@ def render_rays(
 ) -> RayHits:
     """Cast rays into `world`.
 
-    origins, dirs: (..., 3) float32 (or broadcastable origins (3,)); dirs unit length, or zero
-    for rays to skip. spread: (...) float32 angular size of each ray's pixel in radians (for
-    texture filtering; None: sharpest mip level). shade=False skips texturing and lighting
-    (color is 0) for geometry-only queries. Returns RayHits on the rays' device.
+    origins, dirs: (..., 3) float (or origins (3,), shared); dirs unit length, or zero for rays
+    to skip. spread: (...) angular size of each ray's pixel in radians (for texture filtering;
+    None: the sharpest mip level). shade=False skips texturing and lighting (color is 0) for
+    geometry-only queries. The rays move to the world's device; RayHits come back there.
     """
     if not isinstance(world, WarpWorld):
         raise TypeError(f"world: expected WarpWorld, got {type(world).__name__}")
-    if dirs.ndim < 1 or dirs.shape[-1] != 3:
-        raise ValueError(f"dirs: expected (..., 3), got {tuple(dirs.shape)}")
+    for name, t in (("origins", origins), ("dirs", dirs)):
+        if not isinstance(t, torch.Tensor) or t.ndim < 1 or t.shape[-1] != 3:
+            raise ValueError(f"{name}: expected a (..., 3) tensor, got {getattr(t, 'shape', type(t).__name__)}")
     shape = dirs.shape[:-1]
-    dev = dirs.device
-    d = dirs.detach().to(torch.float32).reshape(-1, 3).contiguous()
+    dev = world.torch_device
+    d = dirs.detach().to(device=dev, dtype=torch.float32).reshape(-1, 3).contiguous()
     o = torch.broadcast_to(origins.detach().to(device=dev, dtype=torch.float32), dirs.shape)
     o = o.reshape(-1, 3).contiguous()
     n = d.shape[0]
@@ -132,13 +134,14 @@ def render_rays(
     normal = torch.empty((n, 3), dtype=torch.float32, device=dev)
     material = torch.empty(n, dtype=torch.int32, device=dev)
     if n:
-        wp.launch(
-            K.render_kernel,
-            dim=n,
-            inputs=[world.world, to_wp(o, wp.vec3), to_wp(d, wp.vec3), to_wp(sp), use_spread, int(shade)],
-            outputs=[to_wp(color, wp.vec3), to_wp(distance), to_wp(normal, wp.vec3), to_wp(material)],
-            device=world.device,
-        )
+        with torch_stream(d):
+            wp.launch(
+                K.render_kernel,
+                dim=n,
+                inputs=[world.world, to_wp(o, wp.vec3), to_wp(d, wp.vec3), to_wp(sp), use_spread, int(shade)],
+                outputs=[to_wp(color, wp.vec3), to_wp(distance), to_wp(normal, wp.vec3), to_wp(material)],
+                device=world.device,
+            )
     return RayHits(
         color=color.reshape(*shape, 3),
         distance=distance.reshape(shape),
@@ -186,15 +189,17 @@ class View:
     valid: torch.Tensor
 
 
-def camera_rays(camera, cam_to_world: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def camera_rays(camera, cam_to_world: torch.Tensor, device=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """World rays of every pixel of `camera`: (origin (3,), dirs (*grid, 3), valid (*grid)) float32.
 
-    cam_to_world: (4, 4). Rays the camera marks invalid come back as zero directions.
+    cam_to_world: (4, 4). Rays the camera marks invalid come back as zero directions. device:
+    where to compute (default: cam_to_world's).
     """
-    if cam_to_world.shape != (4, 4):
-        raise ValueError(f"cam_to_world: expected (4, 4), got {tuple(cam_to_world.shape)}")
-    T = cam_to_world.to(torch.float64)
-    grid = camera.pixel_grid(dtype=torch.float64)
+    if not isinstance(cam_to_world, torch.Tensor) or cam_to_world.shape != (4, 4):
+        raise ValueError(f"cam_to_world: expected a (4, 4) tensor, got {getattr(cam_to_world, 'shape', cam_to_world)}")
+    device = cam_to_world.device if device is None else device
+    T = cam_to_world.to(device=device, dtype=torch.float64)
+    grid = camera.pixel_grid(dtype=torch.float64, device=device)
     d_cam, ok = camera.unproject(grid)
     d = d_cam @ T[:3, :3].T
     d = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-12)
@@ -217,12 +222,13 @@ def render_view(
 
     supersample s > 1 averages the colour of s x s sub-pixel rays (the camera `resized` by s);
     distance, normal and validity always come from the pixel-centre ray, so the distance is the
-    exact ray distance of the pixel centre. exposure defaults to the scene's.
+    exact ray distance of the pixel centre. exposure defaults to the scene's. The View's
+    tensors are on the world's device.
     """
     if not isinstance(supersample, int) or supersample < 1:
         raise ValueError(f"supersample: expected an int >= 1, got {supersample!r}")
     exposure = world.scene.exposure if exposure is None else float(exposure)
-    origin, dirs, ok = camera_rays(camera, cam_to_world)
+    origin, dirs, ok = camera_rays(camera, cam_to_world, world.torch_device)
     spread = pixel_spread(dirs) if min(camera.width, camera.height) > 1 else None
     geo = render_rays(world, origin, dirs, spread=spread, shade=supersample == 1)
     if supersample == 1:
@@ -230,7 +236,7 @@ def render_view(
     else:
         s = supersample
         fine = camera.resized(camera.width * s, camera.height * s)
-        _, fdirs, fok = camera_rays(fine, cam_to_world)
+        _, fdirs, fok = camera_rays(fine, cam_to_world, world.torch_device)
         fspread = None if spread is None else spread.repeat_interleave(s, -2).repeat_interleave(s, -1) / s
         hits = render_rays(world, origin, fdirs, spread=fspread)
         c = torch.where(fok[..., None], hits.color, torch.zeros_like(hits.color))

@@ -97,20 +97,22 @@ def build_preset(
     workers: int = 1,
     progress: bool = True,
     force: bool = False,
+    device: str = "cpu",
 ) -> Path:
     """Render preset `name` into `out_dir` (the folder format) and return `out_dir`.
 
     num, views, width, height override the preset's group count, views per group and image
     size. A complete build with the same settings is reused without rendering; an incomplete
     one is resumed; a complete one with other settings raises unless force=True (which deletes
-    it first). workers > 1 renders scenes in that many processes.
+    it first). workers > 1 renders scenes in that many processes; device is the Warp device
+    that renders ("cuda:0" for large presets; the files are the same up to float rounding).
     """
     if name not in PRESETS:
         raise ValueError(f"name: unknown preset {name!r}; valid presets: {sorted(PRESETS)}")
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers: expected a positive int, got {workers!r}")
     root = Path(out_dir)
-    kw = {"preset": name, "num": num, "seed": seed, "views": views, "width": width, "height": height}
+    kw = {"preset": name, "num": num, "seed": seed, "views": views, "width": width, "height": height, "device": device}
     ds = SyntheticDataset(**kw)
     wanted = ds.describe()
     if (root / "dataset.yaml").is_file():
@@ -240,6 +242,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--views", type=int, default=None, choices=(2, 3), help="views per group")
     p.add_argument("--size", default=None, help="image size WxH (default: the preset's)")
     p.add_argument("--workers", type=int, default=1, help="rendering processes")
+    p.add_argument("--device", default="cpu", help="Warp device that renders, e.g. cuda:0")
     p.add_argument("--force", action="store_true", help="replace a dataset built with other settings")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
@@ -258,6 +261,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         width=width,
         height=height,
         workers=a.workers,
+        device=a.device,
         progress=not a.quiet,
         force=a.force,
     )

@@ -238,8 +238,9 @@ class SyntheticDataset(torch.utils.data.Dataset):
     """Groups rendered on demand; item i depends only on (preset, seed, i).
 
     preset: a name in PRESETS or a PresetConfig; num: override the number of groups; views,
-    width, height: override the preset's. Item i is a `Sample` (distances included) named
-    `g{i:05d}`. Worlds are cached one at a time, so iterate in order for speed.
+    width, height: override the preset's. device: the Warp device that renders ("cuda:0" for
+    large presets; samples come back on the CPU). Item i is a `Sample` (distances included)
+    named `g{i:05d}`. Worlds are cached one at a time, so iterate in order for speed.
     """
 
     def __init__(
@@ -251,10 +252,12 @@ class SyntheticDataset(torch.utils.data.Dataset):
         width: int | None = None,
         height: int | None = None,
         name: str | None = None,
+        device: str = "cpu",
     ) -> None:
         self.name = name if name is not None else (preset if isinstance(preset, str) else "custom")
         self.config = get_preset(preset, num_samples=num, num_views=views, width=width, height=height)
         self.seed = int(seed)
+        self.device = device
         self._world: tuple[int, WarpWorld] | None = None
 
     def __len__(self) -> int:
@@ -268,7 +271,7 @@ class SyntheticDataset(torch.utils.data.Dataset):
             rng = np.random.default_rng([*preset_seed(self.name, self.seed), scene_index, 0])
             build = indoor_scene if self.config.world == "indoor" else street_scene
             scene = build(rng, texture_size=self.config.texture_size)
-            world = WarpWorld(scene)
+            world = WarpWorld(scene, self.device)
             _auto_exposure(world, rng)
             self._world = (scene_index, world)
         return self._world[1]
@@ -282,8 +285,8 @@ class SyntheticDataset(torch.utils.data.Dataset):
         poses = place_views(self.config, world, camera, rng)
         views = [render_view(world, camera, torch.from_numpy(T), supersample=self.config.supersample) for T in poses]
         return Sample(
-            images=torch.stack([v.image for v in views]),
-            distances=torch.stack([v.distance for v in views]),
+            images=torch.stack([v.image for v in views]).cpu(),
+            distances=torch.stack([v.distance for v in views]).cpu(),
             cameras=[camera] * len(views),
             cam_to_world=torch.from_numpy(np.stack(poses)),
             name=f"g{index:05d}",
@@ -306,7 +309,7 @@ def _auto_exposure(world: WarpWorld, rng: np.random.Generator) -> None:
     th, lon = torch.meshgrid(v, u, indexing="ij")
     d = torch.stack([th.sin() * lon.sin(), -th.cos(), th.sin() * lon.cos()], -1).float()
     hits = render_rays(world, centre, d)
-    lum = hits.color @ torch.tensor([0.2126, 0.7152, 0.0722])
+    lum = hits.color @ torch.tensor([0.2126, 0.7152, 0.0722], device=hits.color.device)
     mean = float(lum.mean().clamp_min(1e-4))
     world.scene.exposure = float(world.scene.exposure * 0.25 / mean)
 
@@ -328,7 +331,7 @@ class _Probe:
         self.small = c.resized(max(2, c.width // s), max(2, c.height // s))
 
     def distances(self, T: np.ndarray) -> torch.Tensor:
-        o, d, ok = camera_rays(self.small, torch.from_numpy(T))
+        o, d, ok = camera_rays(self.small, torch.from_numpy(T), self.world.torch_device)
         return render_rays(self.world, o, d, shade=False).distance[ok]
 
     def clear(self, T: np.ndarray, near: float) -> bool:
@@ -355,13 +358,13 @@ class _Probe:
 
     def overlap(self, T_ref: np.ndarray, T_src: np.ndarray) -> float:
         """Fraction of the reference's (probe) pixels whose surface point the source sees."""
-        o, d, ok = camera_rays(self.small, torch.from_numpy(T_ref))
+        o, d, ok = camera_rays(self.small, torch.from_numpy(T_ref), self.world.torch_device)
         hits = render_rays(self.world, o, d, shade=False)
         good = ok & hits.valid
         if not bool(good.any()):
             return 0.0
         pts = (o + d * hits.distance[..., None].nan_to_num(0.0))[good].double()
-        Ts = torch.from_numpy(T_src)
+        Ts = torch.from_numpy(T_src).to(pts.device)
         local = (pts - Ts[:3, 3]) @ Ts[:3, :3]
         pix, _, valid = self.small.project(local)
         inside = valid & (pix.abs() <= 1.0).all(-1)
