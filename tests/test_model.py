@@ -1,0 +1,264 @@
+"""FovaDepth end to end on CPU: parameter counts of the paper presets, shapes and culling, a training
+step with finite gradients, overfitting one analytic scene, checkpoints, input checks."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+import torch
+
+from fova_warp.checkpoint import save_checkpoint
+from fova_warp.losses import distance_loss
+from fova_warp.model import FovaDepth, ModelConfig, load_model, model_preset
+from fova_warp.nets import ViewWeighting, soft_argmin
+
+# ------------------------------------------------------------------ an analytic box-room scene
+
+FACES = torch.tensor(
+    [
+        [[0, 0, -1], [0, 1, 0], [1, 0, 0]],
+        [[0, 0, 1], [0, 1, 0], [-1, 0, 0]],
+        [[1, 0, 0], [0, 0, -1], [0, 1, 0]],
+        [[1, 0, 0], [0, 0, 1], [0, -1, 0]],
+        [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
+        [[-1, 0, 0], [0, 1, 0], [0, 0, -1]],
+    ],
+    dtype=torch.float64,
+)  # rows: image x, image y, optical axis (DESIGN.md)
+HALF_EXTENT = torch.tensor([4.0, 3.0, 5.0], dtype=torch.float64)
+
+
+def erp_rays(h: int, w: int) -> torch.Tensor:
+    v = (2 * torch.arange(h, dtype=torch.float64) + 1) / h - 1
+    u = (2 * torch.arange(w, dtype=torch.float64) + 1) / w - 1
+    theta, lon = ((v + 1) / 2 * math.pi)[:, None], (u * math.pi)[None, :]
+    return torch.stack([theta.sin() * lon.sin(), (-theta.cos()).expand(h, w), theta.sin() * lon.cos()], -1)
+
+
+def cube_rays(w: int) -> torch.Tensor:
+    t = (2 * torch.arange(w, dtype=torch.float64) + 1) / w - 1
+    rays = (
+        t[:, None, None] * FACES[:, None, None, 1]
+        + t[None, :, None] * FACES[:, None, None, 0]
+        + FACES[:, None, None, 2]
+    )
+    return rays / rays.norm(dim=-1, keepdim=True)
+
+
+def rotation(axis: list[float], angle: float) -> torch.Tensor:
+    a = torch.tensor(axis, dtype=torch.float64)
+    a = a / a.norm()
+    k = torch.tensor([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]], dtype=torch.float64)
+    return torch.eye(3, dtype=torch.float64) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k
+
+
+def box_room(canonical: str, size: int, views: int = 2) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Views from inside a textured box, in baseline units: (images, canon_to_world, reference distance).
+
+    ERP size x 2size / cube faces of `size`; each view's canonical frame is rotated in the world.
+    """
+    rays = erp_rays(size // 2, size) if canonical == "erp" else cube_rays(size)
+    centres = ([0.3, 0.2, -0.4], [1.3, 0.1, -0.4], [0.1, -0.5, 0.6])
+    rots = (torch.eye(3, dtype=torch.float64), rotation([0, 1, 0.2], 0.4), rotation([1, 0, 0], -0.3))
+    freq = torch.tensor([[2.1, 0.7, 1.3], [0.9, 2.3, 1.7], [1.5, 1.1, 2.7]], dtype=torch.float64)
+    images, poses = [], []
+    for i in range(views):
+        c = torch.tensor(centres[i], dtype=torch.float64)
+        d = rays @ rots[i].T
+        wall = torch.where(d > 0, HALF_EXTENT - c, -HALF_EXTENT - c) / d
+        s = torch.where(d != 0, wall, torch.inf).amin(-1)
+        hit = c + s[..., None] * d
+        colour = 0.5 + 0.5 * torch.sin(2.0 * hit @ freq.T) * torch.cos(1.3 * hit @ freq.flip(0).T)
+        images.append(colour.movedim(-1, -3))
+        if i == 0:
+            gt = s.unsqueeze(-3)
+        pose = torch.eye(4, dtype=torch.float64)
+        pose[:3, :3], pose[:3, 3] = rots[i], c
+        poses.append(pose)
+    return torch.stack(images)[None].float(), torch.stack(poses)[None].float(), gt[None].float()
+
+
+def all_valid(images: torch.Tensor) -> torch.Tensor:
+    return torch.ones(images.shape[:-3] + images.shape[-2:], dtype=torch.bool)
+
+
+SMALL = {
+    "erp": ModelConfig(canonical="erp", height=32, width=64, num_hypotheses=16),
+    "cube": ModelConfig(canonical="cube", height=32, width=32, num_hypotheses=16),
+}
+
+# ------------------------------------------------------------------------------------- tests
+
+
+def count(model: torch.nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
+
+
+def test_paper_presets_have_the_released_parameter_counts():
+    released = {"paper-erp": 37.295e6, "paper-cube": 37.312e6}
+    for name, target in released.items():
+        model = FovaDepth(model_preset(name, view_weighting="mean"))
+        weighting = count(FovaDepth(model_preset(name, refine=False))) - count(
+            FovaDepth(model_preset(name, refine=False, view_weighting="mean"))
+        )
+        parts = {k: count(getattr(model, k)) for k in ("features", "regulariser", "refinement")}
+        print(f"{name}: {count(model) / 1e6:.3f} M (release {target / 1e6:.3f} M) {parts}, +{weighting} view weighting")
+        assert abs(count(model) - target) < 0.01 * target
+        assert weighting == 8 * 16 + 16 + 16 * 8 + 8 + 8 + 1
+    cube, erp = (count(FovaDepth(model_preset(n))) for n in ("paper-cube", "paper-erp"))
+    assert cube - erp == 128 * 128 + 128  # the cube's 1x1 feature-mixing conv
+
+
+@pytest.mark.parametrize("canonical", ["erp", "cube"])
+def test_forward_shapes_and_culled_reference_faces_are_nan(canonical):
+    cfg = SMALL[canonical]
+    images, poses, _ = box_room(canonical, cfg.width, views=3)
+    valid = all_valid(images)
+    if canonical == "cube":
+        valid[0, 0, 5] = False  # a reference face culled
+        valid[0, 1, 2] = False  # a source face culled
+        valid[0, 2, :, :4] = False  # partly valid faces stay
+    model = FovaDepth(cfg).eval()
+    with torch.no_grad():
+        out = model(images, valid, poses)
+    s, w = cfg.height, cfg.width
+    if canonical == "erp":
+        assert out["coarse"].shape == (1, 1, s // 4, w // 4) and out["refined"].shape == (1, 1, s, w)
+        assert torch.isfinite(out["coarse"]).all() and torch.isfinite(out["refined"]).all()
+    else:
+        assert out["coarse"].shape == (1, 6, 1, w // 4, w // 4) and out["refined"].shape == (1, 6, 1, w, w)
+        for key in ("coarse", "refined"):
+            assert torch.isnan(out[key][0, 5]).all() and torch.isfinite(out[key][0, :5]).all()
+    d = out["distances"]
+    assert d.shape == (cfg.num_hypotheses,) and bool((d[1:] > d[:-1]).all())
+    coarse = out["coarse"][torch.isfinite(out["coarse"])]
+    assert coarse.min() >= d[0] * (1 - 1e-5) and coarse.max() <= d[-1] * (1 + 1e-5)  # a convex mix of d
+
+
+@pytest.mark.parametrize("canonical", ["erp", "cube"])
+def test_invalid_pixels_do_not_matter_whatever_they_hold(canonical):
+    cfg = SMALL[canonical]
+    images, poses, _ = box_room(canonical, cfg.width)
+    valid = all_valid(images)
+    valid[..., : cfg.width // 4] = False
+    model = FovaDepth(cfg).eval()
+    garbage = torch.where(valid.unsqueeze(-3), images, torch.rand_like(images) * 100)
+    nans = torch.where(valid.unsqueeze(-3), images, torch.nan)
+    with torch.no_grad():
+        a, b = model(garbage, valid, poses), model(nans, valid, poses)
+    torch.testing.assert_close(a["refined"], b["refined"], equal_nan=True)
+
+
+@pytest.mark.parametrize("canonical", ["erp", "cube"])
+def test_training_step_gives_finite_gradients_to_every_parameter(canonical):
+    cfg = SMALL[canonical]
+    images, poses, gt = box_room(canonical, cfg.width, views=3)  # 3 views: view weighting on
+    valid = all_valid(images)
+    if canonical == "cube":
+        valid[0, 0, 3] = False
+        valid[0, 1, 1] = False
+        gt[0, 3] = torch.nan
+    model = FovaDepth(cfg).train()
+    loss, parts = distance_loss(model(images, valid, poses), gt)
+    loss.backward()
+    assert torch.isfinite(loss) and set(parts) == {"coarse", "refined"}
+    for name, p in model.named_parameters():
+        assert p.grad is not None, f"{name} got no gradient"
+        assert torch.isfinite(p.grad).all(), f"{name} has a non-finite gradient"
+    # Biases that shift every hypothesis (every source) alike are ignored by the softmax that
+    # follows them, so their gradients vanish by construction.
+    softmax_invariant = {"regulariser.prob.bias", "view_weighting.fc3.bias"}
+    zero = [n for n, p in model.named_parameters() if float(p.grad.abs().max()) == 0]
+    assert set(zero) <= softmax_invariant
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("canonical", ["erp", "cube"])
+def test_overfits_one_box_room_pair(canonical):
+    """The loss falls 10x and the coarse map beats the best constant distance by 2x: the whole
+    chain (features, sweep, regulariser, soft-argmin, refinement) learns."""
+    cfg = SMALL[canonical]
+    images, poses, gt = box_room(canonical, cfg.width)
+    valid = all_valid(images)
+    model = FovaDepth(cfg).train()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    log_gt = gt[..., 2::4, 2::4].log()
+    constant = float((log_gt - log_gt.median()).abs().mean())
+    first = None
+    for _ in range(150):
+        loss, parts = distance_loss(model(images, valid, poses), gt)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        first = first or loss.item()
+        if loss.item() < first / 10 and float(parts["coarse"]) < constant / 2:
+            break
+    assert loss.item() < first / 10, (first, loss.item())
+    assert float(parts["coarse"]) < constant / 2, (constant, parts)
+
+
+def test_checkpoint_round_trip_restores_the_model(tmp_path):
+    cfg = dataclasses.replace(SMALL["cube"], feature_mixing=False, refine_scale=0.02)
+    model = FovaDepth(cfg)
+    for p in model.parameters():
+        p.data.normal_(0, 0.05)
+    path = save_checkpoint(model.checkpoint_state(), tmp_path / "m.pt")
+    loaded = load_model(path)
+    assert loaded.config == cfg and not loaded.training
+    images, poses, _ = box_room("cube", cfg.width)
+    with torch.no_grad():
+        a, b = model.eval()(images, all_valid(images), poses), loaded(images, all_valid(images), poses)
+    torch.testing.assert_close(a["refined"], b["refined"], rtol=0, atol=0)
+    with pytest.raises(ValueError, match="unknown key"):
+        load_model({"model_config": {**cfg.to_dict(), "colour": 1}, "model": {}})
+
+
+def test_model_config_checks_its_fields():
+    with pytest.raises(ValueError, match="multiples of 32"):
+        ModelConfig(height=100)
+    with pytest.raises(ValueError, match="square"):
+        ModelConfig(canonical="cube", height=64, width=128)
+    with pytest.raises(ValueError, match="multiple of 8"):
+        ModelConfig(num_hypotheses=20)
+    with pytest.raises(ValueError, match="unknown model preset"):
+        model_preset("huge")
+    assert ModelConfig.from_dict(model_preset("small-cube").to_dict()) == model_preset("small-cube")
+
+
+def test_forward_checks_its_inputs():
+    model = FovaDepth(SMALL["erp"])
+    images, poses, _ = box_room("erp", 64)
+    valid = all_valid(images)
+    with pytest.raises(ValueError, match="V >= 2"):
+        model(images[:, :1], valid[:, :1], poses[:, :1])
+    with pytest.raises(ValueError, match="valid must have shape"):
+        model(images, valid[..., 1:], poses)
+    with pytest.raises(ValueError, match="images must be"):
+        model(images[:, :, :2], valid, poses)
+    with pytest.raises(ValueError, match="canon_to_world"):
+        model(images, valid, poses[..., :3, :])
+
+
+def test_soft_argmin_is_the_expected_distance():
+    d = torch.tensor([1.0, 2.0, 4.0])
+    logits = torch.tensor([[0.0, 0.0, 0.0], [0.0, 50.0, 0.0]]).reshape(2, 3, 1, 1)
+    out = soft_argmin(logits, d)
+    torch.testing.assert_close(out.flatten(), torch.tensor([7.0 / 3.0, 2.0]))
+
+
+def test_view_weighting_ignores_sources_that_did_not_see_a_voxel():
+    gen = torch.Generator().manual_seed(1)
+    vw = ViewWeighting(4)
+    volume = torch.randn(1, 3, 4, 2, 3, 5, generator=gen)  # (B, V, G, D, H, W)
+    seen = torch.ones(1, 3, 2, 3, 5, dtype=torch.bool)
+    seen[:, 1:, 0] = False  # only source 0 saw the first hypothesis
+    seen[:, :, 1, 0] = False  # nobody saw these
+    out = vw(volume, seen)
+    torch.testing.assert_close(out[:, :, 0], volume[:, 0, :, 0])
+    assert (out[:, :, 1, 0] == 0).all()
+    weights = torch.softmax(vw.scores(volume.reshape(3, 4, -1)).reshape(1, 3, 1, 2, 3, 5), dim=1)
+    torch.testing.assert_close(out[:, :, 1, 1:], (weights * volume).sum(1)[:, :, 1, 1:])
+    cube = volume.reshape(1, 3, 1, 4, 2, 3, 5)  # (B, V, 6 -> 1 face, G, ...)
+    torch.testing.assert_close(vw(cube, seen[:, :, None], group_dim=3)[:, 0], out)
