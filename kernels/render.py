@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import warp as wp
 
-# Data generation never needs gradients; skipping the adjoints halves the compile time.
+# Data generation never needs gradients: no adjoint code is generated (a faster compile).
 wp.set_module_options({"enable_backward": False})
 
 LIGHT_DIRECTIONAL = wp.constant(0)
