@@ -1,0 +1,359 @@
+"""GPU benchmark of FovaDepth at the paper's sizes: `python bench/gpu_model.py` (CUDA, no network).
+
+Measures, for ERP 384x1024 and cube 6x256x256 (D=48, two views, every canonical pixel valid,
+i.e. the 360-degree worst case with no cube face culled):
+  train      one training step (forward, loss, backward, AdamW with GradScaler) under float16
+             autocast (or float32), batch 1..4: median ms and peak memory, and the share of the
+             sweep (build_cost_volume forward+backward timed alone at the same shapes and dtype);
+  infer      inference latency (eval mode, no_grad), batch 1, float32 and float16 autocast,
+             with a per-stage breakdown (features / sweep and glue / regulariser / refinement).
+Each configuration runs on its own; an out-of-memory or other error is recorded in its row and
+the next one goes on. Prints one table at the end; writes JSON to $OUT/gpu_model.json when OUT
+is set. `--device cpu --sizes small --quick` is a smoke run of the same code paths on CPU.
+
+The release (H200, 384x1024, two views): inference 25.3 ms float32 / 26.0 ms float16, 1.43 GiB;
+a float16 training step at batch 1: 71 ms, 2.42 GiB.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import os
+import statistics
+import sys
+import time
+import traceback
+from collections.abc import Callable
+
+import torch
+
+from fova_warp.losses import distance_loss
+from fova_warp.model import FovaDepth, ModelConfig, model_preset
+from fova_warp.ops.sweep import build_cost_volume, inverse_distances, reciprocal_tangent_distances
+
+SIZES = {"paper": ("paper-erp", "paper-cube"), "small": ("small", "small-cube")}
+
+
+def parse_args() -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--device", default="cuda", help="cuda (default) or cpu for a smoke run")
+    p.add_argument("--sizes", choices=sorted(SIZES), default="paper")
+    p.add_argument("--kinds", nargs="+", choices=["erp", "cube"], default=["erp", "cube"])
+    p.add_argument("--batches", nargs="+", type=int, default=[1, 2, 3, 4], help="training batch sizes")
+    p.add_argument("--views", type=int, default=2)
+    p.add_argument("--train-dtype", choices=["float16", "float32"], default="float16")
+    p.add_argument("--iters", type=int, default=20, help="timed iterations per configuration")
+    p.add_argument("--warmup", type=int, default=5)
+    p.add_argument("--quick", action="store_true", help="3 timed iterations, 1 warm-up")
+    p.add_argument("--channels-last", action="store_true", help="4D weights in channels_last (experiment)")
+    p.add_argument("--no-train", action="store_true")
+    p.add_argument("--no-infer", action="store_true")
+    return p.parse_args()
+
+
+# ---------------------------------------------------------------------------------- timing
+
+
+class Timer:
+    """Median wall time of a callable: CUDA events on the GPU, perf_counter on the CPU."""
+
+    def __init__(self, device: torch.device) -> None:
+        self.cuda = device.type == "cuda"
+
+    def sync(self) -> None:
+        if self.cuda:
+            torch.cuda.synchronize()
+
+    def __call__(self, fn: Callable[[], object], iters: int, warmup: int) -> list[float]:
+        for _ in range(warmup):
+            fn()
+        self.sync()
+        times = []
+        for _ in range(iters):
+            if self.cuda:
+                start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+                start.record()
+                fn()
+                end.record()
+                end.synchronize()
+                times.append(start.elapsed_time(end))
+            else:
+                t0 = time.perf_counter()
+                fn()
+                times.append((time.perf_counter() - t0) * 1e3)
+        return times
+
+
+def reset_peak(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+        torch.cuda.reset_peak_memory_stats(device)
+
+
+def peak_gib(device: torch.device) -> float | None:
+    return torch.cuda.max_memory_allocated(device) / 2**30 if device.type == "cuda" else None
+
+
+def release(device: torch.device) -> None:
+    gc.collect()
+    if device.type == "cuda":
+        torch.cuda.empty_cache()
+
+
+# ---------------------------------------------------------------------------------- inputs
+
+
+def random_inputs(cfg: ModelConfig, b: int, v: int, device: torch.device, gen: torch.Generator):
+    """Images in [0, 1], all valid, poses with a random rotation and a unit baseline, GT in [0.5, 20]."""
+    w = cfg.width
+    img_shape = (b, v, 6, 3, w, w) if cfg.canonical == "cube" else (b, v, 3, cfg.height, w)
+    images = torch.rand(img_shape, generator=gen)
+    valid = torch.ones(img_shape[:-3] + img_shape[-2:], dtype=torch.bool)
+    q, r = torch.linalg.qr(torch.randn(b * v, 3, 3, generator=gen, dtype=torch.float64))
+    q = q * torch.sign(torch.diagonal(r, dim1=-2, dim2=-1))[:, None, :]
+    q = q * torch.det(q)[:, None, None]
+    poses = torch.eye(4, dtype=torch.float64).repeat(b, v, 1, 1)
+    poses[:, :, :3, :3] = q.reshape(b, v, 3, 3)
+    t = torch.randn(b, v, 3, generator=gen, dtype=torch.float64)
+    poses[:, :, :3, 3] = t / t.norm(dim=-1, keepdim=True) * 0.5
+    gt_shape = (b, 6, 1, w, w) if cfg.canonical == "cube" else (b, 1, cfg.height, w)
+    gt = 0.5 + 19.5 * torch.rand(gt_shape, generator=gen)
+    return images.to(device), valid.to(device), poses.float().to(device), gt.to(device)
+
+
+def build(cfg: ModelConfig, device: torch.device, channels_last: bool) -> FovaDepth:
+    model = FovaDepth(cfg).to(device)
+    if channels_last:
+        model = model.to(memory_format=torch.channels_last)
+    return model
+
+
+# ------------------------------------------------------------------------------ benchmarks
+
+
+def sweep_ms(cfg: ModelConfig, b: int, v: int, dtype: torch.dtype, backward: bool, device, timer, args) -> float:
+    """build_cost_volume alone at the model's feature shapes (channels-first, as the model feeds it)."""
+    gen = torch.Generator().manual_seed(1)
+    h, w = cfg.height // 4, cfg.width // 4
+    shape = (b, 6, 128, w, w) if cfg.canonical == "cube" else (b, 128, h, w)
+    ref = torch.randn(shape, generator=gen).to(device, dtype).requires_grad_(backward)
+    src = torch.randn((b, v - 1, *shape[1:]), generator=gen).to(device, dtype).requires_grad_(backward)
+    vshape = (b, v - 1, 6, w, w) if cfg.canonical == "cube" else (b, v - 1, h, w)
+    src_valid = torch.ones(vshape, dtype=torch.bool, device=device)
+    _, _, poses, _ = random_inputs(cfg, b, v, torch.device("cpu"), gen)
+    pose = poses.double()
+    src_from_ref = (torch.linalg.inv(pose[:, 1:]) @ pose[:, :1]).float().to(device)
+    make = reciprocal_tangent_distances if cfg.sampling == "reciprocal_tangent" else inverse_distances
+    d = make(cfg.d_min, cfg.d_max, cfg.num_hypotheses).to(device)
+
+    def run() -> None:
+        vol, _ = build_cost_volume(ref, src, src_from_ref, d, fusion=cfg.fusion, groups=cfg.groups, src_valid=src_valid)
+        if backward:
+            vol.backward(torch.ones_like(vol))
+            ref.grad = src.grad = None
+
+    if backward:
+        return statistics.median(timer(run, args.iters, args.warmup))
+    with torch.no_grad():
+        return statistics.median(timer(run, args.iters, args.warmup))
+
+
+def bench_train(cfg: ModelConfig, b: int, device: torch.device, timer: Timer, args) -> dict:
+    gen = torch.Generator().manual_seed(0)
+    amp = args.train_dtype == "float16" and device.type == "cuda"
+    model = build(cfg, device, args.channels_last).train()
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-4)
+    scaler = torch.amp.GradScaler(device.type, enabled=amp)
+    images, valid, poses, gt = random_inputs(cfg, b, args.views, device, gen)
+
+    def step() -> None:
+        with torch.autocast(device.type, dtype=torch.float16, enabled=amp):
+            loss, _ = distance_loss(model(images, valid, poses), gt)
+        opt.zero_grad(set_to_none=True)
+        scaler.scale(loss).backward()
+        scaler.step(opt)
+        scaler.update()
+
+    step()  # first step: cuDNN autotuning, Warp module load, AdamW state
+    reset_peak(device)
+    times = timer(step, args.iters, args.warmup)
+    return {"ms": statistics.median(times), "min_ms": min(times), "peak_gib": peak_gib(device)}
+
+
+class StageTimer:
+    """CUDA events around the model's sub-networks (forward hooks): per-stage ms of one call."""
+
+    STAGES = ("features", "regulariser", "refinement")
+
+    def __init__(self, model: FovaDepth) -> None:
+        self.events: dict[str, list] = {}
+        self.handles = []
+        for name in self.STAGES:
+            module = getattr(model, name)
+            if module is None:
+                continue
+            self.handles.append(module.register_forward_pre_hook(self._pre(name)))
+            self.handles.append(module.register_forward_hook(self._post(name)))
+
+    def _pre(self, name: str):
+        def hook(module, inputs):
+            ev = torch.cuda.Event(enable_timing=True)
+            ev.record()
+            self.events.setdefault(name, []).append([ev, None])
+
+        return hook
+
+    def _post(self, name: str):
+        def hook(module, inputs, output):
+            ev = torch.cuda.Event(enable_timing=True)
+            ev.record()
+            self.events[name][-1][1] = ev
+
+        return hook
+
+    def collect(self) -> dict[str, float]:
+        torch.cuda.synchronize()
+        out = {name: sum(a.elapsed_time(b) for a, b in pairs) for name, pairs in self.events.items()}
+        self.events = {}
+        return out
+
+    def remove(self) -> None:
+        for h in self.handles:
+            h.remove()
+
+
+def bench_infer(cfg: ModelConfig, dtype: str, device: torch.device, timer: Timer, args) -> dict:
+    gen = torch.Generator().manual_seed(0)
+    amp = dtype == "float16"
+    if amp and device.type != "cuda":
+        raise RuntimeError("float16 autocast inference is measured on CUDA only")
+    model = build(cfg, device, args.channels_last).eval()
+    images, valid, poses, _ = random_inputs(cfg, 1, args.views, device, gen)
+
+    def infer() -> None:
+        with torch.no_grad(), torch.autocast(device.type, dtype=torch.float16, enabled=amp):
+            model(images, valid, poses)
+
+    infer()
+    reset_peak(device)
+    times = timer(infer, args.iters, args.warmup)
+    row = {"ms": statistics.median(times), "min_ms": min(times), "peak_gib": peak_gib(device)}
+    if device.type == "cuda":
+        stages = StageTimer(model)
+        start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+        start.record()
+        infer()
+        end.record()
+        per = stages.collect()
+        stages.remove()
+        per["sweep+glue"] = start.elapsed_time(end) - sum(per.values())
+        row["stages_ms"] = per
+    return row
+
+
+def with_sweep(row: dict, cfg: ModelConfig, backward: bool, device, timer, args) -> dict:
+    """Add the sweep's time alone at the row's shapes and dtype, and its share of the row's time."""
+    if row["status"] != "ok":
+        return row
+    dtype = torch.float16 if row["dtype"] == "float16" else torch.float32
+    sweep = guarded(
+        lambda: {"ms": sweep_ms(cfg, row["batch"], args.views, dtype, backward, device, timer, args)}, device
+    )
+    if sweep["status"] == "ok":
+        row["sweep_ms"] = sweep["ms"]
+        row["sweep_share"] = sweep["ms"] / row["ms"]
+    return row
+
+
+def guarded(fn: Callable[[], dict], device: torch.device) -> dict:
+    """Run one configuration; an OOM or any other error becomes the row's status."""
+    try:
+        return {"status": "ok", **fn()}
+    except torch.OutOfMemoryError:
+        return {"status": "OOM"}
+    except Exception as exc:  # one broken configuration must not lose the table
+        traceback.print_exc(file=sys.stderr)
+        return {"status": f"error: {type(exc).__name__}: {str(exc)[:80]}"}
+    finally:
+        release(device)
+
+
+# ------------------------------------------------------------------------------------ main
+
+
+def fmt(x: float | None, spec: str = ".1f") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def main() -> int:
+    args = parse_args()
+    if args.quick:
+        args.iters, args.warmup = 3, 1
+    device = torch.device(args.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        print("CUDA is not available: run on a GPU machine, or pass --device cpu --sizes small for a smoke run.")
+        return 2
+    torch.backends.cudnn.benchmark = True
+    timer = Timer(device)
+    import warp
+
+    header = {
+        "device": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
+        "torch": torch.__version__,
+        "warp": warp.__version__,
+        "views": args.views,
+        "channels_last": args.channels_last,
+        "iters": args.iters,
+    }
+    print("gpu_model:", header, flush=True)
+    rows = []
+    for name in SIZES[args.sizes]:
+        cfg = model_preset(name)
+        if cfg.canonical not in args.kinds:
+            continue
+        size = f"6x{cfg.width}x{cfg.width}" if cfg.canonical == "cube" else f"{cfg.height}x{cfg.width}"
+        base = {"kind": cfg.canonical, "size": size, "D": cfg.num_hypotheses}
+        if not args.no_infer:
+            for dtype in ("float32", "float16") if device.type == "cuda" else ("float32",):
+                row = {**base, "mode": "infer", "batch": 1, "dtype": dtype}
+                row.update(guarded(lambda cfg=cfg, dtype=dtype: bench_infer(cfg, dtype, device, timer, args), device))
+                rows.append(with_sweep(row, cfg, False, device, timer, args))
+                print(row, flush=True)
+        if not args.no_train:
+            for b in args.batches:
+                dtype = args.train_dtype if device.type == "cuda" else "float32"
+                row = {**base, "mode": "train", "batch": b, "dtype": dtype}
+                row.update(guarded(lambda cfg=cfg, b=b: bench_train(cfg, b, device, timer, args), device))
+                rows.append(with_sweep(row, cfg, True, device, timer, args))
+                print(row, flush=True)
+
+    print(
+        f"\nFovaDepth on {header['device']} (torch {header['torch']}, warp {header['warp']}), "
+        f"{args.views} views, median of {args.iters}"
+    )
+    cols = "kind  size        mode   B  dtype     ms       min ms   peak GiB  sweep ms  sweep %  status"
+    print(cols)
+    print("-" * len(cols))
+    for r in rows:
+        print(
+            f"{r['kind']:<5} {r['size']:<11} {r['mode']:<6} {r['batch']:<2} {r['dtype']:<8} "
+            f"{fmt(r.get('ms')):>8} {fmt(r.get('min_ms')):>8} {fmt(r.get('peak_gib'), '.2f'):>9} "
+            f"{fmt(r.get('sweep_ms'), '.2f'):>9} {fmt(100 * r.get('sweep_share', float('nan'))):>8}  {r['status']}"
+        )
+    for r in rows:
+        if "stages_ms" in r:
+            stages = ", ".join(f"{k} {v:.2f}" for k, v in r["stages_ms"].items())
+            print(f"stages ms, {r['kind']} infer {r['dtype']}: {stages}")
+    out = os.environ.get("OUT")
+    if out:
+        path = os.path.join(out, "gpu_model.json")
+        with open(path, "w") as f:
+            json.dump({"header": header, "rows": rows}, f, indent=1)
+        print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
