@@ -66,7 +66,7 @@ def border_coordinates(w: int, p: int) -> tuple[torch.Tensor, torch.Tensor]:
     """(rows, columns) of the padding ring of a (w+2p)^2 padded face, in texel units of the face.
 
     Order: top strip (p rows of w+2p), bottom strip, left strip (w rows of p), right strip, each
-    row-major; `CubeFaces.pad` relies on it.
+    row-major.
     """
     full = torch.arange(-p, w + p)
     inner = torch.arange(w)
@@ -174,17 +174,20 @@ class CubeFaces:
     def scatter(self, sparse: torch.Tensor, fill: float = 0.0) -> torch.Tensor:
         """`(N, ...)` -> `(M, 6, ...)`, culled faces filled with `fill`."""
         out = sparse.new_full((self.num_cubes * 6, *sparse.shape[1:]), fill)
-        out = out.index_copy(0, self.index, sparse)
+        out.index_copy_(0, self.index, sparse)
         return out.reshape(self.num_cubes, 6, *sparse.shape[1:])
 
     def _sources(self, w: int, p: int, device: torch.device) -> tuple[torch.Tensor, ...]:
+        """(source rows (N, K), source texels (N, K), neighbour present (N, K), ring positions (K,))."""
         key = (w, p)
         if key not in self._gather:
             src_face, src_texel = self.maps.get(w, p, device)
             face = self.index % 6
             cube = self.index // 6
             rows = self.slot[cube[:, None] * 6 + src_face[face]]  # (N, K)
-            self._gather[key] = (rows.clamp(min=0), src_texel[face], rows >= 0)
+            r, c = border_coordinates(w, p)
+            ring = ((r + p) * (w + 2 * p) + (c + p)).to(device)
+            self._gather[key] = (rows.clamp(min=0), src_texel[face], rows >= 0, ring)
         return self._gather[key]
 
     def pad(self, x: torch.Tensor, p: int) -> tuple[torch.Tensor, tuple[int, int]]:
@@ -196,12 +199,10 @@ class CubeFaces:
             raise ValueError(f"expected ({self.num_faces}, ..., w, w) faces, got {tuple(x.shape)}")
         mid = x.shape[1:-2]
         flat = x.reshape(n, -1, w * w)
-        rows, texels, ok = self._sources(w, p, x.device)
-        ring = flat[rows, :, texels]  # (N, K, C')
+        rows, texels, ok, ring_at = self._sources(w, p, x.device)
+        ring = flat[rows, :, texels]  # (N, K, C'): the neighbours' texels
         ring = (ring * ok[..., None].to(ring.dtype)).transpose(1, 2)  # culled neighbours -> 0
-        k_tb = p * (w + 2 * p)
-        top, bottom, left, right = torch.split(ring, [k_tb, k_tb, w * p, w * p], dim=2)
-        c = flat.shape[1]
-        centre = torch.cat([left.reshape(n, c, w, p), x.reshape(n, c, w, w), right.reshape(n, c, w, p)], dim=3)
-        out = torch.cat([top.reshape(n, c, p, w + 2 * p), centre, bottom.reshape(n, c, p, w + 2 * p)], dim=2)
+        # One copy of the face into a zero ring, then the K ring texels written in place.
+        out = F.pad(flat.reshape(n, -1, w, w), (p, p, p, p)).reshape(n, flat.shape[1], -1)
+        out.index_copy_(2, ring_at, ring)
         return out.reshape(n, *mid, w + 2 * p, w + 2 * p), (0, 0)

@@ -180,3 +180,10 @@ def test_erp_max_pool_and_bilinear_upsampling_cross_the_seam(rng):
     torch.testing.assert_close(up, tiled[..., 16:32], rtol=0, atol=1e-12)
     plain = UpsampleBilinear2d()(x, None)
     torch.testing.assert_close(plain, F.interpolate(x, scale_factor=2.0, mode="bilinear", align_corners=False))
+
+
+def test_cube_pad_and_scatter_pass_gradients_to_the_source_texels(rng):
+    present = torch.tensor([[True, True, False, True, True, True]])
+    faces = CubeFaces(present, CubePadMaps())
+    x = torch.from_numpy(rng.standard_normal((5, 2, 3, 3))).requires_grad_()
+    assert torch.autograd.gradcheck(lambda t: faces.scatter(faces.pad(t, 2)[0]), (x,))
