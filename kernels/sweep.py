@@ -17,6 +17,7 @@ for float64 features, so the tests can gradcheck the real kernels).
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import warp as wp
@@ -540,3 +541,673 @@ def _declare_overloads() -> None:
 
 
 _declare_overloads()
+
+
+# ---------------------------------------------------------------- cooperative CUDA kernels
+#
+# The kernels above give one thread a (hypothesis, pixel) and loop over channels; with
+# channels-first features a warp's tap loads touch one cache line per *source row* its 32
+# samples fall on, so under a rotated pose (ERA) nearly every lane costs its own line. The
+# cooperative kernels below take channels-last features instead and turn the warp sideways:
+# a lane owns C/32 channels, the 32 lanes of a warp compute the projections of 32
+# hypotheses of one pixel in parallel, then walk those hypotheses broadcasting each one's taps
+# by shuffle, so every tap is one coalesced 16-byte-per-lane load of whole contiguous texels
+# whatever the geometry. The reference feature of the pixel stays in registers for all the
+# block's hypotheses. Group sums are butterfly shuffles; a block of 4 warps stages its
+# (G, hypotheses, 32 pixels) output tile in shared memory and writes it pixel-contiguous.
+# The backward scatters with 16-byte vector atomics (red.global.add.v4.f32, sm_90).
+# CUDA only: the shuffles and shared memory live in `wp.func_native` snippets whose CPU
+# branch is a stub, and the ops never launch these kernels on the CPU.
+
+COOP_WARPS = 4
+COOP_BLOCK = 32 * COOP_WARPS
+COOP_TILE = 32  # pixels per block; their outputs are written 32-contiguous
+COOP_SMEM_FLOATS = 6144  # G * hypotheses-per-block * COOP_TILE must fit
+COOP_SMEM_COUNTS = 1024  # hypotheses-per-block * COOP_TILE must fit
+COOP_MAX_CHUNK = 32  # one hypothesis per lane
+
+_ON_CUDA = "#if defined(__CUDA_ARCH__)\n{cuda}\n#else\n{cpu}\n#endif\n"
+
+
+@wp.func_native(_ON_CUDA.format(cuda="return __shfl_sync(0xffffffffu, x, lane);", cpu="return x;"))
+def shfl_int(x: int, lane: int) -> int: ...
+
+
+@wp.func_native(_ON_CUDA.format(cuda="return __shfl_sync(0xffffffffu, x, lane);", cpu="return x;"))
+def shfl_float(x: wp.float32, lane: int) -> wp.float32: ...
+
+
+@wp.func_native(
+    _ON_CUDA.format(
+        cuda="for (int m = width >> 1; m > 0; m >>= 1) x += __shfl_xor_sync(0xffffffffu, x, m);\nreturn x;",
+        cpu="return x;",
+    )
+)
+def group_sum(x: wp.float32, width: int) -> wp.float32: ...
+
+
+@wp.func_native(_ON_CUDA.format(cuda="__syncthreads();", cpu=""))
+def block_sync(): ...
+
+
+@wp.func_native(
+    _ON_CUDA.format(
+        cuda=f"""__shared__ float tile[{COOP_SMEM_FLOATS}];
+if (mode == 1) tile[i] = x; else if (mode == 2) tile[i] += x;
+return tile[i];""",
+        cpu="return x;",
+    )
+)
+def smem_float(mode: int, i: int, x: wp.float32) -> wp.float32:
+    """The block's float tile: mode 0 reads, 1 writes x, 2 adds x; returns the element."""
+    ...
+
+
+@wp.func_native(
+    _ON_CUDA.format(
+        cuda=f"""__shared__ int counts[{COOP_SMEM_COUNTS}];
+if (mode == 1) counts[i] = x; else if (mode == 2) counts[i] += x;
+return counts[i];""",
+        cpu="return x;",
+    )
+)
+def smem_int(mode: int, i: int, x: int) -> int:
+    """The block's int tile: mode 0 reads, 1 writes x, 2 adds x; returns the element."""
+    ...
+
+
+@wp.func_native(
+    _ON_CUDA.format(
+        cuda=f"""__shared__ int4 tab[{COOP_WARPS * 32 * 3}];
+int4* t = tab + (warp * 32 + slot) * 3;
+if (write) {{
+    __syncwarp();
+    t[0] = make_int4(o[0], o[1], o[2], o[3]);
+    t[1] = make_int4(__float_as_int(w[0]), __float_as_int(w[1]), __float_as_int(w[2]), __float_as_int(w[3]));
+    t[2] = make_int4(c[0], c[1], c[2], c[3]);
+    __syncwarp();
+}} else {{
+    const int4 a = t[0];
+    const int4 b = t[1];
+    o = wp::vec_t<4, wp::int32>(a.x, a.y, a.z, a.w);
+    w = wp::vec_t<4, wp::float32>(__int_as_float(b.x), __int_as_float(b.y), __int_as_float(b.z), __int_as_float(b.w));
+    if (a.x < 0) {{
+        const int4 d = t[2];
+        c = wp::vec_t<4, wp::int32>(d.x, d.y, d.z, d.w);
+    }}
+}}""",
+        cpu="",
+    )
+)
+def tap_table(write: int, warp: int, slot: int, o: wp.ref[wp.vec4i], w: wp.ref[wp.vec4f], c: wp.ref[wp.vec4i]):
+    """A warp's table of its 32 hypotheses' taps in shared memory: lane `slot` writes its tap
+    texels o (o[0] = -1 - texel past a cube corner), weights w (0 where unseen) and corner
+    texels c; a read by every lane of one slot is a broadcast (two 16-byte loads, a third at a
+    corner) instead of ten shuffles."""
+    ...
+
+
+# Vector loads of `width` consecutive channels starting at element i (i a multiple of width).
+@wp.func_native(
+    _ON_CUDA.format(
+        cuda="const float4 v = __ldg(reinterpret_cast<const float4*>(a.data) + (i >> 2));\n"
+        "return wp::vec_t<4, wp::float32>(v.x, v.y, v.z, v.w);",
+        cpu="return wp::vec_t<4, wp::float32>(a.data[i], a.data[i + 1], a.data[i + 2], a.data[i + 3]);",
+    )
+)
+def load_f32x4(a: wp.array(dtype=wp.float32), i: int) -> wp.vec4f: ...
+
+
+@wp.func_native(
+    _ON_CUDA.format(
+        cuda="const float2 v = __ldg(reinterpret_cast<const float2*>(a.data) + (i >> 1));\n"
+        "return wp::vec_t<2, wp::float32>(v.x, v.y);",
+        cpu="return wp::vec_t<2, wp::float32>(a.data[i], a.data[i + 1]);",
+    )
+)
+def load_f32x2(a: wp.array(dtype=wp.float32), i: int) -> wp.vec2f: ...
+
+
+@wp.func_native("return a.data[i];")
+def load_f32x1(a: wp.array(dtype=wp.float32), i: int) -> wp.float32: ...
+
+
+_HALVES = """wp::half h0, h1, h2, h3;
+h0.u = (unsigned short)(v.x & 0xffffu); h1.u = (unsigned short)(v.x >> 16);
+h2.u = (unsigned short)(v.y & 0xffffu); h3.u = (unsigned short)(v.y >> 16);"""
+
+
+@wp.func_native(
+    _ON_CUDA.format(
+        cuda="const uint2 v = __ldg(reinterpret_cast<const uint2*>(a.data) + (i >> 2));\n"
+        + _HALVES
+        + "\nreturn wp::vec_t<4, wp::float32>(wp::half_to_float(h0), wp::half_to_float(h1), "
+        "wp::half_to_float(h2), wp::half_to_float(h3));",
+        cpu="return wp::vec_t<4, wp::float32>(wp::half_to_float(a.data[i]), wp::half_to_float(a.data[i + 1]), "
+        "wp::half_to_float(a.data[i + 2]), wp::half_to_float(a.data[i + 3]));",
+    )
+)
+def load_f16x4(a: wp.array(dtype=wp.float16), i: int) -> wp.vec4f: ...
+
+
+@wp.func_native(
+    _ON_CUDA.format(
+        cuda="const unsigned int u = __ldg(reinterpret_cast<const unsigned int*>(a.data) + (i >> 1));\n"
+        "wp::half h0, h1; h0.u = (unsigned short)(u & 0xffffu); h1.u = (unsigned short)(u >> 16);\n"
+        "return wp::vec_t<2, wp::float32>(wp::half_to_float(h0), wp::half_to_float(h1));",
+        cpu="return wp::vec_t<2, wp::float32>(wp::half_to_float(a.data[i]), wp::half_to_float(a.data[i + 1]));",
+    )
+)
+def load_f16x2(a: wp.array(dtype=wp.float16), i: int) -> wp.vec2f: ...
+
+
+@wp.func_native("return wp::half_to_float(a.data[i]);")
+def load_f16x1(a: wp.array(dtype=wp.float16), i: int) -> wp.float32: ...
+
+
+# Vector atomic adds of `width` consecutive float32 elements starting at i.
+@wp.func_native(
+    _ON_CUDA.format(
+        cuda='asm volatile("red.global.add.v4.f32 [%0], {%1, %2, %3, %4};" :: "l"(a.data + i), '
+        '"f"(v[0]), "f"(v[1]), "f"(v[2]), "f"(v[3]) : "memory");',
+        cpu="for (int k = 0; k < 4; ++k) a.data[i + k] += v[k];",
+    )
+)
+def red_f32x4(a: wp.array(dtype=wp.float32), i: int, v: wp.vec4f): ...
+
+
+@wp.func_native(
+    _ON_CUDA.format(
+        cuda='asm volatile("red.global.add.v2.f32 [%0], {%1, %2};" :: "l"(a.data + i), '
+        '"f"(v[0]), "f"(v[1]) : "memory");',
+        cpu="for (int k = 0; k < 2; ++k) a.data[i + k] += v[k];",
+    )
+)
+def red_f32x2(a: wp.array(dtype=wp.float32), i: int, v: wp.vec2f): ...
+
+
+@wp.func_native(
+    _ON_CUDA.format(
+        cuda='asm volatile("red.global.add.f32 [%0], %1;" :: "l"(a.data + i), "f"(v) : "memory");',
+        cpu="a.data[i] += v;",
+    )
+)
+def red_f32x1(a: wp.array(dtype=wp.float32), i: int, v: wp.float32): ...
+
+
+_LOADS = {
+    (wp.float32, 4): load_f32x4,
+    (wp.float32, 2): load_f32x2,
+    (wp.float32, 1): load_f32x1,
+    (wp.float16, 4): load_f16x4,
+    (wp.float16, 2): load_f16x2,
+    (wp.float16, 1): load_f16x1,
+}
+_REDS = {4: red_f32x4, 2: red_f32x2, 1: red_f32x1}
+_LANE_VEC = {4: wp.vec4f, 2: wp.vec2f, 1: wp.float32}
+
+
+@wp.func
+def lane_dot(a: Any, b: Any):
+    return wp.dot(a, b)
+
+
+@wp.func
+def lane_dot(a: wp.float32, b: wp.float32):  # noqa: F811 (Warp overload for one channel per lane)
+    return a * b
+
+
+@functools.cache
+def coop_kernels(
+    feat_dtype: type,
+    cpl: int,
+    lanes_per_group: int,
+    unroll: int = 4,
+    min_blocks: int = 0,
+    table: bool = False,
+) -> tuple[wp.Kernel, wp.Kernel]:
+    """(forward, backward) cooperative kernels for `cpl` = C / 32 channels per lane (1, 2, 4) and
+    groups of `lanes_per_group` lanes (a power of two), float16 or float32 channels-last features.
+
+    Layouts (flat, channels-last): ref (B*F, Pf, C), src (B*V*F, Pf, C), out (B*Vout*F, G, D, Pf);
+    gradients (float32) like ref and src. `unroll` hypotheses are processed per step, branch-free,
+    so their loads are in flight together; `min_blocks` > 0 caps registers for that many blocks
+    per multiprocessor; `table` broadcasts the taps through a shared-memory table instead of
+    shuffles (an experiment, not yet run on a GPU: see bench/RESULTS.md). Launch with
+    block_dim=COOP_BLOCK and dim = COOP_BLOCK * B * F * chunks * tiles. Both fusions; variance only per view or with one
+    source (its pairwise form needs two sources' taps at once).
+    """
+    load = _LOADS[(feat_dtype, cpl)]
+    red = _REDS[cpl]
+    lane_vec = _LANE_VEC[cpl]
+    lpg = lanes_per_group
+    chans = 32 * cpl
+    bounds = (COOP_BLOCK, min_blocks) if min_blocks > 0 else COOP_BLOCK
+
+    @wp.kernel(module="unique", enable_backward=False, grid_stride=False, launch_bounds=bounds)
+    def coop_fwd(
+        ref: wp.array(dtype=feat_dtype),
+        src: wp.array(dtype=feat_dtype),
+        src_valid: wp.array2d(dtype=wp.uint8),
+        rot: wp.array(dtype=wp.mat33f),
+        trans: wp.array(dtype=wp.vec3f),
+        distances: wp.array4d(dtype=wp.float32),
+        cube: int,
+        width: int,
+        height: int,
+        num_views: int,
+        groups: int,
+        per_view: int,
+        has_valid: int,
+        fusion: int,
+        tiles: int,
+        chunks: int,
+        d_chunk: int,
+        # outputs
+        out: wp.array(dtype=feat_dtype),
+        valid: wp.array3d(dtype=wp.uint8),
+    ):
+        tid = wp.tid()
+        lane = tid % 32
+        in_block = tid % COOP_BLOCK
+        warp_id = in_block / 32
+        t = tid / COOP_BLOCK
+        tile = t % tiles
+        t = t / tiles
+        chunk = t % chunks
+        t = t / chunks
+        num_faces = wp.where(cube != 0, 6, 1)
+        f = t % num_faces
+        b = t / num_faces
+        npix = distances.shape[3]
+        num_d = distances.shape[2]
+        p0 = tile * COOP_TILE
+        d0 = chunk * d_chunk
+        nd = wp.min(d_chunk, num_d - d0)
+        rrow = b * num_faces + f
+        ntile = groups * nd * COOP_TILE
+        passes = wp.where(per_view != 0, num_views, 1)
+        views_per_pass = wp.where(per_view != 0, 1, num_views)
+        scale = float(groups) / float(wp.static(chans))
+        if fusion != 0:
+            scale = scale * 0.25
+        e = lane * wp.static(cpl)
+        acc_mode = wp.where(views_per_pass == 1, 1, 2)  # shared-tile writes, or adds over sources
+        for vp in range(passes):
+            for i in range(in_block, ntile, COOP_BLOCK):
+                smem_float(1, i, 0.0)
+            for i in range(in_block, nd * COOP_TILE, COOP_BLOCK):
+                smem_int(1, i, 0)
+            block_sync()
+            for jj in range(COOP_TILE / COOP_WARPS):
+                j = warp_id + jj * COOP_WARPS
+                p = p0 + j
+                if p < npix:
+                    r = wp.static(load)(ref, (rrow * npix + p) * wp.static(chans) + e)
+                    ray = ref_ray(cube, f, p % width, p / width, width, height, wp.float32(0.0))
+                    dist = distances[b, f, d0 + wp.min(lane, nd - 1), p]
+                    point = ray * dist
+                    for vv in range(views_per_pass):
+                        bv = b * num_views + vp + vv
+                        srow = bv * num_faces
+                        seen, faces, texels, w, corner = view_taps(
+                            cube, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
+                        )
+                        if wp.static(not table):
+                            seen_i = wp.where(seen and lane < nd, 1, 0)
+                            corner_i = wp.where(corner, 1, 0)
+                            o0 = (srow + faces[0]) * npix + texels[0]
+                            o1 = (srow + faces[1]) * npix + texels[1]
+                            o2 = (srow + faces[2]) * npix + texels[2]
+                            o3 = (srow + faces[3]) * npix + texels[3]
+                            o4 = (srow + faces[4]) * npix + texels[4]
+                            o5 = (srow + faces[5]) * npix + texels[5]
+                            o6 = (srow + faces[6]) * npix + texels[6]
+                            o7 = (srow + faces[7]) * npix + texels[7]
+                            for dd0 in range(0, nd, wp.static(unroll)):
+                                for u in range(wp.static(unroll)):
+                                    # Branch-free: an unseen hypothesis weighs 0 (its taps are valid
+                                    # addresses), so the unrolled hypotheses' loads can all be in flight.
+                                    dd = dd0 + u
+                                    lane_dd = wp.min(dd, 31)
+                                    m = wp.float32(shfl_int(seen_i, lane_dd))
+                                    w0 = shfl_float(w[0], lane_dd) * m
+                                    w1 = shfl_float(w[1], lane_dd) * m
+                                    w2 = shfl_float(w[2], lane_dd) * m
+                                    w3 = shfl_float(w[3], lane_dd) * m
+                                    s = (
+                                        w0 * wp.static(load)(src, shfl_int(o0, lane_dd) * wp.static(chans) + e)
+                                        + w1 * wp.static(load)(src, shfl_int(o1, lane_dd) * wp.static(chans) + e)
+                                        + w2 * wp.static(load)(src, shfl_int(o2, lane_dd) * wp.static(chans) + e)
+                                        + w3 * wp.static(load)(src, shfl_int(o3, lane_dd) * wp.static(chans) + e)
+                                    )
+                                    if shfl_int(corner_i, lane_dd) != 0:
+                                        s2 = (
+                                            w0 * wp.static(load)(src, shfl_int(o4, lane_dd) * wp.static(chans) + e)
+                                            + w1 * wp.static(load)(src, shfl_int(o5, lane_dd) * wp.static(chans) + e)
+                                            + w2 * wp.static(load)(src, shfl_int(o6, lane_dd) * wp.static(chans) + e)
+                                            + w3 * wp.static(load)(src, shfl_int(o7, lane_dd) * wp.static(chans) + e)
+                                        )
+                                        s = (s + s2) * 0.5
+                                    part = wp.float32(0.0)
+                                    if fusion == 0:
+                                        part = lane_dot(r, s)
+                                    else:
+                                        y = s - r * m
+                                        part = lane_dot(y, y)
+                                    part = group_sum(part, wp.static(lpg))
+                                    if dd < nd:
+                                        if lane % wp.static(lpg) == 0:
+                                            smem_float(
+                                                2, ((lane / wp.static(lpg)) * nd + dd) * COOP_TILE + j, part * scale
+                                            )
+                                        if lane == 0 and m > 0.0:
+                                            smem_int(2, dd * COOP_TILE + j, 1)
+                        if wp.static(table):
+                            m_own = wp.where(seen and lane < nd, 1.0, 0.0)
+                            o_tab = wp.vec4i(
+                                (srow + faces[0]) * npix + texels[0],
+                                (srow + faces[1]) * npix + texels[1],
+                                (srow + faces[2]) * npix + texels[2],
+                                (srow + faces[3]) * npix + texels[3],
+                            )
+                            if corner:
+                                o_tab[0] = -1 - o_tab[0]
+                            w_tab = wp.vec4f(w[0] * m_own, w[1] * m_own, w[2] * m_own, w[3] * m_own)
+                            c_tab = wp.vec4i(
+                                (srow + faces[4]) * npix + texels[4],
+                                (srow + faces[5]) * npix + texels[5],
+                                (srow + faces[6]) * npix + texels[6],
+                                (srow + faces[7]) * npix + texels[7],
+                            )
+                            tap_table(1, warp_id, lane, o_tab, w_tab, c_tab)
+                            if lane < nd and m_own > 0.0:  # lane d owns hypothesis d's count
+                                smem_int(acc_mode, lane * COOP_TILE + j, 1)
+                            for dd0 in range(0, nd, wp.static(unroll)):
+                                for u in range(wp.static(unroll)):
+                                    # An unseen hypothesis weighs 0 and its taps are valid addresses, so
+                                    # the unrolled hypotheses need no branch and their loads overlap.
+                                    dd = wp.min(dd0 + u, nd - 1)
+                                    tap_table(0, warp_id, dd, o_tab, w_tab, c_tab)
+                                    at_corner = o_tab[0] < 0
+                                    if at_corner:
+                                        o_tab[0] = -1 - o_tab[0]
+                                    s = (
+                                        w_tab[0] * wp.static(load)(src, o_tab[0] * wp.static(chans) + e)
+                                        + w_tab[1] * wp.static(load)(src, o_tab[1] * wp.static(chans) + e)
+                                        + w_tab[2] * wp.static(load)(src, o_tab[2] * wp.static(chans) + e)
+                                        + w_tab[3] * wp.static(load)(src, o_tab[3] * wp.static(chans) + e)
+                                    )
+                                    if at_corner:
+                                        s2 = (
+                                            w_tab[0] * wp.static(load)(src, c_tab[0] * wp.static(chans) + e)
+                                            + w_tab[1] * wp.static(load)(src, c_tab[1] * wp.static(chans) + e)
+                                            + w_tab[2] * wp.static(load)(src, c_tab[2] * wp.static(chans) + e)
+                                            + w_tab[3] * wp.static(load)(src, c_tab[3] * wp.static(chans) + e)
+                                        )
+                                        s = (s + s2) * 0.5
+                                    part = wp.float32(0.0)
+                                    if fusion == 0:
+                                        part = lane_dot(r, s)
+                                    else:
+                                        m = wp.where(w_tab[0] + w_tab[1] + w_tab[2] + w_tab[3] > 0.5, 1.0, 0.0)
+                                        y = s - r * m
+                                        part = lane_dot(y, y)
+                                    part = group_sum(part, wp.static(lpg))
+                                    if dd0 + u < nd and lane % wp.static(lpg) == 0:
+                                        smem_float(
+                                            acc_mode, ((lane / wp.static(lpg)) * nd + dd) * COOP_TILE + j, part * scale
+                                        )
+            block_sync()
+            orow = rrow
+            if per_view != 0:
+                orow = (b * num_views + vp) * num_faces + f
+            for i in range(in_block, ntile, COOP_BLOCK):
+                j = i % COOP_TILE
+                q = i / COOP_TILE
+                dd = q % nd
+                g = q / nd
+                p = p0 + j
+                if p < npix:
+                    n = smem_int(0, dd * COOP_TILE + j, 0)
+                    val = smem_float(0, i, 0.0)
+                    if n > 1:
+                        val = val / float(n)
+                    out[((orow * groups + g) * num_d + d0 + dd) * npix + p] = feat_dtype(val)
+                    if g == 0:
+                        valid[orow, d0 + dd, p] = wp.where(n > 0, wp.uint8(1), wp.uint8(0))
+            block_sync()
+
+    @wp.kernel(module="unique", enable_backward=False, grid_stride=False, launch_bounds=bounds)
+    def coop_bwd(
+        ref: wp.array(dtype=feat_dtype),
+        src: wp.array(dtype=feat_dtype),
+        src_valid: wp.array2d(dtype=wp.uint8),
+        rot: wp.array(dtype=wp.mat33f),
+        trans: wp.array(dtype=wp.vec3f),
+        distances: wp.array4d(dtype=wp.float32),
+        cube: int,
+        width: int,
+        height: int,
+        num_views: int,
+        groups: int,
+        per_view: int,
+        has_valid: int,
+        fusion: int,
+        tiles: int,
+        chunks: int,
+        d_chunk: int,
+        grad_out: wp.array(dtype=feat_dtype),
+        # outputs (accumulated into: zero them first)
+        grad_ref: wp.array(dtype=wp.float32),
+        grad_src: wp.array(dtype=wp.float32),
+    ):
+        grad_unit = feat_dtype(1.0)  # (names feat_dtype in the body, so the annotations can see it)
+        tid = wp.tid()
+        lane = tid % 32
+        in_block = tid % COOP_BLOCK
+        warp_id = in_block / 32
+        t = tid / COOP_BLOCK
+        tile = t % tiles
+        t = t / tiles
+        chunk = t % chunks
+        t = t / chunks
+        num_faces = wp.where(cube != 0, 6, 1)
+        f = t % num_faces
+        b = t / num_faces
+        npix = distances.shape[3]
+        num_d = distances.shape[2]
+        p0 = tile * COOP_TILE
+        d0 = chunk * d_chunk
+        nd = wp.min(d_chunk, num_d - d0)
+        rrow = b * num_faces + f
+        ntile = groups * nd * COOP_TILE
+        passes = wp.where(per_view != 0, num_views, 1)
+        views_per_pass = wp.where(per_view != 0, 1, num_views)
+        mean_views = per_view == 0 and num_views > 1
+        scale = float(groups) / float(wp.static(chans))
+        if fusion != 0:
+            scale = scale * 0.5  # d/dy of y^2 / 4
+        e = lane * wp.static(cpl)
+        for vp in range(passes):
+            if mean_views:  # the gradient of a mean over the sources that see the point
+                for jj in range(COOP_TILE / COOP_WARPS):
+                    j = warp_id + jj * COOP_WARPS
+                    p = p0 + j
+                    if p < npix:
+                        ray = ref_ray(cube, f, p % width, p / width, width, height, wp.float32(0.0))
+                        dist = distances[b, f, d0 + wp.min(lane, nd - 1), p]
+                        n = count_seen(
+                            cube, rot, trans, ray * dist, width, height, src_valid, b, num_views, num_faces, has_valid
+                        )
+                        if lane < nd:
+                            smem_int(1, lane * COOP_TILE + j, n)
+                block_sync()
+            orow = rrow
+            if per_view != 0:
+                orow = (b * num_views + vp) * num_faces + f
+            for i in range(in_block, ntile, COOP_BLOCK):
+                j = i % COOP_TILE
+                q = i / COOP_TILE
+                dd = q % nd
+                g = q / nd
+                p = p0 + j
+                val = wp.float32(0.0)
+                if p < npix:
+                    val = float(grad_out[((orow * groups + g) * num_d + d0 + dd) * npix + p] * grad_unit) * scale
+                    if mean_views:
+                        n = smem_int(0, dd * COOP_TILE + j, 0)
+                        if n > 1:
+                            val = val / float(n)
+                smem_float(1, i, val)
+            block_sync()
+            for jj in range(COOP_TILE / COOP_WARPS):
+                j = warp_id + jj * COOP_WARPS
+                p = p0 + j
+                if p < npix:
+                    r = wp.static(load)(ref, (rrow * npix + p) * wp.static(chans) + e)
+                    ray = ref_ray(cube, f, p % width, p / width, width, height, wp.float32(0.0))
+                    dist = distances[b, f, d0 + wp.min(lane, nd - 1), p]
+                    point = ray * dist
+                    grad_r = lane_vec(0.0)
+                    for vv in range(views_per_pass):
+                        bv = b * num_views + vp + vv
+                        srow = bv * num_faces
+                        seen, faces, texels, w, corner = view_taps(
+                            cube, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
+                        )
+                        if wp.static(not table):
+                            seen_i = wp.where(seen and lane < nd, 1, 0)
+                            corner_i = wp.where(corner, 1, 0)
+                            o0 = (srow + faces[0]) * npix + texels[0]
+                            o1 = (srow + faces[1]) * npix + texels[1]
+                            o2 = (srow + faces[2]) * npix + texels[2]
+                            o3 = (srow + faces[3]) * npix + texels[3]
+                            o4 = (srow + faces[4]) * npix + texels[4]
+                            o5 = (srow + faces[5]) * npix + texels[5]
+                            o6 = (srow + faces[6]) * npix + texels[6]
+                            o7 = (srow + faces[7]) * npix + texels[7]
+                            for dd0 in range(0, nd, wp.static(unroll)):
+                                for u in range(wp.static(unroll)):
+                                    dd = dd0 + u
+                                    lane_dd = wp.min(dd, 31)
+                                    m = wp.float32(shfl_int(seen_i, lane_dd))
+                                    if dd >= nd:
+                                        m = wp.float32(0.0)
+                                    slot = ((lane / wp.static(lpg)) * nd + wp.min(dd, nd - 1)) * COOP_TILE + j
+                                    gg = smem_float(0, slot, 0.0) * m
+                                    w0 = shfl_float(w[0], lane_dd)
+                                    w1 = shfl_float(w[1], lane_dd)
+                                    w2 = shfl_float(w[2], lane_dd)
+                                    w3 = shfl_float(w[3], lane_dd)
+                                    t0 = shfl_int(o0, lane_dd) * wp.static(chans) + e
+                                    t1 = shfl_int(o1, lane_dd) * wp.static(chans) + e
+                                    t2 = shfl_int(o2, lane_dd) * wp.static(chans) + e
+                                    t3 = shfl_int(o3, lane_dd) * wp.static(chans) + e
+                                    at_corner = shfl_int(corner_i, lane_dd) != 0
+                                    t4 = shfl_int(o4, lane_dd) * wp.static(chans) + e
+                                    t5 = shfl_int(o5, lane_dd) * wp.static(chans) + e
+                                    t6 = shfl_int(o6, lane_dd) * wp.static(chans) + e
+                                    t7 = shfl_int(o7, lane_dd) * wp.static(chans) + e
+                                    s = (
+                                        w0 * wp.static(load)(src, t0)
+                                        + w1 * wp.static(load)(src, t1)
+                                        + w2 * wp.static(load)(src, t2)
+                                        + w3 * wp.static(load)(src, t3)
+                                    )
+                                    if at_corner:
+                                        s2 = (
+                                            w0 * wp.static(load)(src, t4)
+                                            + w1 * wp.static(load)(src, t5)
+                                            + w2 * wp.static(load)(src, t6)
+                                            + w3 * wp.static(load)(src, t7)
+                                        )
+                                        s = (s + s2) * 0.5
+                                    ds = r * gg
+                                    if fusion == 0:
+                                        grad_r += s * gg
+                                    else:
+                                        ds = (s - r) * gg
+                                        grad_r -= ds
+                                    if m > 0.0:  # warp-uniform: skip the atomics of unseen hypotheses
+                                        if at_corner:
+                                            ds = ds * 0.5
+                                            wp.static(red)(grad_src, t4, ds * w0)
+                                            wp.static(red)(grad_src, t5, ds * w1)
+                                            wp.static(red)(grad_src, t6, ds * w2)
+                                            wp.static(red)(grad_src, t7, ds * w3)
+                                        wp.static(red)(grad_src, t0, ds * w0)
+                                        wp.static(red)(grad_src, t1, ds * w1)
+                                        wp.static(red)(grad_src, t2, ds * w2)
+                                        wp.static(red)(grad_src, t3, ds * w3)
+                        if wp.static(table):
+                            m_own = wp.where(seen and lane < nd, 1.0, 0.0)
+                            o_tab = wp.vec4i(
+                                (srow + faces[0]) * npix + texels[0],
+                                (srow + faces[1]) * npix + texels[1],
+                                (srow + faces[2]) * npix + texels[2],
+                                (srow + faces[3]) * npix + texels[3],
+                            )
+                            if corner:
+                                o_tab[0] = -1 - o_tab[0]
+                            w_tab = wp.vec4f(w[0] * m_own, w[1] * m_own, w[2] * m_own, w[3] * m_own)
+                            c_tab = wp.vec4i(
+                                (srow + faces[4]) * npix + texels[4],
+                                (srow + faces[5]) * npix + texels[5],
+                                (srow + faces[6]) * npix + texels[6],
+                                (srow + faces[7]) * npix + texels[7],
+                            )
+                            tap_table(1, warp_id, lane, o_tab, w_tab, c_tab)
+                            for dd0 in range(0, nd, wp.static(unroll)):
+                                for u in range(wp.static(unroll)):
+                                    dd = wp.min(dd0 + u, nd - 1)
+                                    tap_table(0, warp_id, dd, o_tab, w_tab, c_tab)
+                                    seen_dd = w_tab[0] + w_tab[1] + w_tab[2] + w_tab[3] > 0.5
+                                    if dd0 + u < nd and seen_dd:  # warp-uniform
+                                        slot = ((lane / wp.static(lpg)) * nd + dd) * COOP_TILE + j
+                                        gg = smem_float(0, slot, 0.0)
+                                        at_corner = o_tab[0] < 0
+                                        if at_corner:
+                                            o_tab[0] = -1 - o_tab[0]
+                                        t0 = o_tab[0] * wp.static(chans) + e
+                                        t1 = o_tab[1] * wp.static(chans) + e
+                                        t2 = o_tab[2] * wp.static(chans) + e
+                                        t3 = o_tab[3] * wp.static(chans) + e
+                                        t4 = c_tab[0] * wp.static(chans) + e
+                                        t5 = c_tab[1] * wp.static(chans) + e
+                                        t6 = c_tab[2] * wp.static(chans) + e
+                                        t7 = c_tab[3] * wp.static(chans) + e
+                                        s = (
+                                            w_tab[0] * wp.static(load)(src, t0)
+                                            + w_tab[1] * wp.static(load)(src, t1)
+                                            + w_tab[2] * wp.static(load)(src, t2)
+                                            + w_tab[3] * wp.static(load)(src, t3)
+                                        )
+                                        if at_corner:
+                                            s2 = (
+                                                w_tab[0] * wp.static(load)(src, t4)
+                                                + w_tab[1] * wp.static(load)(src, t5)
+                                                + w_tab[2] * wp.static(load)(src, t6)
+                                                + w_tab[3] * wp.static(load)(src, t7)
+                                            )
+                                            s = (s + s2) * 0.5
+                                        ds = r * gg
+                                        if fusion == 0:
+                                            grad_r += s * gg
+                                        else:
+                                            ds = (s - r) * gg
+                                            grad_r -= ds
+                                        if at_corner:
+                                            ds = ds * 0.5
+                                            wp.static(red)(grad_src, t4, ds * w_tab[0])
+                                            wp.static(red)(grad_src, t5, ds * w_tab[1])
+                                            wp.static(red)(grad_src, t6, ds * w_tab[2])
+                                            wp.static(red)(grad_src, t7, ds * w_tab[3])
+                                        wp.static(red)(grad_src, t0, ds * w_tab[0])
+                                        wp.static(red)(grad_src, t1, ds * w_tab[1])
+                                        wp.static(red)(grad_src, t2, ds * w_tab[2])
+                                        wp.static(red)(grad_src, t3, ds * w_tab[3])
+                    wp.static(red)(grad_ref, (rrow * npix + p) * wp.static(chans) + e, grad_r)
+            block_sync()
+
+    return coop_fwd, coop_bwd

@@ -139,3 +139,16 @@ def test_normalise_baseline_scales_translations_to_unit_baseline(rng):
     same[:, 1] = same[:, 0]
     with pytest.raises(ValueError, match="cam_to_world"):
         normalise_baseline(same)
+
+
+def test_kernel_choice_is_checked():
+    from fova_warp.ops.sweep import sweep_with
+
+    ref, src, pose, dist = _erp_inputs()
+    with pytest.raises(ValueError, match="impl"):
+        sweep_with(ref, src, pose, dist, impl="fast")
+    with pytest.raises(ValueError, match="coop"):  # the cooperative kernels are CUDA-only
+        sweep_with(ref, src, pose, dist, groups=4, impl="coop")
+    a, _ = sweep_with(ref, src, pose, dist, groups=4, impl="generic")
+    b, _ = build_cost_volume(ref, src, pose, dist, groups=4)
+    torch.testing.assert_close(a, b, rtol=0, atol=0)

@@ -22,6 +22,8 @@ _FUSIONS = {"gwc": 0, "variance": 1}
 _MAT33 = {torch.float32: wp.mat33f, torch.float64: wp.mat33d}
 _VEC3 = {torch.float32: wp.vec3f, torch.float64: wp.vec3d}
 _FWD = (_k.sweep_gwc_fwd, _k.sweep_variance_fwd)
+_TO_WP_FLOAT = {torch.float16: wp.float16, torch.float32: wp.float32}
+_IMPLS = ("auto", "generic", "coop")
 _BWD = (_k.sweep_gwc_bwd, _k.sweep_variance_bwd)
 
 
@@ -33,15 +35,27 @@ def _dummy_valid(device: torch.device) -> torch.Tensor:
     return torch.ones((1, 1), dtype=torch.uint8, device=device)
 
 
+def _wp_arg(t: torch.Tensor, dtype=None, ctype: bool = True):
+    # Zero-copy launch argument; the ctype form skips building a wp.array (cheaper on hot
+    # paths) but only suits kernels that need no overload resolution.
+    if dtype is None:
+        return wp.from_torch(t.detach(), requires_grad=False, return_ctype=ctype)
+    return wp.from_torch(t.detach(), dtype=dtype, requires_grad=False, return_ctype=ctype)
+
+
 def _geometry_args(
-    src_valid: torch.Tensor | None, rot: torch.Tensor, trans: torch.Tensor, distances: torch.Tensor
+    src_valid: torch.Tensor | None,
+    rot: torch.Tensor,
+    trans: torch.Tensor,
+    distances: torch.Tensor,
+    ctype: bool = False,
 ) -> list:
     valid = src_valid if src_valid is not None else _dummy_valid(rot.device)
     return [
-        to_wp(valid),
-        to_wp(rot, dtype=_MAT33[rot.dtype]),
-        to_wp(trans, dtype=_VEC3[trans.dtype]),
-        to_wp(distances),
+        _wp_arg(valid, ctype=ctype),
+        _wp_arg(rot, _MAT33[rot.dtype], ctype),
+        _wp_arg(trans, _VEC3[trans.dtype], ctype),
+        _wp_arg(distances, ctype=ctype),
     ]
 
 
@@ -169,6 +183,143 @@ def _sweep_grad(ctx, grad_out, grad_valid):
 _sweep.register_autograd(_sweep_grad, setup_context=_sweep_setup)
 
 
+def _coop_config(c: int, groups: int, dtype: torch.dtype) -> tuple[int, int] | None:
+    """(channels per lane, lanes per group) when the cooperative kernels cover this shape, else None."""
+    if dtype not in (torch.float16, torch.float32) or c % 32:
+        return None
+    cpl = c // 32
+    cg = c // groups
+    if cpl not in (1, 2, 4) or cg % cpl:
+        return None
+    lpg = cg // cpl
+    return (cpl, lpg) if lpg & (lpg - 1) == 0 else None
+
+
+def _coop_launch(kernel, ref, src, src_valid, rot, trans, distances, flags, outputs, extra=()):
+    """Launch a cooperative kernel over (B, F, hypothesis chunks, pixel tiles) blocks."""
+    cube, width, height, groups, fusion, per_view = flags
+    b, f, d, npix = distances.shape
+    chunk_max = min(_k.COOP_MAX_CHUNK, _k.COOP_SMEM_FLOATS // (groups * _k.COOP_TILE))
+    chunks = -(-d // chunk_max)
+    d_chunk = -(-d // chunks)
+    tiles = -(-npix // _k.COOP_TILE)
+    with torch_stream(ref):
+        wp.launch(
+            kernel,
+            dim=_k.COOP_BLOCK * b * f * chunks * tiles,
+            inputs=[
+                _wp_arg(ref.reshape(-1)),
+                _wp_arg(src.reshape(-1)),
+                *_geometry_args(src_valid, rot, trans, distances, ctype=True),
+                int(cube),
+                width,
+                height,
+                rot.shape[0] // b,
+                groups,
+                int(per_view),
+                int(src_valid is not None),
+                fusion,
+                tiles,
+                chunks,
+                d_chunk,
+                *extra,
+            ],
+            outputs=outputs,
+            block_dim=_k.COOP_BLOCK,
+            device=wp_device(ref),
+        )
+
+
+@torch.library.custom_op("fova_warp::sweep_coop", mutates_args=())
+def _sweep_coop(
+    ref: torch.Tensor,
+    src: torch.Tensor,
+    src_valid: torch.Tensor | None,
+    rot: torch.Tensor,
+    trans: torch.Tensor,
+    distances: torch.Tensor,
+    cube: bool,
+    width: int,
+    height: int,
+    groups: int,
+    fusion: int,
+    per_view: bool,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """ref (B*F, Pf, C), src (B*V*F, Pf, C) channels-last; outputs as `_sweep`'s."""
+    b, f, d, npix = distances.shape
+    vout = rot.shape[0] // b if per_view else 1
+    out = torch.empty((b * vout * f, groups, d, npix), dtype=ref.dtype, device=ref.device)
+    valid = torch.empty((b * vout * f, d, npix), dtype=torch.uint8, device=ref.device)
+    if out.numel() == 0:
+        return out, valid
+    fwd, _ = _k.coop_kernels(_TO_WP_FLOAT[ref.dtype], *_coop_config(ref.shape[2], groups, ref.dtype))
+    flags = (cube, width, height, groups, fusion, per_view)
+    _coop_launch(fwd, ref, src, src_valid, rot, trans, distances, flags, [_wp_arg(out.reshape(-1)), _wp_arg(valid)])
+    return out, valid
+
+
+@_sweep_coop.register_fake
+def _(ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view):
+    b, f, d, npix = distances.shape
+    vout = rot.shape[0] // b if per_view else 1
+    return (
+        ref.new_empty((b * vout * f, groups, d, npix)),
+        ref.new_empty((b * vout * f, d, npix), dtype=torch.uint8),
+    )
+
+
+@torch.library.custom_op("fova_warp::sweep_coop_backward", mutates_args=())
+def _sweep_coop_backward(
+    grad_out: torch.Tensor,
+    ref: torch.Tensor,
+    src: torch.Tensor,
+    src_valid: torch.Tensor | None,
+    rot: torch.Tensor,
+    trans: torch.Tensor,
+    distances: torch.Tensor,
+    cube: bool,
+    width: int,
+    height: int,
+    groups: int,
+    fusion: int,
+    per_view: bool,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    grad_ref = torch.zeros(ref.shape, dtype=torch.float32, device=ref.device)
+    grad_src = torch.zeros(src.shape, dtype=torch.float32, device=ref.device)
+    if grad_out.numel() > 0:
+        _, bwd = _k.coop_kernels(_TO_WP_FLOAT[ref.dtype], *_coop_config(ref.shape[2], groups, ref.dtype))
+        flags = (cube, width, height, groups, fusion, per_view)
+        _coop_launch(
+            bwd,
+            ref,
+            src,
+            src_valid,
+            rot,
+            trans,
+            distances,
+            flags,
+            [_wp_arg(grad_ref.reshape(-1)), _wp_arg(grad_src.reshape(-1))],
+            extra=(_wp_arg(grad_out.reshape(-1)),),
+        )
+    return grad_ref.to(ref.dtype), grad_src.to(ref.dtype)
+
+
+@_sweep_coop_backward.register_fake
+def _(grad_out, ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view):
+    return ref.new_empty(ref.shape), src.new_empty(src.shape)
+
+
+def _sweep_coop_grad(ctx, grad_out, grad_valid):
+    ref, src, src_valid, rot, trans, distances = ctx.saved_tensors
+    grad_ref, grad_src = _sweep_coop_backward(
+        grad_out.contiguous(), ref, src, src_valid, rot, trans, distances, *ctx.flags
+    )
+    return grad_ref, grad_src, None, None, None, None, None, None, None, None, None, None
+
+
+_sweep_coop.register_autograd(_sweep_coop_grad, setup_context=_sweep_setup)
+
+
 # ------------------------------------------------------------------------------- public API
 
 
@@ -267,6 +418,38 @@ def build_cost_volume(
     elsewhere. Differentiable w.r.t. ref_feat and src_feats; the warped (B, V, C, D, ...) volume
     is never formed.
     """
+    return sweep_with(
+        ref_feat,
+        src_feats,
+        src_from_ref,
+        distances,
+        fusion=fusion,
+        groups=groups,
+        src_valid=src_valid,
+        per_view=per_view,
+        impl="auto",
+    )
+
+
+def sweep_with(
+    ref_feat: torch.Tensor,
+    src_feats: torch.Tensor,
+    src_from_ref: torch.Tensor,
+    distances: torch.Tensor,
+    *,
+    fusion: str = "gwc",
+    groups: int = 8,
+    src_valid: torch.Tensor | None = None,
+    per_view: bool = False,
+    impl: str = "auto",
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """`build_cost_volume` with a choice of kernels (tests and benchmarks pin one):
+    "generic" (thread per hypothesis and pixel, channels-first; CPU and CUDA, any shape and
+    dtype), "coop" (CUDA, float16/32, C/32 in {1, 2, 4} channels per lane, gwc or variance with
+    one source or per view; channels-last features are used in place, others are transposed
+    into a copy) or "auto" (coop where it applies, else generic)."""
+    if impl not in _IMPLS:
+        raise ValueError(f"impl must be one of {_IMPLS}, got {impl!r}")
     cube, b, v, c, h, w = _check_features(ref_feat, src_feats)
     device = ref_feat.device
     if fusion not in _FUSIONS:
@@ -305,9 +488,28 @@ def build_cost_volume(
     rot = pose[:, :, :3, :3].to(comp).reshape(b * v, 3, 3).contiguous()
     trans = pose[:, :, :3, 3].to(comp).reshape(b * v, 3).contiguous()
     npix = dist.shape[-1]
-    out, valid = _sweep(
-        ref_feat.contiguous().reshape(b * f, c, npix),
-        src_feats.contiguous().reshape(b * v * f, c, npix),
+    coop_ok = (
+        ref_feat.is_cuda
+        and _coop_config(c, groups, ref_feat.dtype) is not None
+        and (fusion == "gwc" or per_view or v == 1)
+    )
+    if impl == "coop" and not coop_ok:
+        raise ValueError(f"impl='coop' does not cover this call (device, dtype, C={c}, groups={groups}, fusion)")
+    if impl != "generic" and coop_ok:
+        # Channels-last views: free when the features already are channels-last in memory.
+        last = (0, 2, 3, 1) if not cube else (0, 1, 3, 4, 2)
+        ref_in = ref_feat.permute(*last).contiguous().reshape(b * f, npix, c)
+        src_in = src_feats.permute(0, 1, *[a + 1 for a in last[1:]]).contiguous().reshape(b * v * f, npix, c)
+        # 16-byte vector loads need aligned rows (a view into a larger tensor may not be).
+        ref_in, src_in = (t if t.data_ptr() % 16 == 0 else t.clone() for t in (ref_in, src_in))
+        op = _sweep_coop
+    else:
+        ref_in = ref_feat.contiguous().reshape(b * f, c, npix)
+        src_in = src_feats.contiguous().reshape(b * v * f, c, npix)
+        op = _sweep
+    out, valid = op(
+        ref_in,
+        src_in,
         valid_rows,
         rot,
         trans,

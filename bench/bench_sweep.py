@@ -1,0 +1,78 @@
+"""CPU benchmark of build_cost_volume (the generic Warp kernel: CPU kernels run serially) against
+the naive torch sweep (bench/naive_sweep.py: grid_sample into the full warped volume, then the
+group mean), forward and forward+backward, at a small shape: ERP 32x64 and cube 6x16x16,
+C=32, G=8, D=16, B=1, V=1, float32, a random rotation and translation between the views.
+`pytest bench/bench_sweep.py --benchmark-only` (torch threads in the header)."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import pytest
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from naive_sweep import cube_pad_index, naive_cost_volume, sampling_grid  # noqa: E402
+
+from fova_warp.ops.sweep import build_cost_volume, inverse_distances  # noqa: E402
+
+C, G, D = 32, 8, 16
+
+
+def setup(cube: bool):
+    gen = torch.Generator().manual_seed(0)
+    h, w = (16, 16) if cube else (32, 64)
+    shape = (1, 6, C, w, w) if cube else (1, C, h, w)
+    ref = torch.randn(shape, generator=gen)
+    src = torch.randn((1, 1, *shape[1:]), generator=gen)
+    q, _ = torch.linalg.qr(torch.randn(3, 3, dtype=torch.float64, generator=gen))
+    pose = torch.eye(4, dtype=torch.float64).repeat(1, 1, 1, 1)
+    pose[0, 0, :3, :3] = q * torch.det(q)
+    pose[0, 0, :3, 3] = torch.tensor([0.3, -0.1, 0.2], dtype=torch.float64)
+    dist = inverse_distances(0.5, 50.0, D)
+    grid = sampling_grid(cube, h, w, pose.float(), dist)
+    index = cube_pad_index(w) if cube else None
+    return ref, src, pose, dist, grid, index
+
+
+def shape_name(cube: bool) -> str:
+    return f"{'cube 6x16x16' if cube else 'ERP 32x64'} C={C} G={G} D={D} B=1 V=1 float32"
+
+
+def fused(ref, src, pose, dist):
+    return build_cost_volume(ref, src, pose, dist, groups=G)[0]
+
+
+def naive(ref, src, grid, index):
+    return naive_cost_volume(ref, src, grid, D, G, "gwc", index)
+
+
+@pytest.mark.parametrize("cube", [False, True], ids=["erp", "cube"])
+@pytest.mark.parametrize("impl", ["fused", "naive"])
+def test_sweep_forward(benchmark, threads, cube, impl):
+    ref, src, pose, dist, grid, index = setup(cube)
+    # both project in float32: a few 1e-5 apart at the seam
+    torch.testing.assert_close(fused(ref, src, pose, dist), naive(ref, src, grid, index), rtol=1e-4, atol=2e-4)
+    benchmark.group = f"sweep forward {shape_name(cube)}, torch threads {threads}"
+    if impl == "fused":
+        benchmark(fused, ref, src, pose, dist)
+    else:
+        benchmark(naive, ref, src, grid, index)
+
+
+@pytest.mark.parametrize("cube", [False, True], ids=["erp", "cube"])
+@pytest.mark.parametrize("impl", ["fused", "naive"])
+def test_sweep_forward_backward(benchmark, threads, cube, impl):
+    ref, src, pose, dist, grid, index = setup(cube)
+    ref.requires_grad_(True)
+    src.requires_grad_(True)
+    seed = torch.randn_like(fused(ref, src, pose, dist))
+
+    def step():
+        out = fused(ref, src, pose, dist) if impl == "fused" else naive(ref, src, grid, index)
+        return torch.autograd.grad(out, (ref, src), seed)
+
+    benchmark.group = f"sweep forward+backward {shape_name(cube)}, torch threads {threads}"
+    benchmark(step)

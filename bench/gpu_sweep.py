@@ -1,0 +1,415 @@
+"""GPU benchmark of build_cost_volume against the naive torch sweep (run from a checkout on a CUDA
+machine, no network): `python bench/gpu_sweep.py`.
+
+First checks the CUDA results (cooperative and generic kernels, float32 and float16, forward
+and gradients, seams, masks, per-view) against float64 references on the GPU: the naive torch
+sweep (an independent projection and grid_sample) and the generic kernel in float64 (itself
+checked against the tests' twin on CPU). Then times, at the paper's sizes (ERP 96x256 and cube
+6x64x64, C=128, G=8, D=48, V=1 and 2, B=1 and 4, float32 and float16), with a random ERA-like
+rotation and a translation between the views:
+  naive      grid_sample into the warped volume + group mean, sampling grid precomputed;
+  naive+proj the same with its projection computed in torch inside the timed region;
+  fused      build_cost_volume (cooperative kernels) on channels-last features (used in place);
+  fused cf   the same on channels-first features (includes their transpose into a copy);
+  generic    the thread-per-(hypothesis, pixel) channels-first kernel.
+Forward and forward+backward medians (CUDA events, inputs rotated over 3 sets), and the
+forward's peak extra memory next to the output's size. Prints one table last; writes JSON
+to $OUT/gpu_sweep.json when OUT is set.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import statistics
+import sys
+
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from naive_sweep import cube_pad_index, naive_cost_volume, sampling_grid  # noqa: E402
+
+from fova_warp.kernels import sweep as sweep_kernels  # noqa: E402
+from fova_warp.ops import sweep as sweep_ops  # noqa: E402
+from fova_warp.ops.sweep import reciprocal_tangent_distances, sweep_with  # noqa: E402
+
+DEV = torch.device("cuda")
+
+
+def random_pose(b: int, v: int, gen: torch.Generator, rotate: bool = True, shift: float = 0.3) -> torch.Tensor:
+    pose = torch.eye(4, dtype=torch.float64).repeat(b, v, 1, 1)
+    if rotate:
+        q, r = torch.linalg.qr(torch.randn(b * v, 3, 3, dtype=torch.float64, generator=gen))
+        q = q * torch.sign(torch.diagonal(r, dim1=-2, dim2=-1))[:, None, :]
+        pose[:, :, :3, :3] = (q * torch.det(q)[:, None, None]).reshape(b, v, 3, 3)
+    t = torch.randn(b, v, 3, dtype=torch.float64, generator=gen)
+    pose[:, :, :3, 3] = shift * t / t.norm(dim=-1, keepdim=True)
+    return pose.to(DEV)
+
+
+def features(cube: bool, b: int, v: int, c: int, h: int, w: int, dtype, gen, channels_last=False):
+    shape_r = (b, 6, c, w, w) if cube else (b, c, h, w)
+    ref = torch.randn(shape_r, generator=gen).to(DEV, dtype)
+    src = torch.randn((b, v, *shape_r[1:]), generator=gen).to(DEV, dtype)
+    if channels_last:  # same values, channels-last memory (what a channels_last network produces)
+        if cube:
+            ref = ref.permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3)
+            src = src.permute(0, 1, 2, 4, 5, 3).contiguous().permute(0, 1, 2, 5, 3, 4)
+        else:
+            ref = ref.contiguous(memory_format=torch.channels_last)
+            src = src.permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3)
+    return ref, src
+
+
+def rel(a: torch.Tensor, b: torch.Tensor) -> float:
+    a, b = a.double(), b.double()
+    if not torch.isfinite(a).all():
+        return float("nan")
+    return float((a - b).norm() / b.norm().clamp(min=1e-300))
+
+
+def poison() -> None:
+    """Leave NaN-filled blocks in torch's cache so an unwritten output element shows up."""
+    x = torch.full((1 << 28,), float("nan"), device=DEV)
+    del x
+
+
+# ------------------------------------------------------------------------------- checks
+
+
+def check_all(failures: list[str]) -> list[str]:
+    lines = []
+    gen = torch.Generator().manual_seed(1)
+    dist = reciprocal_tangent_distances(0.5, 50.0, 40, dtype=torch.float64).to(DEV)
+    for cube in (False, True):
+        h, w = (16, 16) if cube else (32, 64)
+        for v, fusion, per_view in ((1, "gwc", False), (2, "gwc", False), (1, "variance", False), (2, "gwc", True)):
+            pose = random_pose(2, v, gen)
+            ref64, src64 = features(cube, 2, v, 128, h, w, torch.float64, gen)
+            if not per_view:
+                grid = sampling_grid(cube, h, w, pose, dist)
+                idx = cube_pad_index(w, DEV) if cube else None
+                want = naive_cost_volume(ref64, src64, grid, len(dist), 8, fusion, idx)
+            else:
+                want, _ = sweep_with(ref64, src64, pose, dist, fusion=fusion, per_view=True, impl="generic")
+            for dtype, tol in ((torch.float32, 1e-5), (torch.float16, 3e-3)):
+                for impl in ("coop", "generic"):
+                    for cl in (False, True) if impl == "coop" else (False,):
+                        r, s = features(cube, 2, v, 128, h, w, dtype, torch.Generator().manual_seed(0), cl)
+                        r.copy_(ref64.to(dtype))
+                        s.copy_(src64.to(dtype))
+                        poison()
+                        vol, valid = sweep_with(r, s, pose, dist, fusion=fusion, per_view=per_view, impl=impl)
+                        torch.cuda.synchronize()
+                        e = rel(vol, want)
+                        ok = e < tol and bool(valid.all())
+                        name = (
+                            f"{'cube' if cube else 'erp'} V={v} {fusion}{' per_view' if per_view else ''} "
+                            f"{str(dtype)[6:]} {impl}{' channels-last' if cl else ''}"
+                        )
+                        lines.append(f"check fwd {name}: rel err {e:.2e} {'ok' if ok else 'FAIL'}")
+                        if not ok:
+                            failures.append(name)
+        # masks, corners, gradients: against the generic kernel in float64
+        for v, fusion, per_view in ((2, "gwc", False), (1, "variance", False), (2, "variance", True)):
+            pose = random_pose(2, v, gen)
+            ref64, src64 = features(cube, 2, v, 128, h, w, torch.float64, gen)
+            mshape = (2, v, 6, w, w) if cube else (2, v, h, w)
+            mask = torch.rand(mshape, generator=gen).to(DEV) > 0.2
+            ref64.requires_grad_(True)
+            src64.requires_grad_(True)
+            want, want_valid = sweep_with(
+                ref64, src64, pose, dist, fusion=fusion, src_valid=mask, per_view=per_view, impl="generic"
+            )
+            seed = torch.randn(want.shape, generator=gen).to(DEV, torch.float64)
+            g_ref, g_src = torch.autograd.grad((want * seed).sum(), (ref64, src64))
+            for dtype, tol in ((torch.float32, 1e-5), (torch.float16, 3e-3)):
+                r = ref64.detach().to(dtype).requires_grad_(True)
+                s = src64.detach().to(dtype).requires_grad_(True)
+                poison()
+                vol, valid = sweep_with(r, s, pose, dist, fusion=fusion, src_valid=mask, per_view=per_view, impl="coop")
+                gr, gs = torch.autograd.grad((vol.double() * seed).sum(), (r, s))
+                errs = (rel(vol, want), rel(gr, g_ref), rel(gs, g_src))
+                ok = all(x < tol * 3 for x in errs) and torch.equal(valid, want_valid)
+                kind = f"{'cube' if cube else 'erp'} V={v} {fusion}{' per_view' if per_view else ''}"
+                name = f"{kind} masked {str(dtype)[6:]}"
+                lines.append(
+                    f"check fwd+grad {name} coop: vol {errs[0]:.2e} d_ref {errs[1]:.2e} d_src {errs[2]:.2e} "
+                    f"valid {'equal' if torch.equal(valid, want_valid) else 'DIFFER'} {'ok' if ok else 'FAIL'}"
+                )
+                if not ok:
+                    failures.append(name + " grad")
+    return lines
+
+
+# ------------------------------------------------------------------------------- timing
+
+
+def kernel_ms(fn, keys: tuple[str, ...], iters: int = 6) -> dict[str, float]:
+    """Mean device time per call of the kernels whose names contain each key (CUPTI, so the
+    host's launch overhead is not in it)."""
+    fn(0)
+    torch.cuda.synchronize()
+    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CUDA]) as prof:
+        for i in range(iters):
+            fn(i % 3)
+        torch.cuda.synchronize()
+    out = dict.fromkeys(keys, 0.0)
+    for evt in prof.key_averages():
+        total = getattr(evt, "device_time_total", None)
+        if total is None:
+            total = evt.cuda_time_total
+        for k in keys:
+            if k in evt.key:
+                out[k] += total / iters / 1e3
+    return out
+
+
+def variant_study() -> list[str]:
+    """Kernel-only times of cooperative-kernel variants at ERP 96x256, C=128, G=8, D=48, B=1, V=1."""
+    lines = []
+    gen = torch.Generator().manual_seed(3)
+    c, g, d, h, w = 128, 8, 48, 96, 256
+    dist = reciprocal_tangent_distances(0.5, 100.0, d).to(DEV)
+    pose = random_pose(1, 1, gen)
+    rot = pose[:, :, :3, :3].float().reshape(1, 3, 3).contiguous()
+    trans = pose[:, :, :3, 3].float().reshape(1, 3).contiguous()
+    dview = dist.view(1, 1, d, 1).expand(1, 1, d, h * w)
+    ref64, src64 = features(False, 1, 1, c, h, w, torch.float64, gen)
+    want, _ = sweep_with(ref64, src64, pose, dist, groups=g, impl="generic")
+    want = want.reshape(1, g, d, h * w)
+    flags = (False, w, h, g, 0, False)
+    for dtype in (torch.float32, torch.float16):
+        sets = []
+        for _ in range(3):
+            r, s_ = features(False, 1, 1, c, h, w, dtype, gen)
+            sets.append(
+                (
+                    r.permute(0, 2, 3, 1).reshape(1, h * w, c).contiguous(),
+                    s_.permute(0, 1, 3, 4, 2).reshape(1, h * w, c).contiguous(),
+                )
+            )
+        r0 = ref64.to(dtype).permute(0, 2, 3, 1).reshape(1, h * w, c).contiguous()
+        s0 = src64.to(dtype).permute(0, 1, 3, 4, 2).reshape(1, h * w, c).contiguous()
+        sets[0] = (r0, s0)
+        out = torch.empty((1, g, d, h * w), dtype=dtype, device=DEV)
+        valid = torch.empty((1, d, h * w), dtype=torch.uint8, device=DEV)
+        gout = torch.randn((1, g, d, h * w), generator=gen).to(DEV, dtype)
+        # (unroll, min_blocks, shared-memory tap table); the first is the default
+        if dtype == torch.float32:
+            variants = ((4, 0, False), (1, 0, False), (2, 4, False), (2, 0, True), (4, 0, True))
+        else:
+            variants = ((4, 0, False), (2, 0, True))
+        for unroll, min_blocks, table in variants:
+            fwd, bwd = sweep_kernels.coop_kernels(sweep_ops._TO_WP_FLOAT[dtype], 4, 4, unroll, min_blocks, table)
+
+            def run_fwd(i, fwd=fwd, sets=sets, out=out, valid=valid):
+                r, s_ = sets[i]
+                sweep_ops._coop_launch(
+                    fwd,
+                    r,
+                    s_,
+                    None,
+                    rot,
+                    trans,
+                    dview,
+                    flags,
+                    [sweep_ops._wp_arg(out.reshape(-1)), sweep_ops._wp_arg(valid)],
+                )
+
+            def run_bwd(i, bwd=bwd, sets=sets, gout=gout):
+                r, s_ = sets[i]
+                gr = torch.zeros(r.shape, dtype=torch.float32, device=DEV)
+                gs = torch.zeros(s_.shape, dtype=torch.float32, device=DEV)
+                sweep_ops._coop_launch(
+                    bwd,
+                    r,
+                    s_,
+                    None,
+                    rot,
+                    trans,
+                    dview,
+                    flags,
+                    [sweep_ops._wp_arg(gr.reshape(-1)), sweep_ops._wp_arg(gs.reshape(-1))],
+                    extra=(sweep_ops._wp_arg(gout.reshape(-1)),),
+                )
+
+            run_fwd(0)
+            torch.cuda.synchronize()
+            err = rel(out, want)
+            tf = kernel_ms(run_fwd, ("coop_fwd",))["coop_fwd"]
+            tb = kernel_ms(run_bwd, ("coop_bwd",))["coop_bwd"]
+            lines.append(
+                f"variant {str(dtype)[6:]} unroll={unroll} min_blocks={min_blocks} table={table}: "
+                f"fwd kernel {tf * 1e3:7.1f} us "
+                f"bwd kernel {tb * 1e3:7.1f} us  rel err {err:.1e}"
+            )
+            print(lines[-1], flush=True)
+    return lines
+
+
+def median_ms(fn, sets: int, budget_ms: float = 25.0, reps: int = 5) -> float:
+    for i in range(2):
+        fn(i % sets)
+    torch.cuda.synchronize()
+    start, stop = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+    start.record()
+    fn(0)
+    stop.record()
+    stop.synchronize()
+    iters = max(3, min(200, int(budget_ms / max(start.elapsed_time(stop), 1e-3))))
+    times = []
+    for _ in range(reps):
+        start.record()
+        for i in range(iters):
+            fn(i % sets)
+        stop.record()
+        stop.synchronize()
+        times.append(start.elapsed_time(stop) / iters)
+    return statistics.median(times)
+
+
+def peak_extra_mb(fn) -> float:
+    torch.cuda.synchronize()
+    torch.cuda.reset_peak_memory_stats()
+    base = torch.cuda.memory_allocated()
+    out = fn(0)
+    torch.cuda.synchronize()
+    peak = torch.cuda.max_memory_allocated() - base
+    del out
+    return peak / 2**20
+
+
+def bench_row(cube: bool, v: int, b: int, dtype, rotate: bool = True, generic: bool = True) -> dict:
+    c, g, d = 128, 8, 48
+    h, w = (64, 64) if cube else (96, 256)
+    gen = torch.Generator().manual_seed(5)
+    dist = reciprocal_tangent_distances(0.5, 100.0, d).to(DEV)
+    sets = [
+        (*features(cube, b, v, c, h, w, dtype, gen), *features(cube, b, v, c, h, w, dtype, gen, True)) for _ in range(3)
+    ]
+    pose = random_pose(b, v, gen, rotate=rotate)
+    comp = torch.float32
+    grid = sampling_grid(cube, h, w, pose.to(comp), dist.to(comp)).to(dtype)
+    idx = cube_pad_index(w, DEV) if cube else None
+    out_mb = b * g * d * (6 * w * w if cube else h * w) * torch.finfo(dtype).bits / 8 / 2**20
+    row = {"rep": "cube 6x64x64" if cube else "ERP 96x256", "V": v, "B": b, "dtype": str(dtype)[6:]}
+    row["rotated"] = rotate
+    row["out_MB"] = out_mb
+
+    def naive(i, proj=False):
+        r, s = sets[i][:2]
+        gr = sampling_grid(cube, h, w, pose.to(comp), dist.to(comp)).to(dtype) if proj else grid
+        return naive_cost_volume(r, s, gr, d, g, "gwc", idx)
+
+    def fused(i, cl=True, impl="coop"):
+        r, s = sets[i][2:] if cl else sets[i][:2]
+        return sweep_with(r, s, pose, dist, groups=g, impl=impl)[0]
+
+    grads = [tuple(t.detach().clone().requires_grad_(True) for t in (s[0], s[1], s[2], s[3])) for s in sets]
+    seed = torch.randn(((b, 6, g, d, w, w) if cube else (b, g, d, h, w)), generator=gen).to(DEV, dtype)
+
+    def naive_fb(i):
+        r, s = grads[i][:2]
+        naive_cost_volume(r, s, grid, d, g, "gwc", idx).backward(seed)
+
+    def fused_fb(i):
+        r, s = grads[i][2:]
+        sweep_with(r, s, pose, dist, groups=g, impl="coop")[0].backward(seed)
+
+    with torch.no_grad():
+        row["naive_fwd_ms"] = median_ms(naive, 3)
+        row["naive_proj_fwd_ms"] = median_ms(lambda i: naive(i, True), 3)
+        row["fused_fwd_ms"] = median_ms(fused, 3)
+        row["fused_cf_fwd_ms"] = median_ms(lambda i: fused(i, False), 3)
+        row["generic_fwd_ms"] = median_ms(lambda i: fused(i, False, "generic"), 3) if generic else float("nan")
+        row["naive_mem_MB"] = peak_extra_mb(naive)
+        row["fused_mem_MB"] = peak_extra_mb(fused)
+        row["fused_cf_mem_MB"] = peak_extra_mb(lambda i: fused(i, False))
+    row["naive_fb_ms"] = median_ms(naive_fb, 3)
+    row["fused_fb_ms"] = median_ms(fused_fb, 3)
+    try:
+        kern = kernel_ms(fused_fb, ("coop_fwd", "coop_bwd"))
+    except Exception as exc:  # the profiler is optional
+        print("profiler failed:", repr(exc))
+        kern = {"coop_fwd": float("nan"), "coop_bwd": float("nan")}
+    row["fused_fwd_kernel_ms"], row["fused_bwd_kernel_ms"] = kern["coop_fwd"], kern["coop_bwd"]
+    return row
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--skip-checks", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="only ERP 96x256 B=1 V=1 float32")
+    ap.add_argument("--variants", action="store_true", help="also time cooperative-kernel variants")
+    args = ap.parse_args()
+    import warp as wp
+
+    props = torch.cuda.get_device_properties(0)
+    now = datetime.datetime.now().isoformat(timespec="seconds")
+    print(f"date {now}  card {props.name}  SMs {props.multi_processor_count}")
+    print(f"torch {torch.__version__}  warp {wp.__version__}  cuda {torch.version.cuda}")
+    failures: list[str] = []
+    if not args.skip_checks:
+        for line in check_all(failures):
+            print(line, flush=True)
+    variants = []
+    if args.variants:
+        try:
+            variants = variant_study()
+        except Exception as exc:  # keep the table even if a variant breaks
+            import traceback
+
+            traceback.print_exc()
+            variants = [f"variant study failed: {exc!r}"]
+    rows = []
+    configs = [(False, 1, 1, torch.float32)]
+    if not args.quick:
+        configs = [
+            (cube, v, b, dt)
+            for cube in (False, True)
+            for v in (1, 2)
+            for b in (1, 4)
+            for dt in (torch.float32, torch.float16)
+        ]
+    for cube, v, b, dt in configs:
+        rows.append(bench_row(cube, v, b, dt))
+        print("row", json.dumps(rows[-1]), flush=True)
+    rows.append(bench_row(False, 1, 1, torch.float32, rotate=False))
+    print("row", json.dumps(rows[-1]), flush=True)
+    if os.environ.get("OUT"):
+        with open(os.path.join(os.environ["OUT"], "gpu_sweep.json"), "w") as fh:
+            json.dump({"card": props.name, "rows": rows, "failures": failures}, fh, indent=1)
+    head = (
+        f"{'shape':<13}{'V':>2}{'B':>3} {'dtype':<8}{'rot':>4} | {'naive':>7} {'n+proj':>7} {'fused':>7} "
+        f"{'fusedcf':>7} {'generic':>7} {'x':>5} | {'naive fb':>8} {'fused fb':>8} {'x':>5} | "
+        f"{'out MB':>7} {'naive MB':>8} {'fused MB':>8} {'cf MB':>7}"
+    )
+    print("\nforward / forward+backward in ms (median), peak extra forward memory in MiB; card", props.name)
+    print(head)
+    for r in rows:
+        print(
+            f"{r['rep']:<13}{r['V']:>2}{r['B']:>3} {r['dtype']:<8}{'y' if r['rotated'] else 'n':>4} | "
+            f"{r['naive_fwd_ms']:7.3f} {r['naive_proj_fwd_ms']:7.3f} {r['fused_fwd_ms']:7.3f} "
+            f"{r['fused_cf_fwd_ms']:7.3f} {r['generic_fwd_ms']:7.3f} {r['naive_fwd_ms'] / r['fused_fwd_ms']:5.1f} | "
+            f"{r['naive_fb_ms']:8.3f} {r['fused_fb_ms']:8.3f} {r['naive_fb_ms'] / r['fused_fb_ms']:5.1f} | "
+            f"{r['out_MB']:7.1f} {r['naive_mem_MB']:8.1f} {r['fused_mem_MB']:8.1f} {r['fused_cf_mem_MB']:7.1f}"
+        )
+    print("\nkernel-only (CUPTI) fused forward / backward in us:")
+    for r in rows:
+        print(
+            f"{r['rep']:<13}{r['V']:>2}{r['B']:>3} {r['dtype']:<8}{'y' if r['rotated'] else 'n':>4} | "
+            f"fwd {r['fused_fwd_kernel_ms'] * 1e3:8.1f}  bwd {r['fused_bwd_kernel_ms'] * 1e3:8.1f}  "
+            f"naive fb / kernels fb {r['naive_fb_ms'] / (r['fused_fwd_kernel_ms'] + r['fused_bwd_kernel_ms']):5.1f}"
+        )
+    for line in variants:
+        print(line)
+    print("checks:", "all passed" if not failures else f"FAILED {failures}")
+    return 1 if failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
