@@ -10,6 +10,7 @@ format. Checkpoints are dicts read with `torch.load(weights_only=True)` (see
 from __future__ import annotations
 
 import dataclasses
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -33,6 +34,7 @@ from fova_warp.nets import (
 )
 from fova_warp.ops.sweep import build_cost_volume, inverse_distances, reciprocal_tangent_distances
 
+LOG = logging.getLogger(__name__)
 STRIDE = 32  # the refinement encoder's total stride; the sweep runs at 1/4, the regulariser to 1/32
 
 
@@ -170,11 +172,12 @@ class FovaDepth(nn.Module):
         self.register_buffer("hypotheses", make(config.d_min, config.d_max, config.num_hypotheses), persistent=False)
         self.weights_reports: dict[str, WeightsReport] = {}
         if config.resnet_weights is not None:
-            self.weights_reports["features"] = load_resnet34_weights(self.features.backbone, config.resnet_weights)
+            encoders = {"features": self.features.backbone}
             if self.refinement is not None:
-                self.weights_reports["refinement"] = load_resnet34_weights(
-                    self.refinement.encoder, config.resnet_weights
-                )
+                encoders["refinement"] = self.refinement.encoder
+            for name, encoder in encoders.items():
+                self.weights_reports[name] = report = load_resnet34_weights(encoder, config.resnet_weights)
+                LOG.info("ResNet34 weights %s -> %s encoder: %s", config.resnet_weights, name, report)
 
     # ------------------------------------------------------------------------------ checks
 

@@ -153,7 +153,7 @@ def test_invalid_pixels_do_not_matter_whatever_they_hold(canonical):
 
 @pytest.mark.parametrize("canonical", ["erp", "cube"])
 def test_training_step_gives_finite_gradients_to_every_parameter(canonical):
-    cfg = SMALL[canonical]
+    cfg = model_preset("small" if canonical == "erp" else "small-cube")
     images, poses, gt = box_room(canonical, cfg.width, views=3)  # 3 views: view weighting on
     valid = all_valid(images)
     if canonical == "cube":
@@ -262,3 +262,24 @@ def test_view_weighting_ignores_sources_that_did_not_see_a_voxel():
     torch.testing.assert_close(out[:, :, 1, 1:], (weights * volume).sum(1)[:, :, 1, 1:])
     cube = volume.reshape(1, 3, 1, 4, 2, 3, 5)  # (B, V, 6 -> 1 face, G, ...)
     torch.testing.assert_close(vw(cube, seen[:, :, None], group_dim=3)[:, 0], out)
+
+
+def test_resnet_weights_initialise_both_encoders_and_checkpoints_do_not_need_the_file(tmp_path):
+    from fova_warp.nets import ResNet34
+
+    state = {k: v + 0.5 if v.is_floating_point() else v for k, v in ResNet34(3, 4).state_dict().items()}
+    state["fc.weight"], state["fc.bias"] = torch.zeros(1000, 512), torch.zeros(1000)
+    path = tmp_path / "resnet34-local.pth"
+    torch.save(state, path)
+    model = FovaDepth(dataclasses.replace(SMALL["erp"], resnet_weights=str(path)))
+    features, refinement = model.features.backbone, model.refinement.encoder
+    torch.testing.assert_close(features.get_submodule("layer3.5.conv2").weight, state["layer3.5.conv2.weight"])
+    torch.testing.assert_close(refinement.get_submodule("layer4.2.bn2").bias, state["layer4.2.bn2.bias"])
+    torch.testing.assert_close(model.features.backbone.conv1.weight, state["conv1.weight"])
+    assert model.weights_reports["refinement"].mismatched == ["conv1.weight"]
+    assert "layer4.0.conv1.weight" in model.weights_reports["features"].unexpected
+    ckpt = model.checkpoint_state()
+    path.unlink()
+    loaded = load_model(ckpt)
+    assert loaded.config.resnet_weights is None
+    torch.testing.assert_close(loaded.features.backbone.conv1.weight, state["conv1.weight"])
