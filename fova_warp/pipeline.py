@@ -108,8 +108,9 @@ def to_reference_camera(
     prediction `(B, 1, H, W)` / `(B, 6, 1, W, W)` in baseline units -> `(B, 1, h, w)` at the
     reference camera's full resolution; NaN where the camera sees nothing canonical.
     """
-    cam_to_world = batch.cam_to_world[:, 0].to(device=prediction.device, dtype=torch.float64)
     canon_to_world = canon.canon_to_world[:, 0].to(torch.float64)
-    # only the rotation matters for the warp; translations are shared by construction
+    # only the rotation matters for the warp; take the translation of the (normalised) canonical frame
+    cam_to_world = batch.cam_to_world[:, 0].to(device=prediction.device, dtype=torch.float64).clone()
+    cam_to_world[:, :3, 3] = canon_to_world[:, :3, 3]
     back = warp_from_canonical(prediction, camera, batch.cameras[0], canon_to_world, cam_to_world, "bilinear")
     return back * canon.baseline.to(back.dtype).view(-1, 1, 1, 1)

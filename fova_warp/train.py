@@ -202,8 +202,9 @@ def train(
         step = int(state["step"])
     net: torch.nn.Module = model
     if world > 1:
+        # find_unused_parameters: with one source the view weighting is skipped
         net = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[local_rank] if device.type == "cuda" else None
+            model, device_ids=[local_rank] if device.type == "cuda" else None, find_unused_parameters=True
         )
 
     def checkpoint(path_step: int) -> Path:
@@ -258,9 +259,14 @@ def train(
                 )
             opt.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
-            if cfg.optim.grad_clip is not None:
-                scaler.unscale_(opt)
-                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.grad_clip)
+            scaler.unscale_(opt)
+            max_norm = float("inf") if cfg.optim.grad_clip is None else cfg.optim.grad_clip
+            grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), max_norm)
+            if not use_amp and not torch.isfinite(grad_norm):  # under AMP the scaler skips such steps
+                bar.close()
+                raise TrainingStopped(
+                    f"gradients became non-finite at step {step}; the last good checkpoint {last_path} is kept"
+                )
             scaler.step(opt)
             scaler.update()
             sched.step()

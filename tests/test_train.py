@@ -1,0 +1,195 @@
+"""The main job: training lowers the loss, resumes bit for bit, survives kills, DDP agrees, predict works."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.multiprocessing as mp
+
+from fova_warp.checkpoint import load_checkpoint
+from fova_warp.config import ConfigError
+from fova_warp.data.synth import build_preset
+from fova_warp.settings import compose
+from fova_warp.train import TrainingStopped, train
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("data")
+    return build_preset("indoor-pinhole-train", root / "train", num=4, width=64, height=48, progress=False)
+
+
+def _cfg(data: Path, run_root: Path, **train):
+    overrides = [
+        "model.height=32",
+        "model.width=64",
+        "model.num_hypotheses=8",
+        f"data.train=folder:{data}",
+        "data.test=[]",
+        "data.color_jitter=0.0",
+        "optim.milestones=[]",
+        "optim.lr=3.0e-4",
+        f"runs_dir={run_root}",
+        "train.max_minutes=null",
+    ]
+    overrides += [f"train.{k}={v}" for k, v in train.items()]
+    return compose("small", overrides=overrides)
+
+
+def _weights(path: Path) -> dict[str, torch.Tensor]:
+    return load_checkpoint(path)["model"]
+
+
+def test_short_training_run_lowers_the_loss(tiny_data, tmp_path):
+    from fova_warp.tblog import ScalarWriter  # noqa: F401  (the run logs through it)
+
+    cfg = _cfg(tiny_data, tmp_path, steps=40, batch_size=2, era="false", log_every=1, checkpoint_every=40)
+    losses = []
+    import fova_warp.train as tr
+
+    original = tr.distance_loss
+
+    def spy(out, gt):
+        loss, parts = original(out, gt)
+        losses.append(loss.item())
+        return loss, parts
+
+    tr.distance_loss = spy
+    try:
+        train(cfg, tmp_path / "run", progress=False)
+    finally:
+        tr.distance_loss = original
+    assert np.mean(losses[-8:]) < 0.7 * np.mean(losses[:8]), losses
+    assert (tmp_path / "run" / "config.yaml").is_file()
+    assert list((tmp_path / "run" / "tb").glob("events.out.tfevents.*"))
+
+
+def test_resume_reproduces_the_uninterrupted_run_bit_for_bit(tiny_data, tmp_path):
+    full = _cfg(tiny_data, tmp_path, steps=4, checkpoint_every=100)
+    straight = train(full, tmp_path / "a", progress=False)
+    half = replace(full, train=replace(full.train, steps=2))
+    train(half, tmp_path / "b", progress=False)
+    resumed = train(full, tmp_path / "b", resume=True, progress=False)
+    a, b = _weights(straight), _weights(resumed)
+    assert load_checkpoint(resumed)["step"] == 4
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+
+
+def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tiny_data, tmp_path, monkeypatch):
+    import fova_warp.train as tr
+
+    cfg = _cfg(tiny_data, tmp_path, steps=2, checkpoint_every=1)
+    train(cfg, tmp_path / "run", progress=False)
+    good = _weights(tmp_path / "run" / "checkpoints" / "last.pt")
+    original = tr.distance_loss
+
+    def poisoned(out, gt):  # a NaN in the ground truth of one batch, as a corrupt file would give
+        loss, parts = original(out, gt)
+        return loss * float("nan"), parts
+
+    monkeypatch.setattr(tr, "distance_loss", poisoned)
+    longer = replace(cfg, train=replace(cfg.train, steps=4))
+    with pytest.raises(TrainingStopped, match="non-finite"):
+        train(longer, tmp_path / "run", resume=True, progress=False)
+    after = load_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt")
+    assert after["step"] == 2
+    assert all(torch.equal(good[k], after["model"][k]) for k in good)
+
+
+def _launch(tiny_data: Path, run_dir: Path, steps: int) -> subprocess.Popen:
+    args = [
+        sys.executable, "-m", "fova_warp.train", "--no-eval", "--set", "model.height=32", "--set", "model.width=64",
+        "--set", "model.num_hypotheses=8", "--set", f"data.train=folder:{tiny_data}", "--set", "data.test=[]",
+        "--set", f"train.steps={steps}", "--set", "train.checkpoint_every=1", "--set", f"runs_dir={run_dir}",
+    ]  # fmt: skip
+    return subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _wait_for_checkpoint(run_root: Path, proc: subprocess.Popen, timeout: float = 240.0) -> Path:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        found = list(run_root.glob("*/checkpoints/last.pt"))
+        if found:
+            return found[0]
+        if proc.poll() is not None:
+            raise AssertionError(f"training exited early:\n{proc.stdout.read()}")
+        time.sleep(0.2)
+    raise AssertionError("no checkpoint appeared")
+
+
+@pytest.mark.slow
+def test_sigterm_checkpoints_and_exits_cleanly_and_sigkill_leaves_a_loadable_checkpoint(tiny_data, tmp_path):
+    proc = _launch(tiny_data, tmp_path / "term", steps=1000)
+    _wait_for_checkpoint(tmp_path / "term", proc)
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0, out
+    assert "SIGTERM: checkpoint at step" in out
+    ckpt = next((tmp_path / "term").glob("*/checkpoints/last.pt"))
+    step = load_checkpoint(ckpt)["step"]
+    assert 1 <= step < 1000
+
+    proc = _launch(tiny_data, tmp_path / "kill", steps=1000)
+    _wait_for_checkpoint(tmp_path / "kill", proc)
+    proc.kill()
+    proc.communicate(timeout=60)
+    ckpt = next((tmp_path / "kill").glob("*/checkpoints/last.pt"))
+    state = load_checkpoint(ckpt)
+    assert state["step"] >= 1 and not list(ckpt.parent.glob("*.tmp"))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _ddp_worker(rank: int, world: int, port: int, cfg, run_dir: str) -> None:
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE=str(world))
+    os.environ["LOCAL_RANK"] = str(rank)
+    torch.set_num_threads(1)
+    try:
+        train(cfg, Path(run_dir), progress=False)
+    finally:
+        if torch.distributed.is_initialized():
+            torch.distributed.destroy_process_group()
+
+
+@pytest.mark.slow
+def test_ddp_with_two_cpu_processes_matches_one_process_on_the_same_global_batch(tiny_data, tmp_path):
+    # ERA and jitter draw from per-rank generators, and batch norm sees per-rank batches:
+    # switch all three off so that both runs compute the same function of the same samples.
+    cfg = _cfg(tiny_data, tmp_path, steps=3, batch_size=2, era="false", freeze_bn="true", checkpoint_every=100)
+    single = train(cfg, tmp_path / "one", progress=False)
+    mp.spawn(_ddp_worker, args=(2, _free_port(), cfg, str(tmp_path / "two")), nprocs=2, join=True)
+    a = _weights(single)
+    b = _weights(tmp_path / "two" / "checkpoints" / "last.pt")
+    diff = torch.cat([(a[k].double() - b[k].double()).abs().flatten() for k in a if a[k].is_floating_point()])
+    # Adam moves every weight by about lr per step whatever its gradient's size, so a weight whose
+    # gradient is ~0 can take either sign from rounding; all others must agree to rounding.
+    print(f"DDP vs single: max {diff.max():.2e}, 99.9% quantile {np.quantile(diff.numpy(), 0.999):.2e}")
+    assert float(np.quantile(diff.numpy(), 0.999)) < 1e-6
+    assert float(diff.max()) <= 2 * 3 * cfg.optim.lr * 1.01
+
+
+def test_config_errors_name_the_key(tiny_data, tmp_path):
+    with pytest.raises(ConfigError, match="valid keys"):
+        compose("small", overrides=["train.stepz=3"])
+    with pytest.raises(ConfigError, match="model"):
+        compose("small", overrides=["model.height=33"])
+    cfg = _cfg(tiny_data, tmp_path, batch_size=64)
+    with pytest.raises(ConfigError, match="batch_size"):
+        train(cfg, tmp_path / "x", progress=False)
