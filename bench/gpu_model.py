@@ -8,8 +8,10 @@ i.e. the 360-degree worst case with no cube face culled):
   infer      inference latency (eval mode, no_grad), batch 1, float32 and float16 autocast,
              with a per-stage breakdown (features / sweep and glue / regulariser / refinement).
 Each configuration runs on its own; an out-of-memory or other error is recorded in its row and
-the next one goes on. Prints one table at the end; writes JSON to $OUT/gpu_model.json when OUT
-is set. `--device cpu --sizes small --quick` is a smoke run of the same code paths on CPU.
+the next one goes on. Batch-1 rows of both kinds run first; configurations not started within
+--budget-s (default 130 s, for a 150 s session slot; 0 for none) are marked skipped. Each row is
+printed as it completes and one table at the end; JSON goes to $OUT/gpu_model.json (rewritten
+after every row) when OUT is set. `--device cpu --sizes small --quick` is a smoke run of the same code paths on CPU.
 
 The release (H200, 384x1024, two views): inference 25.3 ms float32 / 26.0 ms float16, 1.43 GiB;
 a float16 training step at batch 1: 71 ms, 2.42 GiB.
@@ -50,6 +52,9 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--channels-last", action="store_true", help="4D weights in channels_last (experiment)")
     p.add_argument("--no-train", action="store_true")
     p.add_argument("--no-infer", action="store_true")
+    p.add_argument(
+        "--budget-s", type=float, default=130.0, help="skip configurations started after this many seconds (0: none)"
+    )
     return p.parse_args()
 
 
@@ -287,10 +292,48 @@ def fmt(x: float | None, spec: str = ".1f") -> str:
     return "-" if x is None else format(x, spec)
 
 
+COLUMNS = "kind  size        mode   B  dtype     ms       min ms   peak GiB  sweep ms  sweep %  status"
+
+
+def table_line(r: dict) -> str:
+    share = 100 * r["sweep_share"] if "sweep_share" in r else None
+    return (
+        f"{r['kind']:<5} {r['size']:<11} {r['mode']:<6} {r['batch']:<2} {r['dtype']:<8} "
+        f"{fmt(r.get('ms')):>8} {fmt(r.get('min_ms')):>8} {fmt(r.get('peak_gib'), '.2f'):>9} "
+        f"{fmt(r.get('sweep_ms'), '.2f'):>9} {fmt(share):>8}  {r['status']}"
+    )
+
+
+def plan(args, device: torch.device) -> list[tuple[ModelConfig, str, int, str]]:
+    """(config, mode, batch, dtype) in priority order: batch-1 rows of both kinds before larger batches."""
+    cfgs = [model_preset(n) for n in SIZES[args.sizes]]
+    cfgs = [c for c in cfgs if c.canonical in args.kinds]
+    infer_dtypes = ("float32", "float16") if device.type == "cuda" else ("float32",)
+    train_dtype = args.train_dtype if device.type == "cuda" else "float32"
+    first, later = [], []
+    for cfg in cfgs:
+        if not args.no_infer:
+            first += [(cfg, "infer", 1, d) for d in infer_dtypes]
+        if not args.no_train:
+            batches = sorted(args.batches)
+            first += [(cfg, "train", b, train_dtype) for b in batches[:1]]
+            later += [(cfg, "train", b, train_dtype) for b in batches[1:]]
+    return first + later
+
+
+def write_json(header: dict, rows: list[dict]) -> None:
+    out = os.environ.get("OUT")
+    if out:
+        with open(os.path.join(out, "gpu_model.json"), "w") as f:
+            json.dump({"header": header, "rows": rows}, f, indent=1)
+
+
 def main() -> int:
     args = parse_args()
     if args.quick:
         args.iters, args.warmup = 3, 1
+    if not args.budget_s:
+        args.budget_s = None
     device = torch.device(args.device)
     if device.type == "cuda" and not torch.cuda.is_available():
         print("CUDA is not available: run on a GPU machine, or pass --device cpu --sizes small for a smoke run.")
@@ -308,50 +351,36 @@ def main() -> int:
         "iters": args.iters,
     }
     print("gpu_model:", header, flush=True)
+    print(COLUMNS, flush=True)
+    started = time.monotonic()
     rows = []
-    for name in SIZES[args.sizes]:
-        cfg = model_preset(name)
-        if cfg.canonical not in args.kinds:
-            continue
+    for cfg, mode, b, dtype in plan(args, device):
         size = f"6x{cfg.width}x{cfg.width}" if cfg.canonical == "cube" else f"{cfg.height}x{cfg.width}"
-        base = {"kind": cfg.canonical, "size": size, "D": cfg.num_hypotheses}
-        if not args.no_infer:
-            for dtype in ("float32", "float16") if device.type == "cuda" else ("float32",):
-                row = {**base, "mode": "infer", "batch": 1, "dtype": dtype}
-                row.update(guarded(lambda cfg=cfg, dtype=dtype: bench_infer(cfg, dtype, device, timer, args), device))
-                rows.append(with_sweep(row, cfg, False, device, timer, args))
-                print(row, flush=True)
-        if not args.no_train:
-            for b in args.batches:
-                dtype = args.train_dtype if device.type == "cuda" else "float32"
-                row = {**base, "mode": "train", "batch": b, "dtype": dtype}
-                row.update(guarded(lambda cfg=cfg, b=b: bench_train(cfg, b, device, timer, args), device))
-                rows.append(with_sweep(row, cfg, True, device, timer, args))
-                print(row, flush=True)
+        row = {"kind": cfg.canonical, "size": size, "D": cfg.num_hypotheses, "mode": mode, "batch": b, "dtype": dtype}
+        if args.budget_s is not None and time.monotonic() - started > args.budget_s:
+            row["status"] = "skipped (time budget)"
+        elif mode == "infer":
+            row.update(guarded(lambda cfg=cfg, dtype=dtype: bench_infer(cfg, dtype, device, timer, args), device))
+            with_sweep(row, cfg, False, device, timer, args)
+        else:
+            row.update(guarded(lambda cfg=cfg, b=b: bench_train(cfg, b, device, timer, args), device))
+            with_sweep(row, cfg, True, device, timer, args)
+        rows.append(row)
+        print(table_line(row), flush=True)
+        write_json(header, rows)  # a timeout still leaves what was measured
 
     print(
         f"\nFovaDepth on {header['device']} (torch {header['torch']}, warp {header['warp']}), "
-        f"{args.views} views, median of {args.iters}"
+        f"{args.views} views, median of {args.iters} ({time.monotonic() - started:.0f} s)"
     )
-    cols = "kind  size        mode   B  dtype     ms       min ms   peak GiB  sweep ms  sweep %  status"
-    print(cols)
-    print("-" * len(cols))
+    print(COLUMNS)
+    print("-" * len(COLUMNS))
     for r in rows:
-        print(
-            f"{r['kind']:<5} {r['size']:<11} {r['mode']:<6} {r['batch']:<2} {r['dtype']:<8} "
-            f"{fmt(r.get('ms')):>8} {fmt(r.get('min_ms')):>8} {fmt(r.get('peak_gib'), '.2f'):>9} "
-            f"{fmt(r.get('sweep_ms'), '.2f'):>9} {fmt(100 * r.get('sweep_share', float('nan'))):>8}  {r['status']}"
-        )
+        print(table_line(r))
     for r in rows:
         if "stages_ms" in r:
             stages = ", ".join(f"{k} {v:.2f}" for k, v in r["stages_ms"].items())
             print(f"stages ms, {r['kind']} infer {r['dtype']}: {stages}")
-    out = os.environ.get("OUT")
-    if out:
-        path = os.path.join(out, "gpu_model.json")
-        with open(path, "w") as f:
-            json.dump({"header": header, "rows": rows}, f, indent=1)
-        print(f"wrote {path}")
     return 0
 
 

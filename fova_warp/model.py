@@ -38,6 +38,15 @@ LOG = logging.getLogger(__name__)
 STRIDE = 32  # the refinement encoder's total stride; the sweep runs at 1/4, the regulariser to 1/32
 
 
+def clamp_min_straight_through(x: torch.Tensor, lo: float) -> torch.Tensor:
+    """`x.clamp(min=lo)` forward, identity backward.
+
+    The release clamps the refined inverse distance at 1/d_max; with a hard clamp a residual
+    that overshoots below it gets no gradient and the refined map can stay stuck at d_max.
+    """
+    return x + (x.clamp(min=lo) - x).detach()
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     canonical: Literal["erp", "cube"] = "erp"
@@ -74,6 +83,19 @@ class ModelConfig:
     resnet_weights: str | None = None
     """Local torchvision ResNet34 file (e.g. resnet34-b627a593.pth) for the feature and refinement
     encoders; None keeps the random initialisation."""
+    architecture: Literal["fova", "cascade", "360mvsnet"] = "fova"
+    """Network (`build_model`): FovaDepth's single sweep, its multi-stage cascade
+    (`fova_warp.cascade`) or the 360MVSNet-style baseline (`fova_warp.baselines`, ERP only)."""
+    cascade_strides: tuple[int, ...] = (16, 8, 4)
+    """cascade/360mvsnet: image stride of each stage's sweep, coarse to fine, ending at 4."""
+    cascade_hypotheses: tuple[int, ...] = (32, 8)
+    """cascade/360mvsnet: hypotheses of each stage after the first (which sweeps `num_hypotheses`)."""
+    uncertainty_scale: float = 1.5
+    """cascade/360mvsnet: a later stage spans the previous estimate +- this many deviations (UCS-Net)."""
+    uncertainty_space: Literal["sampling", "distance"] = "sampling"
+    """cascade/360mvsnet: later ranges uniform in the first stage's spacing ("sampling") or in distance."""
+    mvsnet_features: Literal["resnet", "fcn"] = "resnet"
+    """360mvsnet: ResNet34 f1-f3 reduced to 8/16/32 channels, or CasMVSNet's FCN."""
 
     def __post_init__(self) -> None:
         for name in ("height", "width", "num_hypotheses", "groups", "regulariser_channels"):
@@ -98,6 +120,15 @@ class ModelConfig:
             raise ValueError(f"groups must divide the 128 feature channels, got {self.groups}")
         if self.view_weighting not in ("auto", "mean"):
             raise ValueError(f"view_weighting must be 'auto' or 'mean', got {self.view_weighting!r}")
+        if self.architecture not in ("fova", "cascade", "360mvsnet"):
+            raise ValueError(f"architecture must be 'fova', 'cascade' or '360mvsnet', got {self.architecture!r}")
+        # YAML and checkpoints hand lists; keep the frozen config hashable and comparable.
+        object.__setattr__(self, "cascade_strides", tuple(self.cascade_strides))
+        object.__setattr__(self, "cascade_hypotheses", tuple(self.cascade_hypotheses))
+        if self.architecture != "fova":
+            from fova_warp.cascade import check_cascade_config
+
+            check_cascade_config(self)
 
     @property
     def mixing(self) -> bool:
@@ -266,7 +297,7 @@ class FovaDepth(nn.Module):
             inv0 = upsample_nearest(1.0 / coarse.detach().clamp(min=self.config.d_min), 4)
             residual = self.refinement(torch.cat([inv0.to(rgb.dtype), rgb], dim=1), pad)
             inv = self.config.refine_scale * residual.to(inv0.dtype) + inv0
-            refined = 1.0 / inv.clamp(min=1.0 / self.config.d_max)
+            refined = 1.0 / clamp_min_straight_through(inv, 1.0 / self.config.d_max)
         if to_dense is not None:
             coarse = to_dense(coarse, float("nan"))
             refined = None if refined is None else to_dense(refined, float("nan"))
@@ -279,8 +310,26 @@ class FovaDepth(nn.Module):
         return {"model_config": self.config.to_dict(), "model": self.state_dict()}
 
 
-def load_model(checkpoint: str | Path | dict[str, Any], map_location: str | torch.device = "cpu") -> FovaDepth:
-    """A FovaDepth rebuilt from a checkpoint file (or its loaded dict), in eval mode.
+def build_model(config: ModelConfig) -> nn.Module:
+    """The network `config.architecture` names: FovaDepth, CascadeFovaDepth or MVSNet360.
+
+    All three share `forward(images, valid, canon_to_world)` and its output dict.
+    """
+    if not isinstance(config, ModelConfig):
+        raise TypeError(f"config must be a ModelConfig, got {type(config).__name__}")
+    if config.architecture == "cascade":
+        from fova_warp.cascade import CascadeFovaDepth
+
+        return CascadeFovaDepth(config)
+    if config.architecture == "360mvsnet":
+        from fova_warp.baselines import MVSNet360
+
+        return MVSNet360(config)
+    return FovaDepth(config)
+
+
+def load_model(checkpoint: str | Path | dict[str, Any], map_location: str | torch.device = "cpu") -> nn.Module:
+    """The model (`build_model`) rebuilt from a checkpoint file (or its loaded dict), in eval mode.
 
     The file is read with `torch.load(weights_only=True)`; it must hold `model_config` (a
     `ModelConfig.to_dict()`) and `model` (the state_dict). `resnet_weights` is not re-read: the
@@ -296,6 +345,6 @@ def load_model(checkpoint: str | Path | dict[str, Any], map_location: str | torc
         if key not in state:
             raise ValueError(f"checkpoint has no {key!r} entry (keys: {sorted(state)})")
     config = dataclasses.replace(ModelConfig.from_dict(dict(state["model_config"])), resnet_weights=None)
-    model = FovaDepth(config)
+    model = build_model(config)
     model.load_state_dict(state["model"])
     return model.to(map_location).eval()

@@ -11,7 +11,7 @@ import torch
 
 from fova_warp.checkpoint import save_checkpoint
 from fova_warp.losses import distance_loss
-from fova_warp.model import FovaDepth, ModelConfig, load_model, model_preset
+from fova_warp.model import FovaDepth, ModelConfig, clamp_min_straight_through, load_model, model_preset
 from fova_warp.nets import ViewWeighting, soft_argmin
 
 # ------------------------------------------------------------------ an analytic box-room scene
@@ -283,3 +283,12 @@ def test_resnet_weights_initialise_both_encoders_and_checkpoints_do_not_need_the
     loaded = load_model(ckpt)
     assert loaded.config.resnet_weights is None
     torch.testing.assert_close(loaded.features.backbone.conv1.weight, state["conv1.weight"])
+
+
+def test_refined_clamp_keeps_a_gradient_below_its_floor():
+    inv = torch.tensor([1e-5, 0.5], requires_grad=True)
+    refined = 1.0 / clamp_min_straight_through(inv, 1e-3)
+    torch.testing.assert_close(refined.detach(), torch.tensor([1000.0, 2.0]))
+    refined.sum().backward()
+    # d(1/c)/dc at the clamped value, passed through to the unclamped input
+    torch.testing.assert_close(inv.grad, torch.tensor([-1e6, -4.0]))
