@@ -38,6 +38,20 @@ LOG = logging.getLogger(__name__)
 STRIDE = 32  # the refinement encoder's total stride; the sweep runs at 1/4, the regulariser to 1/32
 
 
+def relative_pose(canon_to_world: torch.Tensor) -> torch.Tensor:
+    """`(B, V, 4, 4)` rigid poses -> `(B, V-1, 4, 4)` float64 `src_from_ref = inv(T_src) @ T_ref`.
+
+    The rigid inverse (R^T, -R^T t) in float64: exact, and no batched LU on the GPU.
+    """
+    pose = canon_to_world.double()
+    rot_t = pose[:, 1:, :3, :3].transpose(-1, -2)
+    inv = torch.zeros_like(pose[:, 1:])
+    inv[..., :3, :3] = rot_t
+    inv[..., :3, 3] = -(rot_t @ pose[:, 1:, :3, 3:]).squeeze(-1)
+    inv[..., 3, 3] = 1.0
+    return inv @ pose[:, :1]
+
+
 def clamp_min_straight_through(x: torch.Tensor, lo: float) -> torch.Tensor:
     """`x.clamp(min=lo)` forward, identity backward.
 
@@ -250,10 +264,8 @@ class FovaDepth(nn.Module):
         b, v = images.shape[:2]
         valid = valid.bool()
         images = torch.where(valid.unsqueeze(-3), torch.nan_to_num(images, nan=0.0), 0.0)
-        pose = canon_to_world.double()
-        src_from_ref = torch.linalg.inv(pose[:, 1:]) @ pose[:, :1]
         dtype = torch.float64 if images.dtype == torch.float64 else torch.float32
-        src_from_ref = src_from_ref.to(dtype)
+        src_from_ref = relative_pose(canon_to_world).to(dtype)
         # A feature texel (a 4x4 block) holds data when any pixel of its block does.
         feat_valid = F.max_pool2d(valid.flatten(0, -3).to(images.dtype), 4) > 0
         feat_valid = feat_valid.reshape(*valid.shape[:-2], *feat_valid.shape[-2:])

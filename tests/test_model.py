@@ -11,7 +11,14 @@ import torch
 
 from fova_warp.checkpoint import save_checkpoint
 from fova_warp.losses import distance_loss
-from fova_warp.model import FovaDepth, ModelConfig, clamp_min_straight_through, load_model, model_preset
+from fova_warp.model import (
+    FovaDepth,
+    ModelConfig,
+    clamp_min_straight_through,
+    load_model,
+    model_preset,
+    relative_pose,
+)
 from fova_warp.nets import ViewWeighting, soft_argmin
 
 # ------------------------------------------------------------------ an analytic box-room scene
@@ -292,3 +299,14 @@ def test_refined_clamp_keeps_a_gradient_below_its_floor():
     refined.sum().backward()
     # d(1/c)/dc at the clamped value, passed through to the unclamped input
     torch.testing.assert_close(inv.grad, torch.tensor([-1e6, -4.0]))
+
+
+def test_relative_pose_maps_reference_points_into_each_source():
+    _, poses, _ = box_room("erp", 64, views=3)
+    rel = relative_pose(poses)
+    expected = torch.linalg.inv(poses[:, 1:].double()) @ poses[:, :1].double()
+    torch.testing.assert_close(rel, expected, rtol=0, atol=1e-6)
+    x_ref = torch.tensor([0.3, -1.0, 2.0, 1.0], dtype=torch.float64)
+    world = poses[0, 0].double() @ x_ref
+    for v in (1, 2):
+        torch.testing.assert_close(poses[0, v].double() @ (rel[0, v - 1] @ x_ref), world)
