@@ -68,8 +68,12 @@ def evaluate_dataset(
             raise ValueError(f"dataset {spec!r} sample {batch.names[0]!r} has no ground-truth distance")
         canon = to_canonical(batch, camera, era=False, normalise=cfg.train.normalise_baseline, device=device)
         out = model(canon.images, canon.valid, canon.canon_to_world)
-        refined = to_reference_camera(out["refined"].float(), camera, batch, canon).cpu()
         coarse = to_reference_camera(out["coarse"].float(), coarse_camera, batch, canon).cpu()
+        if out["refined"] is None:  # no refinement network (refine: false, 360mvsnet): coarse is final
+            refined = coarse
+            out = {**out, "refined": out["coarse"].repeat_interleave(4, -1).repeat_interleave(4, -2)}  # figures
+        else:
+            refined = to_reference_camera(out["refined"].float(), camera, batch, canon).cpu()
         gt = batch.distances[:, 0].float()
         gt_maps.append(gt)
         row = {"name": batch.names[0]}

@@ -52,10 +52,12 @@ def distance_loss(
     """FovaDepth's training loss: log-L1 of the coarse and of the refined distance, summed.
 
     outputs: `FovaDepth.forward`'s dict (`coarse` ERP `(B, 1, h, w)` / cube `(B, 6, 1, w, w)`,
-      `refined` at full resolution or None).
+      `refined` at full resolution or None; a multi-stage model's `stages` list, coarse to fine
+      and ending with `coarse`, adds a `stage{k}` term for each earlier stage).
     gt: reference canonical distance at full resolution, ERP `(B, 1, H, W)` / cube
       `(B, 6, 1, W, W)`, NaN (or <= 0) where unknown; nearest-downsampled for the coarse term.
-    Returns `(loss, parts)`: the scalar float32 loss and the detached terms `{"coarse", "refined"}`.
+    Returns `(loss, parts)`: the scalar float32 loss and the detached terms `{"coarse", "refined"}`
+    (+ `stage{k}`).
     """
     if not isinstance(outputs, dict) or "coarse" not in outputs:
         raise TypeError("outputs must be FovaDepth's output dict (with 'coarse')")
@@ -63,6 +65,10 @@ def distance_loss(
     _check_pair("coarse", coarse, gt)
     gt = gt.detach()
     parts = {"coarse": log_l1(coarse, downsample_nearest(gt, gt.shape[-1] // coarse.shape[-1]))}
+    # Multi-stage models (fova_warp.cascade) supervise each earlier stage too; the last is `coarse`.
+    for k, stage in enumerate(list(outputs.get("stages") or [])[:-1]):
+        _check_pair(f"stages[{k}]", stage, gt)
+        parts[f"stage{k}"] = log_l1(stage, downsample_nearest(gt, gt.shape[-1] // stage.shape[-1]))
     if refined is not None:
         _check_pair("refined", refined, gt)
         if refined.shape != gt.shape:
