@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import torch
 
+from fova_warp.nets import clamp_min_straight_through
+
 EPS = 1e-3  # floor under distances inside the log (the release clamps at 0.1 baseline units)
 
 
@@ -37,7 +39,9 @@ def log_l1(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
     valid GT are left out of the batch mean; with none at all the loss is 0 (still a graph).
     """
     mask = torch.isfinite(gt) & (gt > 0)
-    p = torch.where(mask, pred.float(), 1.0).clamp(min=EPS)  # select before log: no NaN gradients
+    # Select before the log (no NaN gradients from masked pixels); the floor passes gradients so
+    # that a prediction driven below it is pulled back up rather than left without a gradient.
+    p = clamp_min_straight_through(torch.where(mask, pred.float(), 1.0), EPS)
     g = torch.where(mask, gt.float(), 1.0).clamp(min=EPS)
     err = (torch.log(p) - torch.log(g)).abs() * mask
     count = mask.flatten(1).sum(1)

@@ -28,6 +28,7 @@ from fova_warp.nets import (
     RefinementNet,
     ViewWeighting,
     WeightsReport,
+    clamp_min_straight_through,
     load_resnet34_weights,
     soft_argmin,
     upsample_nearest,
@@ -50,15 +51,6 @@ def relative_pose(canon_to_world: torch.Tensor) -> torch.Tensor:
     inv[..., :3, 3] = -(rot_t @ pose[:, 1:, :3, 3:]).squeeze(-1)
     inv[..., 3, 3] = 1.0
     return inv @ pose[:, :1]
-
-
-def clamp_min_straight_through(x: torch.Tensor, lo: float) -> torch.Tensor:
-    """`x.clamp(min=lo)` forward, identity backward.
-
-    The release clamps the refined inverse distance at 1/d_max; with a hard clamp a residual
-    that overshoots below it gets no gradient and the refined map can stay stuck at d_max.
-    """
-    return x + (x.clamp(min=lo) - x).detach()
 
 
 @dataclass(frozen=True)

@@ -73,3 +73,13 @@ class UpsampleBilinear2d(nn.Module):
 def upsample_nearest(x: torch.Tensor, scale: int) -> torch.Tensor:
     """`(N, C, *S)` -> `(N, C, *(scale * S))`: nearest needs no neighbours, so no padding rule."""
     return F.interpolate(x, scale_factor=float(scale), mode="nearest")
+
+
+def clamp_min_straight_through(x: torch.Tensor, lo: float) -> torch.Tensor:
+    """`x.clamp(min=lo)` forward, identity backward.
+
+    For floors that keep a value in range (the refined inverse distance at 1/d_max, distances
+    inside a log): a hard clamp gives no gradient below its floor, so a prediction that
+    overshoots stays stuck there.
+    """
+    return x + (x.clamp(min=lo) - x).detach()

@@ -14,12 +14,11 @@ from fova_warp.losses import distance_loss
 from fova_warp.model import (
     FovaDepth,
     ModelConfig,
-    clamp_min_straight_through,
     load_model,
     model_preset,
     relative_pose,
 )
-from fova_warp.nets import ViewWeighting, soft_argmin
+from fova_warp.nets import ViewWeighting, clamp_min_straight_through, soft_argmin
 
 # ------------------------------------------------------------------ an analytic box-room scene
 

@@ -104,3 +104,11 @@ def test_depth_metrics_clamp_both_maps_and_skip_images_without_gt():
     assert math.isnan(float(depth_metrics(pred, gt, reduction="none")["rmse"][1]))
     with pytest.raises(ValueError, match="clamp"):
         depth_metrics(pred, gt, clamp=(10.0, 0.2))
+
+
+def test_log_l1_pulls_up_predictions_below_its_floor():
+    pred = torch.tensor([[[[1e-5]]]], requires_grad=True)
+    loss = log_l1(pred, torch.tensor([[[[1.0]]]]))
+    torch.testing.assert_close(loss.detach(), torch.tensor(-math.log(1e-3)))
+    loss.backward()
+    assert float(pred.grad) < 0  # descending the loss raises the prediction
