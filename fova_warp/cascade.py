@@ -61,6 +61,13 @@ def check_cascade_config(config: ModelConfig) -> None:
     no refinement, and strides (16, 8, 4) (its feature levels f3, f2, f1).
     """
     strides, hyps = tuple(config.cascade_strides), tuple(config.cascade_hypotheses)
+    if config.architecture == "360mvsnet":
+        if config.canonical != "erp":
+            raise ValueError(f"architecture '360mvsnet' runs on an ERP only, got canonical={config.canonical!r}")
+        if config.refine:
+            raise ValueError("architecture '360mvsnet' has no refinement network: set refine to false")
+        if strides != (16, 8, 4):
+            raise ValueError(f"architecture '360mvsnet' sweeps its feature levels at strides (16, 8, 4), got {strides}")
     if len(strides) < 2 or len(strides) != len(hyps) + 1:
         raise ValueError(
             f"cascade_strides needs one entry per stage (at least 2) and cascade_hypotheses one per stage after "
@@ -87,13 +94,6 @@ def check_cascade_config(config: ModelConfig) -> None:
         raise ValueError(f"uncertainty_space must be 'sampling' or 'distance', got {config.uncertainty_space!r}")
     if config.mvsnet_features not in ("resnet", "fcn"):
         raise ValueError(f"mvsnet_features must be 'resnet' or 'fcn', got {config.mvsnet_features!r}")
-    if config.architecture == "360mvsnet":
-        if config.canonical != "erp":
-            raise ValueError(f"architecture '360mvsnet' runs on an ERP only, got canonical={config.canonical!r}")
-        if config.refine:
-            raise ValueError("architecture '360mvsnet' has no refinement network: set refine to false")
-        if strides != (16, 8, 4):
-            raise ValueError(f"architecture '360mvsnet' sweeps its feature levels at strides (16, 8, 4), got {strides}")
 
 
 # ------------------------------------------------------------------------ stage hypotheses
