@@ -1,5 +1,6 @@
 """CPU benchmarks of FovaDepth at the `small` presets: one training step (forward, loss, backward,
-AdamW) and one inference forward, two views. `pytest bench/bench_model.py`.
+AdamW) and one inference forward, two views. `pytest bench/ --benchmark-only -k model`
+(bench/conftest.py collects bench_*.py and fixes torch's thread count, BENCH_THREADS).
 
 The scene is the tests' analytic box room (tests/test_model.py), so the numbers come from real
 geometry rather than noise. GPU timings at the paper's sizes: bench/gpu_model.py.
@@ -32,7 +33,7 @@ def setup(preset: str, views: int = 2):
 
 
 @pytest.mark.parametrize("preset", PRESETS)
-def test_train_step(benchmark, preset):
+def test_train_step(benchmark, threads, preset):
     model, images, valid, poses, gt = setup(preset)
     model.train()
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-4)
@@ -50,7 +51,7 @@ def test_train_step(benchmark, preset):
 
 
 @pytest.mark.parametrize("preset", PRESETS)
-def test_inference(benchmark, preset):
+def test_inference(benchmark, threads, preset):
     model, images, valid, poses, _ = setup(preset)
     model.eval()
 
