@@ -84,8 +84,8 @@ class ModelConfig:
     refine_scale: float = 0.01
     """Scale of the predicted inverse-distance residual."""
     view_weighting: Literal["auto", "mean"] = "auto"
-    """"auto": learned softmax weighting of sources when there are two or more (with one source
-    it is the identity and is skipped); "mean": plain average over the sources that see a point."""
+    """"auto": learned softmax weighting of the sources (with one source it is the identity, run
+    in training only); "mean": plain average over the sources that see a point."""
     resnet_weights: str | None = None
     """Local torchvision ResNet34 file (e.g. resnet34-b627a593.pth) for the feature and refinement
     encoders; None keeps the random initialisation."""
@@ -278,7 +278,9 @@ class FovaDepth(nn.Module):
             to_sparse = to_dense = None
             rgb = images[:, 0]
 
-        per_view = self.view_weighting is not None and v > 2
+        # With one source the weighting is the identity; it still runs in training so that every
+        # parameter takes part in the graph (DDP requires it; the gradient is exactly 0).
+        per_view = self.view_weighting is not None and (v > 2 or self.training)
         volume, seen = build_cost_volume(
             feats[:, 0],
             feats[:, 1:],

@@ -309,3 +309,14 @@ def test_relative_pose_maps_reference_points_into_each_source():
     world = poses[0, 0].double() @ x_ref
     for v in (1, 2):
         torch.testing.assert_close(poses[0, v].double() @ (rel[0, v - 1] @ x_ref), world)
+
+
+def test_every_parameter_is_in_the_graph_with_two_views_too():
+    """DDP (without find_unused_parameters) needs a gradient for every parameter each step."""
+    cfg = SMALL["erp"]
+    images, poses, gt = box_room("erp", cfg.width, views=2)
+    model = FovaDepth(cfg).train()
+    loss, _ = distance_loss(model(images, all_valid(images), poses), gt)
+    loss.backward()
+    assert [n for n, p in model.named_parameters() if p.grad is None] == []
+    assert all(float(p.grad.abs().max()) == 0 for p in model.view_weighting.parameters())  # identity
