@@ -27,7 +27,7 @@ from fova_warp.config import ConfigError
 from fova_warp.data.sample import Batch, collate_samples
 from fova_warp.datasets import open_dataset
 from fova_warp.losses import distance_loss
-from fova_warp.model import FovaDepth
+from fova_warp.model import build_model
 from fova_warp.pipeline import canonical_camera, to_canonical
 from fova_warp.settings import RunConfig, compose, run_config_from_dict, to_dict
 from fova_warp.tblog import ScalarWriter
@@ -180,8 +180,9 @@ def train(
     order = EpochOrder(len(dataset), cfg.train.batch_size, cfg.train.seed, rank, world)
     camera = canonical_camera(cfg.model.canonical, cfg.model.height, cfg.model.width)
 
-    model = FovaDepth(cfg.model).to(device)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
+    model = build_model(cfg.model).to(device)
+    # foreach: one multi-tensor pass per update, several times faster than the per-tensor loop on CPU
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay, foreach=True)
     milestones = sorted({max(1, int(round(m * cfg.train.steps))) for m in cfg.optim.milestones})
     sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=milestones, gamma=cfg.optim.gamma)
     use_amp = cfg.train.amp and device.type == "cuda"
@@ -229,6 +230,7 @@ def train(
     writer = ScalarWriter(run_dir / "tb") if rank == 0 else None
     bar = tqdm(total=cfg.train.steps, initial=step, desc="train", unit="step", disable=not progress or rank != 0)
     started = time.monotonic()
+    first_step = step
     last_path = ckpt_dir / "last.pt"
     with _StopFlag() as stop:
         while step < cfg.train.steps:
@@ -260,8 +262,10 @@ def train(
             opt.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
             scaler.unscale_(opt)
-            max_norm = float("inf") if cfg.optim.grad_clip is None else cfg.optim.grad_clip
-            grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), max_norm)
+            grads = [p.grad for p in model.parameters() if p.grad is not None]
+            grad_norm = torch.nn.utils.get_total_norm(grads)
+            if cfg.optim.grad_clip is not None:
+                torch.nn.utils.clip_grads_with_norm_(model.parameters(), cfg.optim.grad_clip, grad_norm)
             if not use_amp and not torch.isfinite(grad_norm):  # under AMP the scaler skips such steps
                 bar.close()
                 raise TrainingStopped(
@@ -274,7 +278,11 @@ def train(
             bar.update(1)
             bar.set_postfix(loss=f"{loss.item():.4f}")
             if writer is not None and (step % cfg.train.log_every == 0 or step == 1):
+                elapsed = time.monotonic() - started
                 scalars = {"train/loss": loss.item(), "train/lr": sched.get_last_lr()[0]}
+                scalars["train/steps_per_s"] = (step - first_step) / max(elapsed, 1e-9)
+                if device.type == "cuda":
+                    scalars["train/peak_mem_gib"] = torch.cuda.max_memory_allocated(device) / 2**30
                 scalars.update({f"train/{k}": float(v) for k, v in parts.items()})
                 writer.add_scalars(step, scalars)
             out_of_time = cfg.train.max_minutes is not None and (
