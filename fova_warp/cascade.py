@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from fova_warp.model import FovaDepth, ModelConfig, clamp_min_straight_through, relative_pose
+from fova_warp.model import FovaDepth, ModelConfig, relative_pose
 from fova_warp.nets import (
     CostRegulariser,
     CubeFaces,
@@ -27,6 +27,7 @@ from fova_warp.nets import (
     Padding,
     UpsampleBilinear2d,
     ViewWeighting,
+    clamp_min_straight_through,
     upsample_nearest,
 )
 from fova_warp.ops.sweep import build_cost_volume

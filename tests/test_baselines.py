@@ -107,3 +107,32 @@ def test_baseline_checks_its_config_and_inputs():
         model(images[:, :1], all_valid(images[:, :1]), poses[:, :1])
     with pytest.raises(ValueError, match="valid"):
         model(images, all_valid(images)[..., :-1], poses)
+
+
+def test_comparison_gives_every_method_the_same_data_budget_and_size():
+    from fova_warp.compare import DEFAULT_METHODS, METHODS, comparison_rows, format_table, method_config
+
+    cfgs = {m: method_config(m, steps=7, device="cpu", max_samples=3) for m in METHODS}
+    for cfg in cfgs.values():
+        assert (cfg.train.steps, cfg.train.batch_size, cfg.train.seed, cfg.train.max_minutes) == (7, 2, 0, None)
+        assert (cfg.data.train, cfg.data.test, cfg.eval.max_samples) == (
+            "synthetic:indoor-pinhole-train",
+            ("synthetic:erp-test",),
+            3,
+        )
+        size = (cfg.model.height, cfg.model.width)
+        assert size == ((64, 64) if cfg.model.canonical == "cube" else (128, 256))
+        assert cfg.train.era == (cfg.name not in ("360mvsnet-fcn", "360mvsnet-resnet"))
+    assert cfgs["360mvsnet-fcn"].model.mvsnet_features == "fcn"
+    assert cfgs["ours-erp"].model.architecture == "fova" and cfgs["cascade-erp"].model.architecture == "cascade"
+    keys = ("abs_rel", "sq_rel", "rmse", "delta1", "delta2", "delta3")
+    metrics = {"coarse": dict.fromkeys(keys, 0.5), "refined": {**dict.fromkeys(keys, 0.25), "delta1": 0.9}}
+    results = {m: {"metrics": {"t": metrics}} for m in DEFAULT_METHODS}
+    rows = comparison_rows(results, "t")
+    labels = [label for label, _ in rows]
+    assert labels[:3] == ["360MVSNet-FCN", "360MVSNet-ResNet", "360MVSNet-ResNet-ERA"] and labels[-1].endswith("+R")
+    table = format_table(rows).splitlines()
+    assert table[0].startswith("| Method | AbsRel") and len(table) == 2 + len(rows)
+    # lower is better for the errors, higher for the deltas
+    assert table[-1].split(" | ")[1:5] == ["**0.250**", "**0.250**", "**0.250**", "**0.900**"]
+    assert table[2].split(" | ")[1:6] == ["0.500", "0.500", "0.500", "0.500", "**0.500**"]

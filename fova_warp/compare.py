@@ -1,0 +1,236 @@
+"""`python -m fova_warp.compare`: the paper's Table 2 (its Matterport360 comparison) on the embedded
+synthetic benchmark.
+
+Every method trains on the same data (the synthetic pinhole training set) for the same number of
+steps with the same batch size, seed and canonical resolution, then is evaluated zero-shot on the
+synthetic ERP test set, the Matterport360 stand-in (distances in metres, per image then
+averaged). Rows: 360MVSNet-FCN, 360MVSNet-ResNet (both without ERA, as 360MVSNet trains),
+360MVSNet-ResNet-ERA, ours on the cube and on the ERP without and with refinement (+R), and our
+cascade. MODE is not re-implemented here (`fova_warp.rectify` prepares its inputs).
+"Ours X" without +R is the coarse output of the model trained with refinement: the refinement
+sees the coarse map detached, so (without gradient clipping) training it leaves the coarse branch
+as it would be alone. Writes `compare.md` (one table per test set) and `compare.json` into
+`<runs_dir>/compare-<time>/`, beside each method's run folder.
+
+    python -m fova_warp.compare --budget-steps 3 --max-samples 2 --device cpu   # a smoke run
+    python -m fova_warp.compare --device cuda                                   # the presets' budget
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from fova_warp.config import ConfigError
+from fova_warp.settings import RunConfig, compose, to_dict
+
+
+@dataclass(frozen=True)
+class Method:
+    """A row group of the table: a preset (+ overrides), its rows as (label, predictor, group)."""
+
+    preset: str
+    overrides: tuple[str, ...]
+    rows: tuple[tuple[str, str, int], ...]  # group: 0 baselines, 1 without refinement, 2 with
+
+
+METHODS: dict[str, Method] = {
+    "360mvsnet-fcn": Method("360mvsnet-no-era", ("model.mvsnet_features=fcn",), (("360MVSNet-FCN", "coarse", 0),)),
+    "360mvsnet-resnet": Method("360mvsnet-no-era", (), (("360MVSNet-ResNet", "coarse", 0),)),
+    "360mvsnet-resnet-era": Method("360mvsnet", (), (("360MVSNet-ResNet-ERA", "coarse", 0),)),
+    "ours-cube": Method("small-cube", (), (("Ours Cube", "coarse", 1), ("Ours Cube+R", "refined", 2))),
+    "ours-erp": Method("small", (), (("Ours ERP", "coarse", 1), ("Ours ERP+R", "refined", 2))),
+    "cascade-erp": Method("cascade", (), (("Ours Cascade ERP", "coarse", 1), ("Ours Cascade ERP+R", "refined", 2))),
+    "cascade-cube": Method(
+        "cascade-cube", (), (("Ours Cascade Cube", "coarse", 1), ("Ours Cascade Cube+R", "refined", 2))
+    ),
+}
+DEFAULT_METHODS = ("360mvsnet-fcn", "360mvsnet-resnet", "360mvsnet-resnet-era", "ours-cube", "ours-erp", "cascade-erp")
+# Canonical sizes shared by every method: ERP (height, width) and cube face. "small" is the least
+# the 360MVSNet pyramid allows (its 1/16 stage must keep 8 rows through the regulariser); the
+# cube face keeps about the ERP's pixel count, as the paper's 6x256x256 against 384x1024.
+SIZES = {"small": ((128, 256), 64), "paper": ((384, 1024), 256)}
+COLUMNS = (("abs_rel", "AbsRel ↓", min), ("sq_rel", "SqRel ↓", min), ("rmse", "RMSE ↓", min))
+COLUMNS += (("delta1", "δ1 ↑", max), ("delta2", "δ2 ↑", max), ("delta3", "δ3 ↑", max))
+
+
+def method_config(
+    name: str,
+    *,
+    size: str = "small",
+    steps: int | None = None,
+    device: str = "auto",
+    tests: Sequence[str] = ("synthetic:erp-test",),
+    max_samples: int | None = None,
+    runs_dir: str | Path = "runs",
+    overrides: Sequence[str] = (),
+) -> RunConfig:
+    """The run config of one method: its preset at the shared size, budget and test sets."""
+    if name not in METHODS:
+        raise ConfigError(f"unknown method {name!r}; methods: {list(METHODS)}")
+    if size not in SIZES:
+        raise ConfigError(f"unknown size {size!r}; sizes: {sorted(SIZES)}")
+    method = METHODS[name]
+    (h, w), face = SIZES[size]
+    is_cube = compose(method.preset).model.canonical == "cube"
+    shared = [
+        f"model.height={face if is_cube else h}",
+        f"model.width={face if is_cube else w}",
+        f"train.device={device}",
+        "train.max_minutes=null",  # the budget is steps, the same for every method
+        f"data.test=[{', '.join(tests)}]",
+        f"eval.max_samples={'null' if max_samples is None else max_samples}",
+        "eval.figures=0",
+        f"runs_dir={runs_dir}",
+    ]
+    if steps is not None:
+        shared += [f"train.steps={steps}", f"train.checkpoint_every={steps}"]
+    cfg = compose(method.preset, overrides=[*method.overrides, *shared, *overrides])
+    return replace(cfg, name=name)
+
+
+def run_compare(
+    methods: Sequence[str] = DEFAULT_METHODS,
+    *,
+    size: str = "small",
+    steps: int | None = None,
+    device: str = "auto",
+    tests: Sequence[str] = ("synthetic:erp-test",),
+    max_samples: int | None = None,
+    runs_dir: str | Path = "runs",
+    overrides: Sequence[str] = (),
+    progress: bool = True,
+) -> Path:
+    """Train and evaluate each method (same data, budget, size); returns the comparison folder."""
+    from fova_warp.evaluate import evaluate_dataset, load_model_from
+    from fova_warp.train import pick_device, train
+
+    configs = {
+        m: method_config(
+            m,
+            size=size,
+            steps=steps,
+            device=device,
+            tests=tests,
+            max_samples=max_samples,
+            runs_dir=runs_dir,
+            overrides=overrides,
+        )
+        for m in methods
+    }  # every config is checked before the first training starts
+    root = Path(runs_dir) / f"compare-{time.strftime('%Y%m%d-%H%M%S')}"
+    results: dict[str, dict] = {}
+    for name, cfg in configs.items():
+        print(f"== {name}: preset {METHODS[name].preset}, {cfg.train.steps} steps, era={cfg.train.era}")
+        started = time.monotonic()
+        final = train(cfg, root / name, progress=progress)
+        train_s = time.monotonic() - started
+        model = load_model_from(final, pick_device(cfg.train.device))
+        dev = next(model.parameters()).device
+        metrics = {spec: evaluate_dataset(model, cfg, spec, dev, progress=progress)["summary"] for spec in tests}
+        results[name] = {
+            "preset": METHODS[name].preset,
+            "config": to_dict(cfg),
+            "parameters": sum(p.numel() for p in model.parameters()),
+            "train_s": train_s,
+            "metrics": metrics,
+        }
+        # Written after every method, so an interrupted comparison keeps what it measured.
+        write_comparison(root, results, tests)
+    print(f"comparison folder: {root}")
+    return root
+
+
+def comparison_rows(results: dict[str, dict], spec: str) -> list[tuple[str, dict[str, float]]]:
+    """(label, metrics) in the paper's order: baselines, then without, then with refinement."""
+    rows = []
+    for order, name in enumerate(results):
+        for label, predictor, group in METHODS[name].rows:
+            rows.append((group, order, label, results[name]["metrics"][spec][predictor]))
+    return [(label, m) for _, _, label, m in sorted(rows, key=lambda r: r[:2])]
+
+
+def format_table(rows: list[tuple[str, dict[str, float]]], constant: tuple[float, dict] | None = None) -> str:
+    """Markdown in the shape of the paper's Table 2; the best value of each column in bold."""
+    lines = ["| Method | " + " | ".join(head for _, head, _ in COLUMNS) + " |", "|---|" + "---|" * len(COLUMNS)]
+    # the best of each column in bold, unless every row ties (nothing to single out)
+    best = {key: pick(m[key] for _, m in rows) for key, _, pick in COLUMNS if len({m[key] for _, m in rows}) > 1}
+    for label, m in rows:
+        cells = [f"**{m[k]:.3f}**" if m[k] == best.get(k) else f"{m[k]:.3f}" for k, _, _ in COLUMNS]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    if constant is not None:
+        distance, m = constant
+        lines.append(
+            f"| *best constant ({distance:.2f} m)* | " + " | ".join(f"*{m[k]:.3f}*" for k, _, _ in COLUMNS) + " |"
+        )
+    return "\n".join(lines)
+
+
+def write_comparison(root: Path, results: dict[str, dict], tests: Sequence[str]) -> None:
+    """compare.json and compare.md (one table per test set) into `root`."""
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "compare.json").write_text(json.dumps(results, indent=2))
+    first = next(iter(results.values()))["config"]
+    steps, batch = first["train"]["steps"], first["train"]["batch_size"]
+    sizes = sorted({(r["config"]["model"]["canonical"], r["config"]["model"]["height"], r["config"]["model"]["width"])
+                    for r in results.values()})  # fmt: skip
+    shapes = ", ".join(f"ERP {h}x{w}" if c == "erp" else f"cube 6x{w}x{w}" for c, h, w in sizes)
+    text = [
+        "# Comparison on the synthetic benchmark (the shape of the paper's Table 2)",
+        "",
+        f"Trained on `{first['data']['train']}` for {steps} steps at batch {batch} (seed {first['train']['seed']}; "
+        f"ERA except 360MVSNet-FCN and -ResNet), canonical {shapes}; evaluated zero-shot, distances in metres, "
+        "per image then averaged. +R: with the monocular refinement; without it, the coarse output of the same "
+        "model.",
+    ]
+    for spec in tests:
+        summary = next(iter(results.values()))["metrics"][spec]
+        constant = (summary["constant_distance_m"], summary["constant"])
+        text += ["", f"## {spec} ({summary['num_images']} images)", ""]
+        text += [format_table(comparison_rows(results, spec), constant)]
+    text += ["", "| method | preset | parameters | training time (s) |", "|---|---|---|---|"]
+    text += [
+        f"| {n} | {r['preset']} | {r['parameters'] / 1e6:.2f} M | {r['train_s']:.0f} |" for n, r in results.items()
+    ]
+    (root / "compare.md").write_text("\n".join(text) + "\n")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m fova_warp.compare", description=__doc__.split("\n")[0])
+    p.add_argument("--budget-steps", type=int, default=None, help="training steps of every method (default: presets')")
+    p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
+    p.add_argument("--methods", nargs="+", choices=list(METHODS), default=list(DEFAULT_METHODS))
+    p.add_argument("--size", choices=sorted(SIZES), default="small", help="canonical sizes shared by every method")
+    p.add_argument("--test", nargs="+", default=["synthetic:erp-test"], help="test sets as kind:where")
+    p.add_argument("--max-samples", type=int, default=None, help="evaluate at most this many images per test set")
+    p.add_argument("--runs-dir", default="runs")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override applied to every method (e.g. train.batch_size=4)")  # fmt: skip
+    args = p.parse_args(argv)
+    if args.budget_steps is not None and args.budget_steps < 1:
+        print("error: --budget-steps must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        run_compare(
+            args.methods,
+            size=args.size,
+            steps=args.budget_steps,
+            device=args.device,
+            tests=args.test,
+            max_samples=args.max_samples,
+            runs_dir=args.runs_dir,
+            overrides=args.overrides,
+        )
+    except (ConfigError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
