@@ -6,7 +6,8 @@ i.e. the 360-degree worst case with no cube face culled):
              autocast (or float32), batch 1..4: median ms and peak memory, and the share of the
              sweep (build_cost_volume forward+backward timed alone at the same shapes and dtype);
   infer      inference latency (eval mode, no_grad), batch 1, float32 and float16 autocast,
-             with a per-stage breakdown (features / sweep and glue / regulariser / refinement).
+             with a per-stage breakdown (features / sweep and glue / regulariser / refinement);
+  infer+fold the same after `model.fold_batch_norm()` (BatchNorms folded into the convs).
 Each configuration runs on its own; an out-of-memory or other error is recorded in its row and
 the next one goes on. Batch-1 rows of both kinds run first; configurations not started within
 --budget-s (default 130 s, for a 150 s session slot; 0 for none) are marked skipped. Each row is
@@ -20,6 +21,7 @@ a float16 training step at batch 1: 71 ms, 2.42 GiB.
 from __future__ import annotations
 
 import argparse
+import functools
 import gc
 import json
 import os
@@ -229,12 +231,14 @@ class StageTimer:
             h.remove()
 
 
-def bench_infer(cfg: ModelConfig, dtype: str, device: torch.device, timer: Timer, args) -> dict:
+def bench_infer(cfg: ModelConfig, dtype: str, fold: bool, device: torch.device, timer: Timer, args) -> dict:
     gen = torch.Generator().manual_seed(0)
     amp = dtype == "float16"
     if amp and device.type != "cuda":
         raise RuntimeError("float16 autocast inference is measured on CUDA only")
     model = build(cfg, device, args.channels_last).eval()
+    if fold:
+        model.fold_batch_norm()
     images, valid, poses, _ = random_inputs(cfg, 1, args.views, device, gen)
 
     def infer() -> None:
@@ -292,13 +296,13 @@ def fmt(x: float | None, spec: str = ".1f") -> str:
     return "-" if x is None else format(x, spec)
 
 
-COLUMNS = "kind  size        mode   B  dtype     ms       min ms   peak GiB  sweep ms  sweep %  status"
+COLUMNS = "kind  size        mode        B  dtype     ms       min ms   peak GiB  sweep ms  sweep %  status"
 
 
 def table_line(r: dict) -> str:
     share = 100 * r["sweep_share"] if "sweep_share" in r else None
     return (
-        f"{r['kind']:<5} {r['size']:<11} {r['mode']:<6} {r['batch']:<2} {r['dtype']:<8} "
+        f"{r['kind']:<5} {r['size']:<11} {r['mode']:<11} {r['batch']:<2} {r['dtype']:<8} "
         f"{fmt(r.get('ms')):>8} {fmt(r.get('min_ms')):>8} {fmt(r.get('peak_gib'), '.2f'):>9} "
         f"{fmt(r.get('sweep_ms'), '.2f'):>9} {fmt(share):>8}  {r['status']}"
     )
@@ -313,7 +317,7 @@ def plan(args, device: torch.device) -> list[tuple[ModelConfig, str, int, str]]:
     first, later = [], []
     for cfg in cfgs:
         if not args.no_infer:
-            first += [(cfg, "infer", 1, d) for d in infer_dtypes]
+            first += [(cfg, mode, 1, d) for d in infer_dtypes for mode in ("infer", "infer+fold")]
         if not args.no_train:
             batches = sorted(args.batches)
             first += [(cfg, "train", b, train_dtype) for b in batches[:1]]
@@ -359,8 +363,9 @@ def main() -> int:
         row = {"kind": cfg.canonical, "size": size, "D": cfg.num_hypotheses, "mode": mode, "batch": b, "dtype": dtype}
         if args.budget_s is not None and time.monotonic() - started > args.budget_s:
             row["status"] = "skipped (time budget)"
-        elif mode == "infer":
-            row.update(guarded(lambda cfg=cfg, dtype=dtype: bench_infer(cfg, dtype, device, timer, args), device))
+        elif mode.startswith("infer"):
+            run = functools.partial(bench_infer, cfg, dtype, mode == "infer+fold", device, timer, args)
+            row.update(guarded(run, device))
             with_sweep(row, cfg, False, device, timer, args)
         else:
             row.update(guarded(lambda cfg=cfg, b=b: bench_train(cfg, b, device, timer, args), device))
@@ -380,7 +385,7 @@ def main() -> int:
     for r in rows:
         if "stages_ms" in r:
             stages = ", ".join(f"{k} {v:.2f}" for k, v in r["stages_ms"].items())
-            print(f"stages ms, {r['kind']} infer {r['dtype']}: {stages}")
+            print(f"stages ms, {r['kind']} {r['mode']} {r['dtype']}: {stages}")
     return 0
 
 

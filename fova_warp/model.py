@@ -29,6 +29,7 @@ from fova_warp.nets import (
     ViewWeighting,
     WeightsReport,
     clamp_min_straight_through,
+    fold_batch_norms,
     load_resnet34_weights,
     soft_argmin,
     upsample_nearest,
@@ -308,6 +309,25 @@ class FovaDepth(nn.Module):
             coarse = to_dense(coarse, float("nan"))
             refined = None if refined is None else to_dense(refined, float("nan"))
         return {"coarse": coarse, "refined": refined, "distances": self.hypotheses}
+
+    # --------------------------------------------------------------------------- inference
+
+    def fold_batch_norm(self) -> FovaDepth:
+        """Inference only: fold every BatchNorm into the conv before it (eval mode, in place).
+
+        Same outputs up to rounding with one kernel fewer per conv (latency at batch 1 is
+        launch-bound). The model can no longer be trained, and its state_dict no longer loads
+        into an unfolded model: fold after `load_model`.
+        """
+        self.eval()
+        fold_batch_norms(self)
+        self.bn_folded = True
+        return self
+
+    def train(self, mode: bool = True) -> FovaDepth:
+        if mode and getattr(self, "bn_folded", False):
+            raise RuntimeError("this FovaDepth has its BatchNorms folded (fold_batch_norm): inference only")
+        return super().train(mode)
 
     # -------------------------------------------------------------------------- checkpoint
 

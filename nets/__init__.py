@@ -2,7 +2,15 @@
 feature extractor, cost regulariser, view weighting and refinement."""
 
 from .features import FEATURE_CHANNELS, FeatureNet
-from .layers import Conv2d, Conv3d, MaxPool2d, UpsampleBilinear2d, clamp_min_straight_through, upsample_nearest
+from .layers import (
+    Conv2d,
+    Conv3d,
+    MaxPool2d,
+    UpsampleBilinear2d,
+    clamp_min_straight_through,
+    fold_batch_norms,
+    upsample_nearest,
+)
 from .padding import CubeFaces, CubePadMaps, ErpPadding, Padding, cube_pad_index
 from .refinement import FusionBlock, RefinementNet, ResidualConvUnit
 from .regulariser import CostRegulariser, ViewWeighting, soft_argmin
@@ -28,6 +36,7 @@ __all__ = [
     "WeightsReport",
     "clamp_min_straight_through",
     "cube_pad_index",
+    "fold_batch_norms",
     "load_resnet34_weights",
     "soft_argmin",
     "upsample_nearest",

@@ -83,3 +83,30 @@ def clamp_min_straight_through(x: torch.Tensor, lo: float) -> torch.Tensor:
     overshoots stays stuck there.
     """
     return x + (x.clamp(min=lo) - x).detach()
+
+
+def fold_batch_norms(module: nn.Module) -> int:
+    """Fold every eval-mode BatchNorm that follows a conv into that conv (in place); returns how many.
+
+    Modules list their pairs in a `CONV_BN` attribute of (conv path, bn path); the BN becomes an
+    Identity and the conv gains the bias. Exact up to rounding in eval mode, one kernel fewer per
+    pair; the module must not be trained afterwards (its BN statistics are gone).
+    """
+    count = 0
+    for m in list(module.modules()):
+        for conv_path, bn_path in getattr(m, "CONV_BN", ()):
+            try:
+                conv, bn = m.get_submodule(conv_path), m.get_submodule(bn_path)
+            except AttributeError:  # an optional pair (e.g. no downsample)
+                continue
+            if not isinstance(bn, nn.modules.batchnorm._BatchNorm):
+                continue  # already folded
+            with torch.no_grad():
+                scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+                bias = conv.bias if conv.bias is not None else torch.zeros_like(bn.running_mean)
+                conv.weight = nn.Parameter(conv.weight * scale.reshape(-1, *[1] * (conv.weight.dim() - 1)))
+                conv.bias = nn.Parameter((bias - bn.running_mean) * scale + bn.bias)
+            parent_path, _, name = bn_path.rpartition(".")
+            setattr(m.get_submodule(parent_path) if parent_path else m, name, nn.Identity())
+            count += 1
+    return count

@@ -53,10 +53,8 @@ class ErpPadding:
     def pad(self, x: torch.Tensor, p: int) -> tuple[torch.Tensor, tuple[int, int]]:
         if p > x.shape[-1]:
             raise ValueError(f"ERP padding {p} exceeds the width {x.shape[-1]}")
-        lead = x.shape[:-2]
-        x4 = x.reshape(-1, 1, *x.shape[-2:]) if x.dim() != 4 else x
-        out = F.pad(x4, (p, p, 0, 0), mode="circular")
-        return out.reshape(*lead, x.shape[-2], x.shape[-1] + 2 * p), (p, 0)
+        # One concatenation (one kernel) for any rank; F.pad's circular mode copies three times.
+        return torch.cat([x[..., -p:], x, x[..., :p]], dim=-1), (p, 0)
 
 
 # ---------------------------------------------------------------------------------------- cube

@@ -13,6 +13,8 @@ from .padding import Padding
 class ConvBnReLU3d(nn.Module):
     """3x3x3 padding-aware conv + BatchNorm3d + ReLU."""
 
+    CONV_BN = (("conv", "bn"),)
+
     def __init__(self, in_channels: int, out_channels: int, stride: int = 1) -> None:
         super().__init__()
         self.conv = Conv3d(in_channels, out_channels, 3, stride)

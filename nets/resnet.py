@@ -22,6 +22,8 @@ CHANNELS_PER_LAYER = (64, 128, 256, 512)
 class BasicBlock(nn.Module):
     """Two 3x3 convs with a residual; `(N, C, H, W)` -> `(N, planes, H/stride, W/stride)`."""
 
+    CONV_BN = (("conv1", "bn1"), ("conv2", "bn2"), ("downsample.0", "downsample.1"))
+
     def __init__(self, inplanes: int, planes: int, stride: int = 1) -> None:
         super().__init__()
         self.conv1 = Conv2d(inplanes, planes, 3, stride)
@@ -63,6 +65,8 @@ class ResNet34(nn.Module):
     `forward(x (N, in_channels, H, W), pad) -> [f1, ..., f_num_layers]` with f_k of
     `CHANNELS_PER_LAYER[k-1]` channels at resolution 1/2^(k+1) (H, W divisible by 2^(num_layers+1)).
     """
+
+    CONV_BN = (("conv1", "bn1"),)
 
     def __init__(self, in_channels: int = 3, num_layers: int = 4) -> None:
         super().__init__()

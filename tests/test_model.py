@@ -320,3 +320,28 @@ def test_every_parameter_is_in_the_graph_with_two_views_too():
     loss.backward()
     assert [n for n, p in model.named_parameters() if p.grad is None] == []
     assert all(float(p.grad.abs().max()) == 0 for p in model.view_weighting.parameters())  # identity
+
+
+@pytest.mark.parametrize("canonical", ["erp", "cube"])
+def test_folding_batch_norms_keeps_the_outputs(canonical):
+    cfg = SMALL[canonical]
+    images, poses, _ = box_room(canonical, cfg.width, views=3)
+    model = FovaDepth(cfg).double()
+    gen = torch.Generator().manual_seed(5)
+    for m in model.modules():  # non-trivial statistics and affine parameters
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.running_mean.normal_(0, 0.1, generator=gen)
+            m.running_var.uniform_(0.5, 1.5, generator=gen)
+            m.weight.data.uniform_(0.5, 1.5, generator=gen)
+            m.bias.data.normal_(0, 0.1, generator=gen)
+    model.eval()
+    valid = all_valid(images)
+    with torch.no_grad():
+        before = model(images.double(), valid, poses.double())
+        model.fold_batch_norm()
+        after = model(images.double(), valid, poses.double())
+    assert not any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm) for m in model.modules())
+    for key in ("coarse", "refined"):
+        torch.testing.assert_close(after[key], before[key], rtol=1e-9, atol=1e-9)
+    with pytest.raises(RuntimeError, match="folded"):
+        model.train()
