@@ -6,10 +6,10 @@ model:
   width: 32
   num_hypotheses: 32
 train:
-  steps: 600
+  steps: 900
   batch_size: 2
   checkpoint_every: 100
-  max_minutes: 11
+  max_minutes: 10
 optim:
   lr: 3.0e-4
   milestones: [0.6, 0.85]
