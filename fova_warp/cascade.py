@@ -245,8 +245,11 @@ def sweep_stages(
         if k == 0:
             dist = first_hypotheses
         else:
-            centre, deviation = upsample_range(centre, deviation, strides[k - 1] // strides[k], pad, upsample)
-            hyp = stage_hypotheses(centre, deviation, counts[k], space, config.uncertainty_scale)
+            # In the statistics' float32 (or float64) even under float16 autocast: narrow ranges
+            # need the precision to stay strictly increasing.
+            with torch.autocast(centre.device.type, enabled=False):
+                centre, deviation = upsample_range(centre, deviation, strides[k - 1] // strides[k], pad, upsample)
+                hyp = stage_hypotheses(centre, deviation, counts[k], space, config.uncertainty_scale)
             hypotheses.append(hyp)
             # The sweep wants dense cube layouts; a culled reference face gets any valid distances.
             dist = hyp if faces is None else faces.scatter(hyp, config.d_min)
