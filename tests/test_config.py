@@ -25,9 +25,7 @@ class Outer:
 
 
 def test_unknown_key_names_it_and_lists_valid_keys():
-    with pytest.raises(
-        ConfigError, match=r"config.inner: unknown key\(s\) \['lrr'\]; valid keys: \['lr', 'm"
-    ):
+    with pytest.raises(ConfigError, match=r"config.inner: unknown key\(s\) \['lrr'\]; valid keys: \['lr', 'm"):
         from_dict(Outer, {"inner": {"lrr": 1.0}}, "config")
 
 
