@@ -203,7 +203,7 @@ def train(
         step = int(state["step"])
     net: torch.nn.Module = model
     if world > 1:
-        # find_unused_parameters: with one source the view weighting is skipped
+        # find_unused_parameters: a model variant may leave some parameters out of a step
         net = torch.nn.parallel.DistributedDataParallel(
             model, device_ids=[local_rank] if device.type == "cuda" else None, find_unused_parameters=True
         )
