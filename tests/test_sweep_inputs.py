@@ -152,3 +152,29 @@ def test_kernel_choice_is_checked():
     a, _ = sweep_with(ref, src, pose, dist, groups=4, impl="generic")
     b, _ = build_cost_volume(ref, src, pose, dist, groups=4)
     torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("per_view", [False, True])
+def test_sweep_custom_op_passes_torch_library_opcheck(monkeypatch, per_view):
+    # Captures the op's real arguments from a build_cost_volume call, then lets torch check the
+    # fake (meta) registration, schema and autograd against the real kernel.
+    from fova_warp.ops import sweep as sweep_ops
+
+    captured = {}
+    real = sweep_ops._sweep
+
+    def spy(*args):
+        captured["args"] = args
+        return real(*args)
+
+    monkeypatch.setattr(sweep_ops, "_sweep", spy)
+    ref = torch.randn(1, 8, 4, 8, dtype=torch.float64)
+    src = torch.randn(1, 2, 8, 4, 8, dtype=torch.float64)
+    poses = torch.eye(4, dtype=torch.float64).repeat(1, 2, 1, 1)
+    poses[:, :, 0, 3] = torch.tensor([0.3, -0.2], dtype=torch.float64)
+    d = sweep_ops.reciprocal_tangent_distances(0.5, 10.0, 4, dtype=torch.float64)
+    sweep_ops.build_cost_volume(ref, src, poses, d, groups=2, per_view=per_view)
+    args = list(captured["args"])
+    args[0] = args[0].clone().requires_grad_(True)
+    args[1] = args[1].clone().requires_grad_(True)
+    torch.library.opcheck(real, tuple(args))

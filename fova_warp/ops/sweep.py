@@ -62,6 +62,17 @@ def _geometry_args(
 # ---------------------------------------------------------------------------- the custom ops
 
 
+def _new_outputs(ref, rot, distances, groups, per_view):
+    """The sweep's `(volume, valid)` buffers: `(B*V'*F, G, D, P)` in ref's dtype and `(B*V'*F, D, P)` uint8."""
+    b, f, d, npix = distances.shape
+    rows = b * (rot.shape[0] // b if per_view else 1) * f
+    return ref.new_empty((rows, groups, d, npix)), ref.new_empty((rows, d, npix), dtype=torch.uint8)
+
+
+def _fake_sweep(ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view):
+    return _new_outputs(ref, rot, distances, groups, per_view)
+
+
 @torch.library.custom_op("fova_warp::sweep", mutates_args=())
 def _sweep(
     ref: torch.Tensor,
@@ -78,11 +89,9 @@ def _sweep(
     per_view: bool,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     bf, _, npix = ref.shape
-    b, f, d, _ = distances.shape
+    b, _, d, _ = distances.shape
     v = rot.shape[0] // b
-    vout = v if per_view else 1
-    out = torch.empty((b * vout * f, groups, d, npix), dtype=ref.dtype, device=ref.device)
-    valid = torch.empty((b * vout * f, d, npix), dtype=torch.uint8, device=ref.device)
+    out, valid = _new_outputs(ref, rot, distances, groups, per_view)
     if out.numel() == 0:
         return out, valid
     with torch_stream(ref):
@@ -107,14 +116,7 @@ def _sweep(
     return out, valid
 
 
-@_sweep.register_fake
-def _(ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view):
-    b, f, d, npix = distances.shape
-    vout = rot.shape[0] // b if per_view else 1
-    return (
-        ref.new_empty((b * vout * f, groups, d, npix)),
-        ref.new_empty((b * vout * f, d, npix), dtype=torch.uint8),
-    )
+_sweep.register_fake(_fake_sweep)
 
 
 @torch.library.custom_op("fova_warp::sweep_backward", mutates_args=())
@@ -246,10 +248,7 @@ def _sweep_coop(
     per_view: bool,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """ref (B*F, Pf, C), src (B*V*F, Pf, C) channels-last; outputs as `_sweep`'s."""
-    b, f, d, npix = distances.shape
-    vout = rot.shape[0] // b if per_view else 1
-    out = torch.empty((b * vout * f, groups, d, npix), dtype=ref.dtype, device=ref.device)
-    valid = torch.empty((b * vout * f, d, npix), dtype=torch.uint8, device=ref.device)
+    out, valid = _new_outputs(ref, rot, distances, groups, per_view)
     if out.numel() == 0:
         return out, valid
     fwd, _ = _k.coop_kernels(_TO_WP_FLOAT[ref.dtype], *_coop_config(ref.shape[2], groups, ref.dtype))
@@ -258,14 +257,7 @@ def _sweep_coop(
     return out, valid
 
 
-@_sweep_coop.register_fake
-def _(ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view):
-    b, f, d, npix = distances.shape
-    vout = rot.shape[0] // b if per_view else 1
-    return (
-        ref.new_empty((b * vout * f, groups, d, npix)),
-        ref.new_empty((b * vout * f, d, npix), dtype=torch.uint8),
-    )
+_sweep_coop.register_fake(_fake_sweep)
 
 
 @torch.library.custom_op("fova_warp::sweep_coop_backward", mutates_args=())
