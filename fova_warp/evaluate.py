@@ -25,7 +25,7 @@ from fova_warp.data.sample import collate_samples
 from fova_warp.datasets import open_dataset
 from fova_warp.metrics import depth_metrics
 from fova_warp.model import FovaDepth
-from fova_warp.pipeline import canonical_camera, to_canonical, to_reference_camera
+from fova_warp.pipeline import canonical_camera, full_size_prediction, to_canonical, to_reference_camera
 from fova_warp.settings import EvalConfig, RunConfig, run_config_from_dict
 from fova_warp.train import pick_device
 
@@ -71,7 +71,7 @@ def evaluate_dataset(
         coarse = to_reference_camera(out["coarse"].float(), coarse_camera, batch, canon).cpu()
         if out["refined"] is None:  # no refinement network (refine: false, 360mvsnet): coarse is final
             refined = coarse
-            out = {**out, "refined": out["coarse"].repeat_interleave(4, -1).repeat_interleave(4, -2)}  # figures
+            out = {**out, "refined": full_size_prediction(out)}  # figures draw the full-size map
         else:
             refined = to_reference_camera(out["refined"].float(), camera, batch, canon).cpu()
         gt = batch.distances[:, 0].float()

@@ -51,9 +51,7 @@ def colorize_error(pred: np.ndarray, gt: np.ndarray, vmax: float = 0.5) -> np.nd
 
 def canonical_picture(canon: np.ndarray) -> np.ndarray:
     """A canonical single-channel map, ERP `(1, H, W)` or cube `(6, 1, W, W)`, -> a 2D picture (cube as a cross)."""
-    if canon.ndim == 3:
-        return canon[0]
-    return cube_cross(canon, background=np.nan)[0]
+    return _picture(canon)[0]
 
 
 def _labelled(img: np.ndarray, label: str) -> np.ndarray:

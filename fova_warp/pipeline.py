@@ -114,3 +114,14 @@ def to_reference_camera(
     cam_to_world[:, :3, 3] = canon_to_world[:, :3, 3]
     back = warp_from_canonical(prediction, camera, batch.cameras[0], canon_to_world, cam_to_world, "bilinear")
     return back * canon.baseline.to(back.dtype).view(-1, 1, 1, 1)
+
+
+def full_size_prediction(out: dict) -> torch.Tensor:
+    """The model's final canonical distance at full canonical resolution.
+
+    `refined` when the model has a refinement network; otherwise (refine: false, the
+    360MVSNet-style baseline) the 1/4-resolution `coarse` map, nearest-upsampled by 4.
+    """
+    if out["refined"] is not None:
+        return out["refined"]
+    return out["coarse"].repeat_interleave(4, -1).repeat_interleave(4, -2)

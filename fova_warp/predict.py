@@ -22,7 +22,7 @@ import torch
 from fova_warp.cameras import load_camera
 from fova_warp.data.sample import Sample, collate_samples
 from fova_warp.figures import colorize_distance, to_bgr
-from fova_warp.pipeline import canonical_camera, to_canonical, to_reference_camera
+from fova_warp.pipeline import canonical_camera, full_size_prediction, to_canonical, to_reference_camera
 
 
 def read_image(path: str | Path) -> torch.Tensor:
@@ -115,10 +115,7 @@ def predict(
     camera = canonical_camera(canonical, height, width)
     canon = to_canonical(batch, camera, era=False, normalise=normalise, device=device)
     out = model(canon.images, canon.valid, canon.canon_to_world)
-    refined = out["refined"]
-    if refined is None:  # no refinement network (refine: false, 360mvsnet): the coarse map at full size
-        refined = out["coarse"].repeat_interleave(4, -1).repeat_interleave(4, -2)
-    refined = refined.float()
+    refined = full_size_prediction(out).float()
     distance = to_reference_camera(refined, camera, batch, canon)[0, 0].cpu()
     canonical_map = (refined * canon.baseline.to(refined.dtype).view(-1, *([1] * (refined.dim() - 1))))[0].cpu()
     return {"distance": distance, "canonical": canonical_map}
