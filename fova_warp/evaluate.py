@@ -34,7 +34,9 @@ METRIC_KEYS = ("abs_rel", "sq_rel", "rmse", "log_rmse", "delta1", "delta2", "del
 
 def best_constant(gts: list[np.ndarray], candidates: int = 400) -> float:
     """The constant distance with the lowest AbsRel averaged over images (a grid search in log space)."""
-    values = np.concatenate(gts)
+    values = np.concatenate(gts) if gts else np.empty(0)
+    if values.size == 0:
+        raise ValueError("the test set has no valid ground-truth distance to choose a constant from")
     grid = np.geomspace(max(values.min(), 1e-3), values.max(), candidates)
     score = np.zeros_like(grid)
     for gt in gts:
