@@ -7,7 +7,10 @@ i.e. the 360-degree worst case with no cube face culled):
              sweep (build_cost_volume forward+backward timed alone at the same shapes and dtype);
   infer      inference latency (eval mode, no_grad), batch 1, float32 and float16 autocast,
              with a per-stage breakdown (features / sweep and glue / regulariser / refinement);
-  infer+fold the same after `model.fold_batch_norm()` (BatchNorms folded into the convs).
+  infer+fold the same after `model.fold_batch_norm()` (BatchNorms folded into the convs);
+  infer+graph folded, replayed from one CUDA graph (fova_warp.graphs.GraphedInference; ERP);
+  train+graph a training step replayed from one CUDA graph (GraphedTrainStep, bfloat16
+             autocast, capturable AdamW; ERP).
 Each configuration runs on its own; an out-of-memory or other error is recorded in its row and
 the next one goes on. Batch-1 rows of both kinds run first; configurations not started within
 --budget-s (default 130 s, for a 150 s session slot; 0 for none) are marked skipped. Each row is
@@ -33,6 +36,7 @@ from collections.abc import Callable
 
 import torch
 
+from fova_warp.graphs import GraphedInference, GraphedTrainStep
 from fova_warp.losses import distance_loss
 from fova_warp.model import FovaDepth, ModelConfig, model_preset
 from fova_warp.ops.sweep import build_cost_volume, inverse_distances, reciprocal_tangent_distances
@@ -52,6 +56,7 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--warmup", type=int, default=5)
     p.add_argument("--quick", action="store_true", help="3 timed iterations, 1 warm-up")
     p.add_argument("--channels-last", action="store_true", help="4D weights in channels_last (experiment)")
+    p.add_argument("--no-graphs", action="store_true", help="skip the CUDA-graph rows")
     p.add_argument("--no-train", action="store_true")
     p.add_argument("--no-infer", action="store_true")
     p.add_argument(
@@ -167,7 +172,7 @@ def sweep_ms(cfg: ModelConfig, b: int, v: int, dtype: torch.dtype, backward: boo
         return statistics.median(timer(run, args.iters, args.warmup))
 
 
-def bench_train(cfg: ModelConfig, b: int, device: torch.device, timer: Timer, args) -> dict:
+def bench_train(cfg: ModelConfig, b: int, device: torch.device, timer: Timer, args, graph: bool = False) -> dict:
     gen = torch.Generator().manual_seed(0)
     amp = args.train_dtype == "float16" and device.type == "cuda"
     model = build(cfg, device, args.channels_last).train()
@@ -182,6 +187,13 @@ def bench_train(cfg: ModelConfig, b: int, device: torch.device, timer: Timer, ar
         scaler.scale(loss).backward()
         scaler.step(opt)
         scaler.update()
+
+    if graph:
+        opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-4, capturable=True)
+        graphed = GraphedTrainStep(model, opt, images, valid, poses, gt, autocast_dtype=torch.bfloat16)
+
+        def step() -> None:  # noqa: F811  (the graphed replacement of the eager step)
+            graphed(images, valid, poses, gt)
 
     step()  # first step: cuDNN autotuning, Warp module load, AdamW state
     reset_peak(device)
@@ -231,7 +243,9 @@ class StageTimer:
             h.remove()
 
 
-def bench_infer(cfg: ModelConfig, dtype: str, fold: bool, device: torch.device, timer: Timer, args) -> dict:
+def bench_infer(
+    cfg: ModelConfig, dtype: str, fold: bool, device: torch.device, timer: Timer, args, graph: bool = False
+) -> dict:
     gen = torch.Generator().manual_seed(0)
     amp = dtype == "float16"
     if amp and device.type != "cuda":
@@ -241,15 +255,22 @@ def bench_infer(cfg: ModelConfig, dtype: str, fold: bool, device: torch.device, 
         model.fold_batch_norm()
     images, valid, poses, _ = random_inputs(cfg, 1, args.views, device, gen)
 
-    def infer() -> None:
-        with torch.no_grad(), torch.autocast(device.type, dtype=torch.float16, enabled=amp):
-            model(images, valid, poses)
+    if graph:
+        graphed = GraphedInference(model, images, valid, poses, autocast_dtype=torch.float16 if amp else None)
+
+        def infer() -> None:
+            graphed(images, valid, poses)
+    else:
+
+        def infer() -> None:
+            with torch.no_grad(), torch.autocast(device.type, dtype=torch.float16, enabled=amp):
+                model(images, valid, poses)
 
     infer()
     reset_peak(device)
     times = timer(infer, args.iters, args.warmup)
     row = {"ms": statistics.median(times), "min_ms": min(times), "peak_gib": peak_gib(device)}
-    if device.type == "cuda":
+    if device.type == "cuda" and not graph:  # hooks fire only while a graph is captured
         stages = StageTimer(model)
         start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
         start.record()
@@ -316,12 +337,16 @@ def plan(args, device: torch.device) -> list[tuple[ModelConfig, str, int, str]]:
     train_dtype = args.train_dtype if device.type == "cuda" else "float32"
     first, later = [], []
     for cfg in cfgs:
+        graphs = device.type == "cuda" and cfg.canonical == "erp" and not args.no_graphs
         if not args.no_infer:
             first += [(cfg, mode, 1, d) for d in infer_dtypes for mode in ("infer", "infer+fold")]
+            first += [(cfg, "infer+graph", 1, d) for d in infer_dtypes if graphs]
         if not args.no_train:
             batches = sorted(args.batches)
             first += [(cfg, "train", b, train_dtype) for b in batches[:1]]
+            first += [(cfg, "train+graph", b, "bfloat16") for b in batches[:1] if graphs]
             later += [(cfg, "train", b, train_dtype) for b in batches[1:]]
+            later += [(cfg, "train+graph", b, "bfloat16") for b in batches[1:] if graphs]
     return first + later
 
 
@@ -364,11 +389,13 @@ def main() -> int:
         if args.budget_s is not None and time.monotonic() - started > args.budget_s:
             row["status"] = "skipped (time budget)"
         elif mode.startswith("infer"):
-            run = functools.partial(bench_infer, cfg, dtype, mode == "infer+fold", device, timer, args)
+            fold, graph = mode in ("infer+fold", "infer+graph"), mode == "infer+graph"
+            run = functools.partial(bench_infer, cfg, dtype, fold, device, timer, args, graph)
             row.update(guarded(run, device))
             with_sweep(row, cfg, False, device, timer, args)
         else:
-            row.update(guarded(lambda cfg=cfg, b=b: bench_train(cfg, b, device, timer, args), device))
+            run = functools.partial(bench_train, cfg, b, device, timer, args, mode == "train+graph")
+            row.update(guarded(run, device))
             with_sweep(row, cfg, True, device, timer, args)
         rows.append(row)
         print(table_line(row), flush=True)

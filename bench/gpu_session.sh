@@ -1,21 +1,55 @@
 #!/usr/bin/env bash
-# One GPU lease, everything the RESULTS need that is not the sweep: the model at the paper sizes,
-# the cascade against the single-stage model, and short paper-preset training runs with their
-# learning curves. Results land in $OUT (at most 8 files, flat). Run from the repository root
-# after warp-lang is importable: `bash bench/gpu_session.sh`.
+# One phase of a GPU lease; results land flat in $OUT. Run from the repository root after
+# warp-lang is importable: `bash bench/gpu_session.sh PHASE`.
+#   perf     the CUDA-only tests, the model at the paper sizes (eager, folded, CUDA graphs) and
+#            the sweep against the naive torch sweep with its kernel variants;
+#   methods  the comparison of the paper's Table 2 (python -m fova_warp.compare) on the embedded
+#            benchmark, and the cascade's speed against the single-stage model;
+#   train    short paper-preset training runs (learning curves, steps/s, memory) and the ERA
+#            ablation of the small preset.
+# Time limits per step come from the environment (defaults fit a 10-minute call).
 set -u
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1 NCCL_NVLS_ENABLE=0
-{ date -u; nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv; python3 -c "import torch, warp; print(torch.__version__, warp.__version__)"; } > "$OUT/gpu.txt" 2>&1
-timeout "${MODEL_S:-150}" python3 bench/gpu_model.py --iters 10 --warmup 3 > "$OUT/gpu_model.txt" 2>&1
-[ -f bench/gpu_cascade.py ] && timeout "${CASCADE_S:-80}" python3 bench/gpu_cascade.py > "$OUT/gpu_cascade.txt" 2>&1
-for preset in paper-erp paper-cube; do
-  timeout "${TRAIN_S:-150}" python3 -m fova_warp.train --preset "$preset" --no-eval \
-    --set train.max_minutes="${TRAIN_MIN:-1.5}" --set train.log_every=5 --set data.cache=/tmp/data_cache \
-    --set runs_dir=/tmp/runs --set name="$preset" >> "$OUT/train.txt" 2>&1
-done
-for f in /tmp/runs/*/tb/events.out.tfevents.*; do
-  [ -f "$f" ] && cp "$f" "$OUT/$(basename "$(dirname "$(dirname "$f")")").tfevents"
-done
+phase=${1:-perf}
+{ date -u; nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv; python3 -c "import torch, warp; print(torch.__version__, warp.__version__)"; } > "$OUT/gpu-$phase.txt" 2>&1
+keep_tb() {
+  for f in /tmp/runs/*/tb/events.out.tfevents.*; do
+    [ -f "$f" ] && cp "$f" "$OUT/$(basename "$(dirname "$(dirname "$f")")").tfevents"
+  done
+}
+case "$phase" in
+  perf)
+    timeout "${TESTS_S:-120}" python3 -m pytest -q -rs tests/test_graphs.py tests/test_cameras.py -k "graph or cuda" > "$OUT/tests.txt" 2>&1
+    timeout "${MODEL_S:-240}" python3 bench/gpu_model.py --iters 10 --warmup 3 --batches 1 2 --budget-s 200 > "$OUT/gpu_model.txt" 2>&1
+    timeout "${SWEEP_S:-180}" python3 bench/gpu_sweep.py --variants > "$OUT/gpu_sweep.txt" 2>&1
+    ;;
+  methods)
+    timeout "${COMPARE_S:-450}" python3 -m fova_warp.compare --device cuda --budget-steps "${STEPS:-1500}" \
+      --runs-dir /tmp/runs --set data.cache=/tmp/data_cache > "$OUT/compare.txt" 2>&1
+    cp /tmp/runs/compare-*/compare.md "$OUT/" 2>/dev/null
+    timeout "${CASCADE_S:-80}" python3 bench/gpu_cascade.py > "$OUT/gpu_cascade.txt" 2>&1
+    ;;
+  train)
+    for preset in paper-erp paper-cube; do
+      graphs=false; [ "$preset" = paper-erp ] && graphs=true
+      timeout "${TRAIN_S:-150}" python3 -m fova_warp.train --preset "$preset" --no-eval \
+        --set train.max_minutes="${TRAIN_MIN:-1.5}" --set train.log_every=5 --set data.cache=/tmp/data_cache \
+        --set train.cuda_graphs=$graphs --set runs_dir=/tmp/runs --set name="$preset" >> "$OUT/train.txt" 2>&1
+    done
+    keep_tb
+    ;;
+  ablation)
+    timeout "${ABLATION_S:-540}" python3 -m fova_warp.train --ablation era --seeds 0 1 \
+      --set train.max_minutes=null --set train.steps="${STEPS:-3000}" --set data.cache=/tmp/data_cache \
+      --set runs_dir=/tmp/runs > "$OUT/ablation.txt" 2>&1
+    cp /tmp/runs/ablation-*/*.md "$OUT/" 2>/dev/null
+    keep_tb
+    ;;
+  *)
+    echo "unknown phase $phase (perf, methods, train, ablation)" >&2
+    exit 2
+    ;;
+esac
 ls -la "$OUT"

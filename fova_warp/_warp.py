@@ -42,7 +42,9 @@ def to_wp(t: torch.Tensor, dtype=None) -> wp.array:
 def torch_stream(t: torch.Tensor) -> Iterator[None]:
     """Run Warp launches on torch's current stream for `t`'s device (no-op on CPU)."""
     if t.is_cuda:
-        with wp.ScopedStream(wp.stream_from_torch(t.device)):
+        # No sync with Warp's own stream: every buffer is torch-owned and ordered on torch's
+        # stream, and an event wait on Warp's (uncaptured) stream would break CUDA-graph capture.
+        with wp.ScopedStream(wp.stream_from_torch(t.device), sync_enter=False):
             yield
     else:
         yield

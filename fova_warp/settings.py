@@ -74,6 +74,9 @@ class TrainConfig:
     """Stop training (with a checkpoint) after this much wall time."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """'auto' (CUDA when present), 'cpu' or 'cuda'."""
+    cuda_graphs: bool = False
+    """Replay each training step from one CUDA graph (fova_warp.graphs; one GPU, ERP models;
+    with `amp` the autocast is bfloat16, which needs no loss scaling)."""
 
 
 @dataclass(frozen=True)

@@ -91,3 +91,70 @@ class ScalarWriter:
 
     def close(self) -> None:
         self._file.close()
+
+
+def _read_varint(data: bytes, pos: int) -> tuple[int, int]:
+    value = shift = 0
+    while True:
+        byte = data[pos]
+        pos += 1
+        value |= (byte & 0x7F) << shift
+        if not byte & 0x80:
+            return value, pos
+        shift += 7
+
+
+def _fields(data: bytes):
+    """(field number, wire type, value) of a protobuf message; enough for Event and Summary."""
+    pos = 0
+    while pos < len(data):
+        key, pos = _read_varint(data, pos)
+        number, wire = key >> 3, key & 7
+        if wire == 0:
+            value, pos = _read_varint(data, pos)
+        elif wire == 1:
+            value, pos = data[pos : pos + 8], pos + 8
+        elif wire == 5:
+            value, pos = data[pos : pos + 4], pos + 4
+        elif wire == 2:
+            size, pos = _read_varint(data, pos)
+            value, pos = data[pos : pos + size], pos + size
+        else:
+            raise ValueError(f"unsupported protobuf wire type {wire}")
+        yield number, wire, value
+
+
+def read_scalars(path: str | Path) -> dict[str, list[tuple[int, float]]]:
+    """`{tag: [(step, value), ...]}` from a TensorBoard event file (scalars only; CRCs checked)."""
+    data = Path(path).read_bytes()
+    out: dict[str, list[tuple[int, float]]] = {}
+    pos = 0
+    while pos + 12 <= len(data):
+        header = data[pos : pos + 8]
+        (size,) = struct.unpack("<Q", header)
+        if struct.unpack("<I", data[pos + 8 : pos + 12])[0] != _masked_crc(header) or pos + 16 + size > len(data):
+            raise ValueError(f"{path}: corrupt or truncated event record at byte {pos}")
+        record = data[pos + 12 : pos + 12 + size]
+        if struct.unpack("<I", data[pos + 12 + size : pos + 16 + size])[0] != _masked_crc(record):
+            raise ValueError(f"{path}: bad checksum in the event record at byte {pos}")
+        pos += 16 + size
+        step, summary = 0, None
+        for number, _, value in _fields(record):
+            if number == 2:
+                step = value
+            elif number == 5:
+                summary = value
+        if summary is None:
+            continue
+        for number, _, value in _fields(summary):
+            if number != 1:
+                continue
+            tag, scalar = None, None
+            for n, wire, v in _fields(value):
+                if n == 1:
+                    tag = v.decode()
+                elif n == 2 and wire == 5:
+                    (scalar,) = struct.unpack("<f", v)
+            if tag is not None and scalar is not None:
+                out.setdefault(tag, []).append((int(step), float(scalar)))
+    return out

@@ -146,6 +146,39 @@ def _rng_state(era_gen: torch.Generator) -> dict[str, torch.Tensor]:
     return state
 
 
+def _stop_if_non_finite(loss, grad_norm, step: int, last_path: Path, run_dir: Path, bar) -> None:
+    if not torch.isfinite(loss):
+        bar.close()
+        raise TrainingStopped(
+            f"loss became non-finite ({loss.item()}) at step {step}; the last good checkpoint "
+            f"{last_path} is kept (resume with --resume {run_dir} after lowering optim.lr?)"
+        )
+    if grad_norm is not None and not torch.isfinite(grad_norm):
+        bar.close()
+        raise TrainingStopped(
+            f"gradients became non-finite at step {step}; the last good checkpoint {last_path} is kept"
+        )
+
+
+def _plain_lr(state: dict) -> dict:
+    """An optimiser state_dict with float learning rates (a CUDA-graph run keeps them as tensors),
+    so that any run, graphed or not, resumes from it."""
+    for group in state["param_groups"]:
+        if isinstance(group.get("lr"), torch.Tensor):
+            group["lr"] = float(group["lr"])
+    return state
+
+
+def _set_capturable(opt: torch.optim.Optimizer, capturable: bool, device: torch.device) -> None:
+    """After loading a state_dict saved by a run with(out) CUDA graphs: this run's setting wins
+    (AdamW keeps its step counters on the device when capturable, on the CPU otherwise)."""
+    for group in opt.param_groups:
+        group["capturable"] = capturable
+    for state in opt.state.values():
+        if isinstance(state.get("step"), torch.Tensor):
+            state["step"] = state["step"].to(device if capturable else "cpu")
+
+
 def _make_run_dir(cfg: RunConfig) -> Path:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     run_dir = Path(cfg.runs_dir) / f"{cfg.name}-{stamp}"
@@ -170,6 +203,12 @@ def train(
     """
     rank, world, local_rank = _init_distributed()
     device = pick_device(cfg.train.device, local_rank)
+    graphs = cfg.train.cuda_graphs
+    if graphs and (device.type != "cuda" or world > 1 or cfg.model.canonical != "erp" or cfg.train.freeze_bn):
+        raise ConfigError(
+            "train.cuda_graphs needs one CUDA device, an ERP model (model.canonical: erp) and "
+            f"train.freeze_bn false; got device {device}, {world} process(es), canonical {cfg.model.canonical!r}"
+        )
     ckpt_dir = run_dir / "checkpoints"
     if rank == 0:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -182,10 +221,12 @@ def train(
 
     model = build_model(cfg.model).to(device)
     # foreach: one multi-tensor pass per update, several times faster than the per-tensor loop on CPU
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay, foreach=True)
+    opt = torch.optim.AdamW(
+        model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay, foreach=True, capturable=graphs
+    )
     milestones = sorted({max(1, int(round(m * cfg.train.steps))) for m in cfg.optim.milestones})
     sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=milestones, gamma=cfg.optim.gamma)
-    use_amp = cfg.train.amp and device.type == "cuda"
+    use_amp = cfg.train.amp and device.type == "cuda" and not graphs  # graphs: bfloat16, no scaler
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
     era_gen = torch.Generator().manual_seed(cfg.train.seed * 7919 + rank)
 
@@ -194,6 +235,7 @@ def train(
         state = load_checkpoint(ckpt_dir / "last.pt", map_location="cpu")
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
+        _set_capturable(opt, graphs, device)
         sched.load_state_dict(state["scheduler"])
         scaler.load_state_dict(state["scaler"])
         torch.set_rng_state(state["rng"]["torch"])
@@ -216,7 +258,7 @@ def train(
                     "run_config": to_dict(cfg),
                     "model_config": to_dict(cfg.model),
                     "model": model.state_dict(),
-                    "optimizer": opt.state_dict(),
+                    "optimizer": _plain_lr(opt.state_dict()),
                     "scheduler": sched.state_dict(),
                     "scaler": scaler.state_dict(),
                     "rng": _rng_state(era_gen),
@@ -232,6 +274,7 @@ def train(
     started = time.monotonic()
     first_step = step
     last_path = ckpt_dir / "last.pt"
+    graphed = None
     with _StopFlag() as stop:
         while step < cfg.train.steps:
             epoch, index = order.position(step)
@@ -245,34 +288,45 @@ def train(
                 normalise=cfg.train.normalise_baseline,
                 device=device,
             )
-            net.train()
-            if cfg.train.freeze_bn:
-                for m in net.modules():
-                    if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
-                        m.eval()
-            with torch.autocast(device.type, dtype=torch.float16, enabled=use_amp):
-                out = net(canon.images, canon.valid, canon.canon_to_world)
-                loss, parts = distance_loss(out, canon.gt)
-            if not torch.isfinite(loss):
-                bar.close()
-                raise TrainingStopped(
-                    f"loss became non-finite ({loss.item()}) at step {step}; the last good checkpoint "
-                    f"{last_path} is kept (resume with --resume {run_dir} after lowering optim.lr?)"
-                )
-            opt.zero_grad(set_to_none=True)
-            scaler.scale(loss).backward()
-            scaler.unscale_(opt)
-            grads = [p.grad for p in model.parameters() if p.grad is not None]
-            grad_norm = torch.nn.utils.get_total_norm(grads)
-            if cfg.optim.grad_clip is not None:
-                torch.nn.utils.clip_grads_with_norm_(model.parameters(), cfg.optim.grad_clip, grad_norm)
-            if not use_amp and not torch.isfinite(grad_norm):  # under AMP the scaler skips such steps
-                bar.close()
-                raise TrainingStopped(
-                    f"gradients became non-finite at step {step}; the last good checkpoint {last_path} is kept"
-                )
-            scaler.step(opt)
-            scaler.update()
+            if graphs:
+                if graphed is None:
+                    from fova_warp.graphs import GraphedTrainStep
+
+                    graphed = GraphedTrainStep(
+                        model,
+                        opt,
+                        canon.images,
+                        canon.valid,
+                        canon.canon_to_world,
+                        canon.gt,
+                        autocast_dtype=torch.bfloat16 if cfg.train.amp else None,
+                        grad_clip=cfg.optim.grad_clip,
+                    )
+                # the step (update included) has run when the loss is seen: a non-finite one
+                # stops the run before the next checkpoint, so the last good one is kept
+                loss, parts, grad_norm = graphed(canon.images, canon.valid, canon.canon_to_world, canon.gt)
+                _stop_if_non_finite(loss, grad_norm, step, last_path, run_dir, bar)
+            else:
+                net.train()
+                if cfg.train.freeze_bn:
+                    for m in net.modules():
+                        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                            m.eval()
+                with torch.autocast(device.type, dtype=torch.float16, enabled=use_amp):
+                    out = net(canon.images, canon.valid, canon.canon_to_world)
+                    loss, parts = distance_loss(out, canon.gt)
+                _stop_if_non_finite(loss, None, step, last_path, run_dir, bar)
+                opt.zero_grad(set_to_none=True)
+                scaler.scale(loss).backward()
+                scaler.unscale_(opt)
+                grads = [p.grad for p in model.parameters() if p.grad is not None]
+                grad_norm = torch.nn.utils.get_total_norm(grads)
+                if cfg.optim.grad_clip is not None:
+                    torch.nn.utils.clip_grads_with_norm_(model.parameters(), cfg.optim.grad_clip, grad_norm)
+                if not use_amp:  # under AMP the scaler skips steps with non-finite gradients
+                    _stop_if_non_finite(loss, grad_norm, step, last_path, run_dir, bar)
+                scaler.step(opt)
+                scaler.update()
             sched.step()
             step += 1
             bar.update(1)

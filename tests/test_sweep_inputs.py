@@ -92,6 +92,20 @@ def test_dtype_and_device_mix_are_rejected_naming_the_argument():
         build_cost_volume(ref, src, pose, dist, src_valid=torch.ones(1, 2, 4, 8, dtype=torch.bool, device=meta))
 
 
+def test_bfloat16_features_are_swept_as_float32_and_keep_their_gradients():
+    ref, src, pose, dist = _erp_inputs()
+    ref16 = ref.bfloat16().requires_grad_()
+    src16 = src.bfloat16().requires_grad_()
+    vol, valid = build_cost_volume(ref16, src16, pose, dist, groups=4)
+    want, want_valid = build_cost_volume(ref16.detach().float(), src16.detach().float(), pose, dist, groups=4)
+    assert vol.dtype == torch.bfloat16 and torch.equal(valid, want_valid)
+    torch.testing.assert_close(vol.float(), want, rtol=1e-2, atol=1e-2)
+    vol.float().sum().backward()
+    assert ref16.grad.dtype == torch.bfloat16 and ref16.grad.abs().sum() > 0 and src16.grad.abs().sum() > 0
+    with pytest.raises(TypeError, match="src_feats"):
+        build_cost_volume(ref16, src, pose, dist)
+
+
 def test_volume_is_zero_and_invalid_where_no_source_sees():
     ref, src, pose, dist = _erp_inputs()
     src_valid = torch.zeros(1, 2, 4, 8, dtype=torch.bool)

@@ -389,7 +389,8 @@ def build_cost_volume(
     """Sphere-sweep cost volume between a reference and V source feature maps (paper Eq. 2-3).
 
     ref_feat: ERP (B, C, H, W) (W even) or cube (B, 6, C, W, W), float16/32/64; float16 is
-        accumulated in float32.
+        accumulated in float32. bfloat16 (bfloat16 autocast) is swept as float32, and the
+        volume is returned in bfloat16.
     src_feats: (B, V, C, H, W) or (B, V, 6, C, W, W), V >= 1, ref_feat's dtype and device.
     src_from_ref: (B, V, 4, 4) floating; X_src = R X_ref + t maps the reference's canonical frame
         into each source's canonical frame (only the top 3x4 is used).
@@ -410,6 +411,22 @@ def build_cost_volume(
     elsewhere. Differentiable w.r.t. ref_feat and src_feats; the warped (B, V, C, D, ...) volume
     is never formed.
     """
+    if isinstance(ref_feat, torch.Tensor) and ref_feat.dtype == torch.bfloat16:
+        if not isinstance(src_feats, torch.Tensor) or src_feats.dtype != torch.bfloat16:
+            got = src_feats.dtype if isinstance(src_feats, torch.Tensor) else type(src_feats).__name__
+            raise TypeError(f"src_feats must have ref_feat's dtype torch.bfloat16, got {got}")
+        # the kernels load float16/32/64 only; bfloat16 has float32's range, so sweep in float32
+        volume, valid = build_cost_volume(
+            ref_feat.float(),
+            src_feats.float(),
+            src_from_ref,
+            distances,
+            fusion=fusion,
+            groups=groups,
+            src_valid=src_valid,
+            per_view=per_view,
+        )
+        return volume.to(torch.bfloat16), valid
     return sweep_with(
         ref_feat,
         src_feats,
@@ -457,13 +474,16 @@ def sweep_with(
     comp = _compute_dtype(ref_feat.dtype)
     dist = _distance_view(distances, cube, b, h, w, comp)
     pose = src_from_ref.detach()
-    bad_pose, bad_dist = torch.stack(
-        [~torch.isfinite(pose).all(), ~(torch.isfinite(distances) & (distances > 0)).all()]
-    ).tolist()
-    if bad_pose:
-        raise ValueError("src_from_ref must be finite")
-    if bad_dist:
-        raise ValueError("distances must be finite and > 0")
+    # The value checks need a host sync, which CUDA-graph capture forbids: a captured call
+    # (fova_warp.graphs) checks its inputs on the host before every replay instead.
+    if not (ref_feat.is_cuda and torch.cuda.is_current_stream_capturing()):
+        bad_pose, bad_dist = torch.stack(
+            [~torch.isfinite(pose).all(), ~(torch.isfinite(distances) & (distances > 0)).all()]
+        ).tolist()
+        if bad_pose:
+            raise ValueError("src_from_ref must be finite")
+        if bad_dist:
+            raise ValueError("distances must be finite and > 0")
     f = 6 if cube else 1
     valid_rows = None
     if src_valid is not None:
