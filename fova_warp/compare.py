@@ -28,6 +28,7 @@ from pathlib import Path
 
 from fova_warp.config import ConfigError
 from fova_warp.settings import RunConfig, compose, to_dict
+from fova_warp.train import TrainingInterrupted, TrainingStopped
 
 
 @dataclass(frozen=True)
@@ -226,7 +227,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             runs_dir=args.runs_dir,
             overrides=args.overrides,
         )
-    except (ConfigError, FileNotFoundError) as exc:
+    except TrainingInterrupted as exc:  # Ctrl-C / SIGTERM stops the whole comparison
+        print(f"{exc}\ncomparison stopped: no table written")
+        return 0
+    except (ConfigError, TrainingStopped, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     return 0

@@ -19,7 +19,7 @@ import torch
 
 from fova_warp.losses import distance_loss
 
-__all__ = ["GraphedInference", "GraphedTrainStep"]
+__all__ = ["GraphedInference", "GraphedTrainStep", "StateSnapshot"]
 
 
 def _check_model(model: torch.nn.Module) -> torch.device:
@@ -68,6 +68,35 @@ def _warm_up(fn: Callable[[], object], iters: int) -> None:
         for _ in range(iters):
             fn()
     torch.cuda.current_stream().wait_stream(side)
+
+
+class StateSnapshot:
+    """The weights, buffers and optimiser state of now, to undo warm-up steps in place.
+
+    In place matters: a captured graph holds these tensors' addresses. Optimiser state that
+    did not exist yet (AdamW creates it at its first step) is zeroed on restore, which is what
+    a fresh state holds (zero moments, step 0).
+    """
+
+    def __init__(self, model: torch.nn.Module, optimizer: torch.optim.Optimizer) -> None:
+        self.model, self.optimizer = model, optimizer
+        self.saved = [(t, t.detach().clone()) for t in self._tensors()]
+
+    def _tensors(self) -> list[torch.Tensor]:
+        # the Parameter objects themselves (p.data would be a new object on every call)
+        out = list(self.model.parameters()) + list(self.model.buffers())
+        for state in self.optimizer.state.values():
+            out += [v for v in state.values() if isinstance(v, torch.Tensor)]
+        return out
+
+    def restore(self) -> None:
+        known = {id(t) for t, _ in self.saved}
+        with torch.no_grad():
+            for t, copy in self.saved:
+                t.copy_(copy)
+            for t in self._tensors():
+                if id(t) not in known:
+                    t.zero_()
 
 
 class GraphedInference:
@@ -181,35 +210,14 @@ class GraphedTrainStep:
             return loss.detach(), parts, norm
 
         model.train()
-        # Lazy optimiser state (the first step creates it) must exist before the snapshot.
-        saved = self._snapshot()
+        saved = StateSnapshot(model, optimizer)
         optimizer.zero_grad(set_to_none=True)
         _warm_up(lambda: (optimizer.zero_grad(set_to_none=False), step()), warmup)
         optimizer.zero_grad(set_to_none=True)
         self.graph = torch.cuda.CUDAGraph()
         with torch.cuda.graph(self.graph):
             self.outputs = step()
-        self._restore(saved)
-
-    def _tensors(self) -> list[torch.Tensor]:
-        out = [p.data for p in self.model.parameters()] + list(self.model.buffers())
-        for state in self.optimizer.state.values():
-            out += [v for v in state.values() if isinstance(v, torch.Tensor)]
-        return out
-
-    def _snapshot(self) -> list[tuple[torch.Tensor, torch.Tensor | None]]:
-        # Optimiser state created by the warm-up did not exist before: it is zeroed on restore
-        # (AdamW's fresh state is zeros, its step counter 0).
-        return [(t, t.detach().clone()) for t in self._tensors()]
-
-    def _restore(self, saved: list[tuple[torch.Tensor, torch.Tensor | None]]) -> None:
-        known = {id(t) for t, _ in saved}
-        with torch.no_grad():
-            for t, copy in saved:
-                t.copy_(copy)
-            for t in self._tensors():
-                if id(t) not in known:
-                    t.zero_()
+        saved.restore()
 
     def __call__(
         self, images: torch.Tensor, valid: torch.Tensor, canon_to_world: torch.Tensor, gt: torch.Tensor

@@ -37,6 +37,10 @@ class TrainingStopped(RuntimeError):
     """Training cannot go on (e.g. a non-finite loss); the last good checkpoint is kept."""
 
 
+class TrainingInterrupted(TrainingStopped):
+    """SIGINT/SIGTERM: a checkpoint was written; the caller stops too (no evaluation, no next run)."""
+
+
 # ------------------------------------------------------------------------------ distributed
 
 
@@ -346,9 +350,12 @@ def train(
                 last_path = checkpoint(step)
             if stop.signal is not None:
                 bar.close()
+                if writer is not None:
+                    writer.close()
                 name = signal.Signals(stop.signal).name
-                print(f"{name}: checkpoint at step {step} in {last_path}; resume with --resume {run_dir}")
-                break
+                raise TrainingInterrupted(
+                    f"{name}: checkpoint at step {step} in {last_path}; resume with --resume {run_dir}"
+                )
             if out_of_time:
                 print(f"train.max_minutes reached at step {step}; checkpoint {last_path}")
                 break
@@ -404,6 +411,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             evaluate_run(cfg, final, run_dir)
         if rank == 0:
             print(f"run folder: {run_dir}")
+    except TrainingInterrupted as exc:  # a clean stop asked for by the user: exit 0, evaluate nothing
+        print(exc)
+        return 0
     except (ConfigError, TrainingStopped, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -136,3 +136,20 @@ def test_comparison_gives_every_method_the_same_data_budget_and_size():
     # lower is better for the errors, higher for the deltas
     assert table[-1].split(" | ")[1:5] == ["**0.250**", "**0.250**", "**0.250**", "**0.900**"]
     assert table[2].split(" | ")[1:6] == ["0.500", "0.500", "0.500", "0.500", "**0.500**"]
+
+
+def test_an_interrupted_method_stops_the_whole_comparison(monkeypatch, tmp_path, capsys):
+    import fova_warp.train as train_module
+    from fova_warp import compare
+
+    calls = []
+
+    def interrupted(cfg, run_dir, **kwargs):
+        calls.append(cfg.name)
+        raise train_module.TrainingInterrupted(f"SIGINT: checkpoint at step 3 in {run_dir}")
+
+    monkeypatch.setattr(train_module, "train", interrupted)
+    rc = compare.main(["--budget-steps", "5", "--device", "cpu", "--runs-dir", str(tmp_path)])
+    assert rc == 0 and len(calls) == 1
+    assert "comparison stopped" in capsys.readouterr().out
+    assert not list(tmp_path.glob("compare-*/compare.md"))

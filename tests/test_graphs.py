@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from fova_warp.config import ConfigError
-from fova_warp.graphs import GraphedInference, GraphedTrainStep
+from fova_warp.graphs import GraphedInference, GraphedTrainStep, StateSnapshot
 from fova_warp.losses import distance_loss
 from fova_warp.model import FovaDepth, ModelConfig
 
@@ -54,6 +54,39 @@ def test_training_with_cuda_graphs_needs_a_gpu(tmp_path):
         train(cfg, tmp_path / "run", progress=False)
 
 
+def test_state_snapshot_undoes_optimiser_steps_in_place():
+    """What GraphedTrainStep does after its warm-up: the next step is the first step again."""
+
+    def make():
+        torch.manual_seed(0)
+        model = FovaDepth(ERP).train()
+        return model, torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4, foreach=True)
+
+    images, valid, poses, gt = inputs(ERP, 4, b=2)
+
+    def step(model, opt):
+        loss, _ = distance_loss(model(images, valid, poses), gt)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        return loss.item()
+
+    fresh, fresh_opt = make()
+    first = step(fresh, fresh_opt)
+    model, opt = make()
+    storage = [p.data_ptr() for p in model.parameters()]
+    snap = StateSnapshot(model, opt)
+    step(model, opt), step(model, opt)  # warm-up steps: weights, BN statistics, AdamW state move
+    snap.restore()
+    assert [p.data_ptr() for p in model.parameters()] == storage  # in place
+    assert all(float(s["step"]) == 0 and not s["exp_avg"].any() for s in opt.state.values())
+    assert step(model, opt) == first
+    for p, q in zip(model.parameters(), fresh.parameters(), strict=True):
+        torch.testing.assert_close(p, q, rtol=0, atol=0)
+    for p, q in zip(model.buffers(), fresh.buffers(), strict=True):
+        torch.testing.assert_close(p, q, rtol=0, atol=0)
+
+
 @cuda
 def test_graphed_inference_matches_eager_and_checks_its_inputs():
     torch.manual_seed(0)
@@ -95,7 +128,7 @@ def test_graphed_training_steps_follow_eager_steps():
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        eager.append(float(loss))
+        eager.append(loss.item())
     eager_weights = [p.detach().clone() for p in model.parameters()]
 
     model, opt = make()
