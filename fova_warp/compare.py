@@ -45,7 +45,12 @@ METHODS: dict[str, Method] = {
     "360mvsnet-resnet": Method("360mvsnet-no-era", (), (("360MVSNet-ResNet", "coarse", 0),)),
     "360mvsnet-resnet-era": Method("360mvsnet", (), (("360MVSNet-ResNet-ERA", "coarse", 0),)),
     "ours-cube": Method("small-cube", (), (("Ours Cube", "coarse", 1), ("Ours Cube+R", "refined", 2))),
-    "ours-erp": Method("small", (), (("Ours ERP", "coarse", 1), ("Ours ERP+R", "refined", 2))),
+    # the small run preset trains metric without refinement; the comparison keeps the paper's model
+    "ours-erp": Method(
+        "small",
+        ("model.refine=true", "train.normalise_baseline=true"),
+        (("Ours ERP", "coarse", 1), ("Ours ERP+R", "refined", 2)),
+    ),
     "cascade-erp": Method("cascade", (), (("Ours Cascade ERP", "coarse", 1), ("Ours Cascade ERP+R", "refined", 2))),
     "cascade-cube": Method(
         "cascade-cube", (), (("Ours Cascade Cube", "coarse", 1), ("Ours Cascade Cube+R", "refined", 2))
