@@ -125,15 +125,21 @@ def _fields(data: bytes):
 
 
 def read_scalars(path: str | Path) -> dict[str, list[tuple[int, float]]]:
-    """`{tag: [(step, value), ...]}` from a TensorBoard event file (scalars only; CRCs checked)."""
+    """`{tag: [(step, value), ...]}` from a TensorBoard event file (scalars only; CRCs checked).
+
+    A last record cut short (a run still writing) ends the reading, as TensorBoard does; a bad
+    checksum anywhere raises ValueError naming the file and the byte.
+    """
     data = Path(path).read_bytes()
     out: dict[str, list[tuple[int, float]]] = {}
     pos = 0
     while pos + 12 <= len(data):
         header = data[pos : pos + 8]
         (size,) = struct.unpack("<Q", header)
-        if struct.unpack("<I", data[pos + 8 : pos + 12])[0] != _masked_crc(header) or pos + 16 + size > len(data):
-            raise ValueError(f"{path}: corrupt or truncated event record at byte {pos}")
+        if struct.unpack("<I", data[pos + 8 : pos + 12])[0] != _masked_crc(header):
+            raise ValueError(f"{path}: corrupt event record header at byte {pos}")
+        if pos + 16 + size > len(data):
+            break
         record = data[pos + 12 : pos + 12 + size]
         if struct.unpack("<I", data[pos + 12 + size : pos + 16 + size])[0] != _masked_crc(record):
             raise ValueError(f"{path}: bad checksum in the event record at byte {pos}")

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import struct
 
-from fova_warp.tblog import ScalarWriter, _crc32c, _masked_crc
+import pytest
+
+from fova_warp.tblog import ScalarWriter, _crc32c, _masked_crc, read_scalars
 
 
 def _records(path):
@@ -35,3 +37,22 @@ def test_scalar_events_are_framed_and_carry_tags_and_values(tmp_path):
     assert b"brain.Event:2" in records[0]
     assert b"train/loss" in records[1] and struct.pack("<f", 0.5) in records[1]
     assert b"\x10\x07" in records[1]  # field 2 (step) = 7
+
+
+def test_read_scalars_reads_back_what_the_writer_wrote(tmp_path):
+    w = ScalarWriter(tmp_path)
+    w.add_scalars(1, {"train/loss": 2.5, "train/lr": 1e-4})
+    w.add_scalars(10, {"train/loss": 0.75})
+    w.close()
+    got = read_scalars(w.path)
+    assert got["train/loss"] == [(1, 2.5), (10, 0.75)]
+    assert got["train/lr"][0][0] == 1 and abs(got["train/lr"][0][1] - 1e-4) < 1e-10
+    data = w.path.read_bytes()
+    cut = tmp_path / "cut.tfevents"
+    cut.write_bytes(data[:-5])  # a run still writing its last record
+    assert read_scalars(cut)["train/loss"] == [(1, 2.5)]
+    bad = bytearray(data)
+    bad[-3] ^= 0xFF  # inside the last record's checksum
+    (tmp_path / "bad.tfevents").write_bytes(bytes(bad))
+    with pytest.raises(ValueError, match="bad.tfevents"):
+        read_scalars(tmp_path / "bad.tfevents")
