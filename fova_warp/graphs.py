@@ -118,6 +118,8 @@ class GraphedInference:
         autocast_dtype: torch.dtype | None = None,
         warmup: int = 2,
     ) -> None:
+        if autocast_dtype not in (None, torch.float16, torch.bfloat16):
+            raise ValueError(f"autocast_dtype must be None, torch.float16 or torch.bfloat16, got {autocast_dtype}")
         device = _check_model(model)
         if model.training:
             raise ValueError("model must be in eval mode (model.eval()) for GraphedInference")
@@ -179,9 +181,9 @@ class GraphedTrainStep:
         grad_clip: float | None = None,
         warmup: int = 3,
     ) -> None:
-        device = _check_model(model)
         if autocast_dtype not in (None, torch.bfloat16):
             raise ValueError(f"autocast_dtype must be None or torch.bfloat16 in a graph, got {autocast_dtype}")
+        device = _check_model(model)
         if not all(g.get("capturable", False) or g.get("fused", False) for g in optimizer.param_groups):
             raise ValueError("optimizer must be built with capturable=True to be replayed from a CUDA graph")
         self.model, self.optimizer = model, optimizer

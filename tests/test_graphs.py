@@ -37,6 +37,8 @@ def test_graphs_refuse_cpu_models_and_cube_models():
     images, valid, poses, _ = inputs(ERP, 0)
     with pytest.raises(ValueError, match="CUDA device"):
         GraphedInference(FovaDepth(ERP).eval(), images, valid, poses)
+    with pytest.raises(ValueError, match="autocast_dtype"):
+        GraphedInference(FovaDepth(ERP).eval(), images, valid, poses, autocast_dtype=torch.int8)
     cube = ModelConfig(canonical="cube", height=32, width=32, num_hypotheses=16)
     with pytest.raises(ValueError, match="ERP model"):
         GraphedInference(FovaDepth(cube).eval(), *inputs(cube, 0)[:3])

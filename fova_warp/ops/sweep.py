@@ -411,22 +411,6 @@ def build_cost_volume(
     elsewhere. Differentiable w.r.t. ref_feat and src_feats; the warped (B, V, C, D, ...) volume
     is never formed.
     """
-    if isinstance(ref_feat, torch.Tensor) and ref_feat.dtype == torch.bfloat16:
-        if not isinstance(src_feats, torch.Tensor) or src_feats.dtype != torch.bfloat16:
-            got = src_feats.dtype if isinstance(src_feats, torch.Tensor) else type(src_feats).__name__
-            raise TypeError(f"src_feats must have ref_feat's dtype torch.bfloat16, got {got}")
-        # the kernels load float16/32/64 only; bfloat16 has float32's range, so sweep in float32
-        volume, valid = build_cost_volume(
-            ref_feat.float(),
-            src_feats.float(),
-            src_from_ref,
-            distances,
-            fusion=fusion,
-            groups=groups,
-            src_valid=src_valid,
-            per_view=per_view,
-        )
-        return volume.to(torch.bfloat16), valid
     return sweep_with(
         ref_feat,
         src_feats,
@@ -459,6 +443,13 @@ def sweep_with(
     into a copy) or "auto" (coop where it applies, else generic)."""
     if impl not in _IMPLS:
         raise ValueError(f"impl must be one of {_IMPLS}, got {impl!r}")
+    # the kernels load float16/32/64 only; bfloat16 has float32's range, so it is swept in float32
+    bf16 = isinstance(ref_feat, torch.Tensor) and ref_feat.dtype == torch.bfloat16
+    if bf16:
+        if not isinstance(src_feats, torch.Tensor) or src_feats.dtype != torch.bfloat16:
+            got = src_feats.dtype if isinstance(src_feats, torch.Tensor) else type(src_feats).__name__
+            raise TypeError(f"src_feats must have ref_feat's dtype torch.bfloat16, got {got}")
+        ref_feat, src_feats = ref_feat.float(), src_feats.float()
     cube, b, v, c, h, w = _check_features(ref_feat, src_feats)
     device = ref_feat.device
     if fusion not in _FUSIONS:
@@ -537,7 +528,8 @@ def sweep_with(
     lead = (b, v) if per_view else (b,)
     spatial = (6, groups, d, w, w) if cube else (groups, d, h, w)
     vspatial = (6, d, w, w) if cube else (d, h, w)
-    return out.reshape(*lead, *spatial), valid.view(torch.bool).reshape(*lead, *vspatial)
+    out = out.reshape(*lead, *spatial)
+    return (out.to(torch.bfloat16) if bf16 else out), valid.view(torch.bool).reshape(*lead, *vspatial)
 
 
 # ------------------------------------------------------------------------------ hypotheses
