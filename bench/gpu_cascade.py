@@ -19,8 +19,6 @@ JSON goes to $OUT/gpu_cascade.json when OUT is set.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import statistics
 import sys
 import time
@@ -29,7 +27,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from gpu_model import Timer, guarded, peak_gib, random_inputs, reset_peak  # noqa: E402
+from gpu_model import Timer, fmt, guarded, peak_gib, random_inputs, reset_peak, write_json  # noqa: E402
 
 from fova_warp.losses import distance_loss  # noqa: E402
 from fova_warp.model import ModelConfig, build_model  # noqa: E402
@@ -124,10 +122,6 @@ def plan(args, device: torch.device) -> list[tuple[str, str, bool, str, str]]:
     return rows
 
 
-def fmt(x: float | None, spec: str = ".1f") -> str:
-    return "-" if x is None else format(x, spec)
-
-
 COLUMNS = "kind  variant     stages  D         R  mode   dtype     ms       min ms   peak GiB  x time  x mem  status"
 
 
@@ -155,13 +149,6 @@ def add_ratios(rows: list[dict]) -> None:
         r["x_time"] = r["ms"] / ref["ms"]
         if r.get("peak_gib") is not None and ref.get("peak_gib"):
             r["x_mem"] = r["peak_gib"] / ref["peak_gib"]
-
-
-def write_json(header: dict, rows: list[dict]) -> None:
-    out = os.environ.get("OUT")
-    if out:
-        with open(os.path.join(out, "gpu_cascade.json"), "w") as f:
-            json.dump({"header": header, "rows": rows}, f, indent=1)
 
 
 def main() -> int:
@@ -209,9 +196,9 @@ def main() -> int:
             row.update(guarded(run, device))
         rows.append(row)
         print(table_line(row), flush=True)
-        write_json(header, rows)  # a timeout still leaves what was measured
+        write_json(header, rows, "gpu_cascade.json")  # a timeout still leaves what was measured
     add_ratios(rows)
-    write_json(header, rows)
+    write_json(header, rows, "gpu_cascade.json")
     print(
         f"\nCascade vs single-stage on {header['device']} (torch {header['torch']}, warp {header['warp']}), "
         f"{args.views} views, batch 1, median of {args.iters} ({time.monotonic() - started:.0f} s); "

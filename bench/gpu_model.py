@@ -350,10 +350,11 @@ def plan(args, device: torch.device) -> list[tuple[ModelConfig, str, int, str]]:
     return first + later
 
 
-def write_json(header: dict, rows: list[dict]) -> None:
+def write_json(header: dict, rows: list[dict], name: str = "gpu_model.json") -> None:
+    """Rows so far into $OUT/name (when OUT is set), rewritten after every row."""
     out = os.environ.get("OUT")
     if out:
-        with open(os.path.join(out, "gpu_model.json"), "w") as f:
+        with open(os.path.join(out, name), "w") as f:
             json.dump({"header": header, "rows": rows}, f, indent=1)
 
 
