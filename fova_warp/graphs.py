@@ -43,6 +43,12 @@ def _static_copy(name: str, t: object, device: torch.device) -> torch.Tensor:
     return t.detach().clone()
 
 
+def _check_pose(pose: torch.Tensor) -> None:
+    # the sweep's own value checks cannot run inside a graph
+    if not bool(torch.isfinite(pose).all()):
+        raise ValueError("canon_to_world must be finite")
+
+
 def _copy_in(static: dict[str, torch.Tensor], given: dict[str, object]) -> None:
     for name, t in given.items():
         want = static[name]
@@ -53,9 +59,7 @@ def _copy_in(static: dict[str, torch.Tensor], given: dict[str, object]) -> None:
                 f"{name} must match the captured example: {tuple(want.shape)} {want.dtype} on {want.device}, "
                 f"got {tuple(t.shape)} {t.dtype} on {t.device} (build a new graph for other shapes)"
             )
-    pose = given["canon_to_world"]
-    if not bool(torch.isfinite(pose).all()):
-        raise ValueError("canon_to_world must be finite")
+    _check_pose(given["canon_to_world"])
     for name, t in given.items():
         static[name].copy_(t)
 
@@ -129,7 +133,7 @@ class GraphedInference:
             "valid": _static_copy("valid", valid, device),
             "canon_to_world": _static_copy("canon_to_world", canon_to_world, device),
         }
-        _copy_in(self.static, dict(self.static))  # the example's own value checks
+        _check_pose(self.static["canon_to_world"])
 
         def forward() -> dict:
             # no autocast weight cache: the casts must be part of the graph, not its capture
@@ -196,7 +200,7 @@ class GraphedTrainStep:
             "canon_to_world": _static_copy("canon_to_world", canon_to_world, device),
             "gt": _static_copy("gt", gt, device),
         }
-        _copy_in(self.static, dict(self.static))
+        _check_pose(self.static["canon_to_world"])
         params = [p for p in model.parameters() if p.requires_grad]
 
         def step():

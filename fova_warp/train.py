@@ -151,7 +151,8 @@ def _rng_state(era_gen: torch.Generator) -> dict[str, torch.Tensor]:
 
 
 def _stop_if_non_finite(loss, grad_norm, step: int, last_path: Path, run_dir: Path, bar) -> None:
-    if not torch.isfinite(loss):
+    """Raise TrainingStopped for a non-finite loss or gradient norm (either may be None: not checked)."""
+    if loss is not None and not torch.isfinite(loss):
         bar.close()
         raise TrainingStopped(
             f"loss became non-finite ({loss.item()}) at step {step}; the last good checkpoint "
@@ -328,7 +329,7 @@ def train(
                 if cfg.optim.grad_clip is not None:
                     torch.nn.utils.clip_grads_with_norm_(model.parameters(), cfg.optim.grad_clip, grad_norm)
                 if not use_amp:  # under AMP the scaler skips steps with non-finite gradients
-                    _stop_if_non_finite(loss, grad_norm, step, last_path, run_dir, bar)
+                    _stop_if_non_finite(None, grad_norm, step, last_path, run_dir, bar)
                 scaler.step(opt)
                 scaler.update()
             sched.step()
