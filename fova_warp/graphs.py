@@ -66,6 +66,8 @@ def _copy_in(static: dict[str, torch.Tensor], given: dict[str, object]) -> None:
 
 def _warm_up(fn: Callable[[], object], iters: int) -> None:
     """Run `fn` on a side stream (cuDNN autotuning, Warp module loads, lazy state) before capture."""
+    if isinstance(iters, bool) or not isinstance(iters, int) or iters < 1:
+        raise ValueError(f"warmup must be a positive int (capture needs warmed-up modules), got {iters!r}")
     side = torch.cuda.Stream()
     side.wait_stream(torch.cuda.current_stream())
     with torch.cuda.stream(side):
@@ -83,6 +85,11 @@ class StateSnapshot:
     """
 
     def __init__(self, model: torch.nn.Module, optimizer: torch.optim.Optimizer) -> None:
+        if not isinstance(model, torch.nn.Module) or not isinstance(optimizer, torch.optim.Optimizer):
+            raise TypeError(
+                f"StateSnapshot needs an nn.Module and an Optimizer, got {type(model).__name__}, "
+                f"{type(optimizer).__name__}"
+            )
         self.model, self.optimizer = model, optimizer
         self.saved = [(t, t.detach().clone()) for t in self._tensors()]
 
