@@ -137,8 +137,10 @@ def random_inputs(cfg: ModelConfig, b: int, v: int, device: torch.device, gen: t
 
 def build(cfg: ModelConfig, device: torch.device, channels_last: bool) -> FovaDepth:
     model = FovaDepth(cfg).to(device)
-    if channels_last:
-        model = model.to(memory_format=torch.channels_last)
+    if channels_last:  # 2D convolutions only: Module.to(memory_format=) refuses the 3D weights
+        for m in model.modules():
+            if isinstance(m, torch.nn.Conv2d):
+                m.weight.data = m.weight.data.contiguous(memory_format=torch.channels_last)
     return model
 
 

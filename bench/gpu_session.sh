@@ -6,7 +6,9 @@
 #   methods  the comparison of the paper's Table 2 (python -m fova_warp.compare) on the embedded
 #            benchmark, and the cascade's speed against the single-stage model;
 #   train    short paper-preset training runs (learning curves, steps/s, memory) and the ERA
-#            ablation of the small preset.
+#            ablation of the small preset;
+#   learn    the small preset at longer budgets and higher canonical resolutions, evaluated
+#            zero-shot: LEARN="name:overrides;..." (overrides comma-separated key=value).
 # Time limits per step come from the environment (defaults fit a 10-minute call).
 set -u
 OUT=${OUT:-/tmp/out}
@@ -27,6 +29,7 @@ case "$phase" in
     ;;
   methods)
     timeout "${COMPARE_S:-450}" python3 -m fova_warp.compare --device cuda --budget-steps "${STEPS:-1500}" \
+      --size "${SIZE:-medium}" --set train.normalise_baseline=false \
       --runs-dir /tmp/runs --set data.cache=/tmp/data_cache > "$OUT/compare.txt" 2>&1
     cp /tmp/runs/compare-*/compare.md "$OUT/" 2>/dev/null
     timeout "${CASCADE_S:-80}" python3 bench/gpu_cascade.py > "$OUT/gpu_cascade.txt" 2>&1
@@ -47,8 +50,21 @@ case "$phase" in
     cp /tmp/runs/ablation-*/*.md "$OUT/" 2>/dev/null
     keep_tb
     ;;
+  learn)
+    default="erp128x256:;erp256x512:model.height=256,model.width=512;cube128:model.canonical=cube,model.height=128,model.width=128"
+    IFS=';' read -ra runs <<< "${LEARN:-$default}"
+    for spec in "${runs[@]}"; do
+      name=${spec%%:*}; sets=()
+      IFS=',' read -ra kvs <<< "${spec#*:}"
+      for kv in "${kvs[@]}"; do [ -n "$kv" ] && sets+=(--set "$kv"); done
+      timeout "${LEARN_S:-240}" python3 -m fova_warp.train --set train.steps="${STEPS:-2000}" --set train.max_minutes=null \
+        --set data.cache=/tmp/data_cache --set runs_dir=/tmp/runs --set name="$name" "${sets[@]}" >> "$OUT/learn.txt" 2>&1
+      cp /tmp/runs/"$name"-*/report.md "$OUT/$name-report.md" 2>/dev/null
+    done
+    keep_tb
+    ;;
   *)
-    echo "unknown phase $phase (perf, methods, train, ablation)" >&2
+    echo "unknown phase $phase (perf, methods, train, ablation, learn)" >&2
     exit 2
     ;;
 esac

@@ -60,7 +60,9 @@ DEFAULT_METHODS = ("360mvsnet-fcn", "360mvsnet-resnet", "360mvsnet-resnet-era", 
 # Canonical sizes shared by every method: ERP (height, width) and cube face. "small" is the least
 # the 360MVSNet pyramid allows (its 1/16 stage must keep 8 rows through the regulariser); the
 # cube face keeps about the ERP's pixel count, as the paper's 6x256x256 against 384x1024.
-SIZES = {"small": ((128, 256), 64), "paper": ((384, 1024), 256)}
+# "medium" is the least at which the model learns to match the synthetic pinhole pairs (a 256x512
+# ERP; bench/RESULTS.md), its cube face the ERP's angular resolution (90 degrees in 128 pixels).
+SIZES = {"small": ((128, 256), 64), "medium": ((256, 512), 128), "paper": ((384, 1024), 256)}
 COLUMNS = (("abs_rel", "AbsRel ↓", min), ("sq_rel", "SqRel ↓", min), ("rmse", "RMSE ↓", min))
 COLUMNS += (("delta1", "δ1 ↑", max), ("delta2", "δ2 ↑", max), ("delta3", "δ3 ↑", max))
 

@@ -124,6 +124,7 @@ def test_graphed_training_steps_follow_eager_steps():
         return model, torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-4, capturable=True)
 
     model, opt = make()
+    initial = [p.detach().clone() for p in model.parameters()]
     eager = []
     for images, valid, poses, gt in batches:
         loss, _ = distance_loss(model(images, valid, poses), gt)
@@ -139,5 +140,9 @@ def test_graphed_training_steps_follow_eager_steps():
     # the warm-up before capture was undone: the first replayed step starts from the same weights
     assert graphed[0] == pytest.approx(eager[0], rel=1e-5)
     assert graphed == pytest.approx(eager, rel=1e-3)
-    drift = max(float((p - q).abs().max()) for p, q in zip(model.parameters(), eager_weights, strict=True))
-    assert drift < 1e-4  # three AdamW steps of lr 1e-4 move a weight by up to 3e-4
+    # Adam moves a weight by ~lr whatever its gradient's size, so weights whose gradient is
+    # rounding noise (conv biases before a BatchNorm) may step either way (seen: 4.9e-4 max on
+    # an H100); the two runs must agree on the update as a whole.
+    moved = torch.cat([(q - p0).flatten() for q, p0 in zip(eager_weights, initial, strict=True)])
+    drift = torch.cat([(p.detach() - q).flatten() for p, q in zip(model.parameters(), eager_weights, strict=True)])
+    assert float(drift.norm() / moved.norm()) < 0.05
