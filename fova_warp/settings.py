@@ -43,7 +43,8 @@ class OptimConfig:
     weight_decay: float = 1e-4
     """AdamW weight decay."""
     milestones: tuple[float, ...] = (0.2, 0.4)
-    """Learning-rate drops, as fractions of `train.steps` (the release drops at epochs 20, 40 of 100)."""
+    """Learning-rate drops, as fractions of `train.steps` (or of the steps that fit
+    `train.max_minutes`; the release drops at epochs 20, 40 of 100)."""
     gamma: float = 0.5
     """Learning-rate factor at each milestone."""
     grad_clip: float | None = None
@@ -61,7 +62,8 @@ class TrainConfig:
     normalise_baseline: bool = True
     """Divide translations and distances by the reference-to-source baseline."""
     amp: bool = True
-    """float16 autocast on CUDA (ignored on CPU)."""
+    """Mixed precision: float16 autocast (with loss scaling) on CUDA; bfloat16 autocast on a CPU
+    with native bfloat16 (AMX or AVX512-BF16), float32 on other CPUs."""
     freeze_bn: bool = False
     """Keep batch-norm layers in eval mode (used to compare DDP with one process exactly)."""
     seed: int = 0
@@ -71,7 +73,9 @@ class TrainConfig:
     checkpoint_every: int = 200
     """Steps between checkpoints (one is always written at the end and on SIGINT/SIGTERM)."""
     max_minutes: float | None = None
-    """Stop training (with a checkpoint) after this much wall time."""
+    """A wall-time budget: early in the run the step count is lowered to what fits it at the
+    measured rate (never above `steps`) and the learning-rate milestones move with it; training
+    stops with a checkpoint at that count, or when the time is up."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """'auto' (CUDA when present), 'cpu' or 'cuda'."""
     cuda_graphs: bool = False

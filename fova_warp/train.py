@@ -9,10 +9,12 @@ Multi-GPU: `torchrun --nproc_per_node=N -m fova_warp.train ...` (DDP through tor
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import signal
 import sys
 import time
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -58,6 +60,44 @@ def _init_distributed() -> tuple[int, int, int]:
     return rank, world, local_rank
 
 
+# Steps after the start (or resume): the rate is timed from _RATE_FROM (after warm-up); the step
+# count is fitted to train.max_minutes at _PLAN_AT, 2x, 4x, ... as long as the first learning-rate
+# milestone is still well ahead (the early steps can be slower than the later ones).
+_RATE_FROM, _PLAN_AT = 3, 13
+
+
+def _is_plan_point(done: int) -> bool:
+    q, r = divmod(done, _PLAN_AT)
+    return r == 0 and q > 0 and q & (q - 1) == 0
+
+
+def _milestones(cfg: RunConfig, total: int) -> list[int]:
+    return sorted({max(1, int(round(m * total))) for m in cfg.optim.milestones})
+
+
+def _fit_budget(
+    cfg: RunConfig,
+    step: int,
+    total: int,
+    rate_from: tuple[int, float],
+    started: float,
+    world: int,
+    device: torch.device,
+) -> int:
+    """The step count that fits train.max_minutes at the rate measured since `rate_from`.
+
+    A run cut by the clock before its learning-rate milestones never anneals, so the schedule is
+    fitted to the budget instead (rank 0 decides for every process). At most `total`.
+    """
+    now = time.monotonic()
+    rate = (step - rate_from[0]) / max(now - rate_from[1], 1e-9)
+    remaining = 60.0 * cfg.train.max_minutes - (now - started)
+    fit = torch.tensor([min(total, step + max(1, int(0.97 * remaining * rate)))], device=device)
+    if world > 1:
+        dist.broadcast(fit, src=0)
+    return int(fit)
+
+
 def _barrier(world: int) -> None:
     if world > 1:
         dist.barrier()
@@ -72,6 +112,30 @@ def pick_device(choice: str, local_rank: int = 0) -> torch.device:
             raise ConfigError("train.device is 'cuda' but no CUDA device is available")
         return torch.device("cuda", local_rank)
     return torch.device("cpu")
+
+
+@functools.cache
+def cpu_has_native_bfloat16() -> bool:
+    """Whether this CPU multiplies bfloat16 natively (AMX or AVX512-BF16, from /proc/cpuinfo).
+
+    Elsewhere oneDNN emulates bfloat16 and autocast would be slower than float32.
+    """
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    flags = next((line.split(":", 1)[1].split() for line in text.splitlines() if line.startswith("flags")), [])
+    return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
+def autocast_dtype(amp: bool, device: torch.device) -> torch.dtype | None:
+    """The training step's autocast dtype for `train.amp`: float16 on CUDA, bfloat16 on a CPU
+    with native bfloat16 (2.3x faster per step there at the default preset), else None."""
+    if not amp:
+        return None
+    if device.type == "cuda":
+        return torch.float16
+    return torch.bfloat16 if cpu_has_native_bfloat16() else None
 
 
 # ------------------------------------------------------------------------------ data order
@@ -229,10 +293,11 @@ def train(
     opt = torch.optim.AdamW(
         model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay, foreach=True, capturable=graphs
     )
-    milestones = sorted({max(1, int(round(m * cfg.train.steps))) for m in cfg.optim.milestones})
-    sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=milestones, gamma=cfg.optim.gamma)
-    use_amp = cfg.train.amp and device.type == "cuda" and not graphs  # graphs: bfloat16, no scaler
-    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+    total = cfg.train.steps  # lowered once to what fits train.max_minutes (_fit_budget)
+    sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=_milestones(cfg, total), gamma=cfg.optim.gamma)
+    amp_dtype = None if graphs else autocast_dtype(cfg.train.amp, device)  # graphs: bfloat16, no scaler
+    use_scaler = amp_dtype == torch.float16  # bfloat16 has float32's range: no loss scaling
+    scaler = torch.amp.GradScaler("cuda", enabled=use_scaler)
     era_gen = torch.Generator().manual_seed(cfg.train.seed * 7919 + rank)
 
     step = 0
@@ -248,6 +313,8 @@ def train(
         if "cuda" in state["rng"] and torch.cuda.is_available():
             torch.cuda.set_rng_state(state["rng"]["cuda"])
         step = int(state["step"])
+        if state.get("planned_steps") is not None:  # the interrupted run had fitted its budget
+            total = min(int(state["planned_steps"]), total)
     net: torch.nn.Module = model
     if world > 1:
         # find_unused_parameters: a model variant may leave some parameters out of a step
@@ -268,6 +335,7 @@ def train(
                     "scaler": scaler.state_dict(),
                     "rng": _rng_state(era_gen),
                     "step": path_step,
+                    "planned_steps": total if total != cfg.train.steps else None,
                 },
                 path,
             )
@@ -275,13 +343,14 @@ def train(
         return path
 
     writer = ScalarWriter(run_dir / "tb") if rank == 0 else None
-    bar = tqdm(total=cfg.train.steps, initial=step, desc="train", unit="step", disable=not progress or rank != 0)
+    bar = tqdm(total=total, initial=step, desc="train", unit="step", disable=not progress or rank != 0)
     started = time.monotonic()
     first_step = step
     last_path = ckpt_dir / "last.pt"
     graphed = None
+    rate_from: tuple[int, float] | None = None
     with _StopFlag() as stop:
-        while step < cfg.train.steps:
+        while step < total:
             epoch, index = order.position(step)
             batch = collate_samples([dataset[i] for i in order.indices(epoch, index)])
             batch = _jitter(batch, cfg.data.color_jitter, era_gen)
@@ -317,7 +386,7 @@ def train(
                     for m in net.modules():
                         if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
                             m.eval()
-                with torch.autocast(device.type, dtype=torch.float16, enabled=use_amp):
+                with torch.autocast(device.type, dtype=amp_dtype or torch.float32, enabled=amp_dtype is not None):
                     out = net(canon.images, canon.valid, canon.canon_to_world)
                     loss, parts = distance_loss(out, canon.gt)
                 _stop_if_non_finite(loss, None, step, last_path, run_dir, bar)
@@ -328,7 +397,7 @@ def train(
                 grad_norm = torch.nn.utils.get_total_norm(grads)
                 if cfg.optim.grad_clip is not None:
                     torch.nn.utils.clip_grads_with_norm_(model.parameters(), cfg.optim.grad_clip, grad_norm)
-                if not use_amp:  # under AMP the scaler skips steps with non-finite gradients
+                if not use_scaler:  # the scaler skips steps with non-finite gradients itself
                     _stop_if_non_finite(None, grad_norm, step, last_path, run_dir, bar)
                 scaler.step(opt)
                 scaler.update()
@@ -347,7 +416,21 @@ def train(
             out_of_time = cfg.train.max_minutes is not None and (
                 time.monotonic() - started > 60.0 * cfg.train.max_minutes
             )
-            if step % cfg.train.checkpoint_every == 0 or step == cfg.train.steps or stop.signal or out_of_time:
+            done = step - first_step
+            if cfg.train.max_minutes is not None and done == _RATE_FROM:
+                rate_from = (step, time.monotonic())
+            first_milestone = min(sched.milestones, default=total)
+            if rate_from is not None and _is_plan_point(done) and step < 0.5 * first_milestone:
+                new_total = _fit_budget(cfg, step, cfg.train.steps, rate_from, started, world, device)
+                if new_total != total:
+                    total = new_total
+                    sched.milestones = Counter(_milestones(cfg, total))
+                    bar.total = total
+                    bar.write(
+                        f"train.max_minutes={cfg.train.max_minutes:g}: {total} of {cfg.train.steps} steps fit at "
+                        f"this machine's rate; learning-rate milestones moved to {sorted(sched.milestones)}"
+                    )
+            if step % cfg.train.checkpoint_every == 0 or step == total or stop.signal or out_of_time:
                 last_path = checkpoint(step)
             if stop.signal is not None:
                 bar.close()

@@ -88,6 +88,37 @@ def test_resume_reproduces_the_uninterrupted_run_bit_for_bit(tiny_data, tmp_path
         assert torch.equal(a[key], b[key]), key
 
 
+def test_a_time_budget_fits_the_schedule_to_the_steps_it_allows(tiny_data, tmp_path, monkeypatch):
+    import types
+
+    import fova_warp.train as tr
+    from fova_warp.tblog import read_scalars
+
+    # a clock that advances 0.05 s per training step (20 steps/s, after 3 slow warm-up steps):
+    # the fitted step count is then exact rather than this machine's
+    steps = [0]
+    original = tr.distance_loss
+
+    def counting_loss(out, gt):
+        steps[0] += 1
+        return original(out, gt)
+
+    clock = lambda: 0.05 * steps[0] + 0.5 * min(steps[0], 3)  # noqa: E731
+    monkeypatch.setattr(tr, "distance_loss", counting_loss)
+    monkeypatch.setattr(tr, "time", types.SimpleNamespace(monotonic=clock, strftime=time.strftime))
+    cfg = _cfg(tiny_data, tmp_path, steps=10_000, checkpoint_every=10_000, log_every=1)
+    cfg = replace(cfg, train=replace(cfg.train, max_minutes=0.1), optim=replace(cfg.optim, milestones=(0.5,)))
+    state = load_checkpoint(train(cfg, tmp_path / "run", progress=False))
+    planned = state["planned_steps"]  # kept for --resume
+    # 6 s budget, 2.15 s gone at step 13, then 20 steps/s: 13 + int(0.97 * 3.85 * 20) = 87 (at step
+    # 26 the moved milestone, 44, is too near to move again)
+    assert planned == 87 and state["step"] == planned == steps[0]
+    (events,) = (tmp_path / "run" / "tb").glob("events.out.tfevents.*")
+    lr = dict(read_scalars(events)["train/lr"])  # after step k: the rate of step k + 1
+    half = round(0.5 * planned)
+    assert lr[half - 1] == pytest.approx(3e-4) and lr[half] == pytest.approx(3e-4 * cfg.optim.gamma)
+
+
 def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tiny_data, tmp_path, monkeypatch):
     import fova_warp.train as tr
 
@@ -172,7 +203,11 @@ def _ddp_worker(rank: int, world: int, port: int, cfg, run_dir: str) -> None:
 def test_ddp_with_two_cpu_processes_matches_one_process_on_the_same_global_batch(tiny_data, tmp_path):
     # ERA and jitter draw from per-rank generators, and batch norm sees per-rank batches:
     # switch all three off so that both runs compute the same function of the same samples.
-    cfg = _cfg(tiny_data, tmp_path, steps=3, batch_size=2, era="false", freeze_bn="true", checkpoint_every=100)
+    # float32: bfloat16 autocast (on a CPU with native bfloat16) rounds batch-size-dependent
+    # convolution algorithms differently, far above the tolerance below
+    cfg = _cfg(
+        tiny_data, tmp_path, steps=3, batch_size=2, era="false", freeze_bn="true", amp="false", checkpoint_every=100
+    )
     single = train(cfg, tmp_path / "one", progress=False)
     mp.spawn(_ddp_worker, args=(2, _free_port(), cfg, str(tmp_path / "two")), nprocs=2, join=True)
     a = _weights(single)

@@ -1,22 +1,28 @@
 # The CPU default: trained on the embedded synthetic pinhole set with ERA, evaluated zero-shot on
-# synthetic ERP and fisheye views, in about 10 minutes on two cores. The paper's feature net,
-# sweep and regulariser on a 128x256 canonical ERP, D=32, without the refinement network: on a
-# CPU it is ~80 % of a step, and more canonical pixels per pinhole view pay more (a 64x128 ERP
-# with refinement learned only a distance prior; bench/RESULTS.md, "CPU training experiments").
+# synthetic ERP and fisheye views, in about 13 minutes on two cores. The paper's feature net,
+# sweep and regulariser on a 192x384 canonical ERP, D=32, without the refinement network (on a
+# CPU it would be ~80 % of a step): the model learns to match only once a pinhole view covers
+# enough feature texels to resolve its parallax, so canonical pixels are what the budget buys
+# (bench/RESULTS.md: at 256x512 it beats the best constant on every metric after 1500 GPU steps).
 # Metric distances: the synthetic data is metric throughout, and a model that has not yet learned
-# to match cannot recover metric scale from baseline-normalised distances.
+# to match cannot recover metric scale from baseline-normalised distances. Hypotheses over
+# [0.25, 20] m, the synthetic rooms' range (0.29-13.8 m), not the release's [0.1, 1000] planes for
+# baseline units: at the start every hypothesis is a plausible distance, and twice as many fall
+# in 1-8 m. The step count is fitted to max_minutes (train.py), so the schedule anneals in time.
 name: small
 model:
   canonical: erp
-  height: 128
-  width: 256
+  height: 192
+  width: 384
   num_hypotheses: 32
+  d_min: 0.25
+  d_max: 20.0
   refine: false
 train:
-  steps: 800
+  steps: 2000
   batch_size: 2
   checkpoint_every: 100
-  max_minutes: 10
+  max_minutes: 11
   normalise_baseline: false
 optim:
   lr: 3.0e-4
