@@ -2,7 +2,9 @@
 
 Trains the same config with the switch on and off, on the same data and budget, for each seed,
 evaluates every run zero-shot on the configured test sets, and writes `ablation-<switch>.md`
-and `.json` (means and per-seed values) under `runs_dir`.
+and `.json` (means and per-seed values) under `runs_dir`. With `train.max_minutes` the first run
+fits its step count to the time budget; every later run then trains exactly that many steps, so
+the variants share one budget in steps whatever the machine's load.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ SWITCHES = {
 
 def run_ablation(cfg: RunConfig, switch: str, seeds: list[int]) -> dict:
     """Train and evaluate `cfg` with `switch` on and off for every seed; returns the summary."""
+    from fova_warp.checkpoint import load_checkpoint
     from fova_warp.evaluate import evaluate_dataset, load_model_from
     from fova_warp.train import pick_device, train
 
@@ -46,10 +49,15 @@ def run_ablation(cfg: RunConfig, switch: str, seeds: list[int]) -> dict:
     root = Path(cfg.runs_dir) / f"ablation-{switch}-{stamp}"
     results: dict[str, dict[str, list[dict]]] = {label_on: {}, label_off: {}}
     for seed in seeds:
-        for label, variant in ((label_on, cfg), (label_off, turn_off(cfg))):
+        for label in (label_on, label_off):
+            variant = cfg if label == label_on else turn_off(cfg)  # cfg may have just taken its steps
             variant = replace(variant, train=replace(variant.train, seed=seed))
             run_dir = root / f"{label.replace(' ', '_')}-seed{seed}"
             final = train(variant, run_dir)
+            if cfg.train.max_minutes is not None:  # the first run's fitted steps become the budget
+                steps = int(load_checkpoint(final)["step"])
+                cfg = replace(cfg, train=replace(cfg.train, steps=steps, max_minutes=None))
+                print(f"ablation budget: {steps} steps for every run (fitted to train.max_minutes by the first)")
             model = load_model_from(final, pick_device(variant.train.device))
             device = next(model.parameters()).device
             for spec in variant.data.test:

@@ -75,7 +75,8 @@ class TrainConfig:
     max_minutes: float | None = None
     """A wall-time budget: early in the run the step count is lowered to what fits it at the
     measured rate (never above `steps`) and the learning-rate milestones move with it; training
-    stops with a checkpoint at that count, or when the time is up."""
+    stops with a checkpoint at that count, or when the time is up. A resumed run keeps the plan
+    of the run it continues (the clock restarts with it)."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """'auto' (CUDA when present), 'cpu' or 'cuda'."""
     cuda_graphs: bool = False

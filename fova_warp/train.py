@@ -293,7 +293,7 @@ def train(
     opt = torch.optim.AdamW(
         model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay, foreach=True, capturable=graphs
     )
-    total = cfg.train.steps  # lowered once to what fits train.max_minutes (_fit_budget)
+    total = cfg.train.steps  # re-fitted to train.max_minutes early in the run (_fit_budget), at most this
     sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=_milestones(cfg, total), gamma=cfg.optim.gamma)
     amp_dtype = None if graphs else autocast_dtype(cfg.train.amp, device)  # graphs: bfloat16, no scaler
     use_scaler = amp_dtype == torch.float16  # bfloat16 has float32's range: no loss scaling
@@ -301,6 +301,7 @@ def train(
     era_gen = torch.Generator().manual_seed(cfg.train.seed * 7919 + rank)
 
     step = 0
+    fit_budget = cfg.train.max_minutes is not None
     if resume:
         state = load_checkpoint(ckpt_dir / "last.pt", map_location="cpu")
         model.load_state_dict(state["model"])
@@ -313,8 +314,9 @@ def train(
         if "cuda" in state["rng"] and torch.cuda.is_available():
             torch.cuda.set_rng_state(state["rng"]["cuda"])
         step = int(state["step"])
-        if state.get("planned_steps") is not None:  # the interrupted run had fitted its budget
-            total = min(int(state["planned_steps"]), total)
+        if state.get("planned_steps") is not None:  # the interrupted run had fitted its budget:
+            total = min(int(state["planned_steps"]), total)  # keep its plan and its moved milestones
+            fit_budget = False
     net: torch.nn.Module = model
     if world > 1:
         # find_unused_parameters: a model variant may leave some parameters out of a step
@@ -416,20 +418,26 @@ def train(
             out_of_time = cfg.train.max_minutes is not None and (
                 time.monotonic() - started > 60.0 * cfg.train.max_minutes
             )
+            if world > 1 and cfg.train.max_minutes is not None:  # every rank stops on the same step
+                flag = torch.tensor([float(out_of_time)], device=device)
+                dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+                out_of_time = bool(flag.item())
             done = step - first_step
-            if cfg.train.max_minutes is not None and done == _RATE_FROM:
+            if fit_budget and done == _RATE_FROM:
                 rate_from = (step, time.monotonic())
             first_milestone = min(sched.milestones, default=total)
             if rate_from is not None and _is_plan_point(done) and step < 0.5 * first_milestone:
                 new_total = _fit_budget(cfg, step, cfg.train.steps, rate_from, started, world, device)
                 if new_total != total:
                     total = new_total
-                    sched.milestones = Counter(_milestones(cfg, total))
+                    # a milestone already passed would never fire: it moves to the next step
+                    sched.milestones = Counter(max(m, step + 1) for m in _milestones(cfg, total))
                     bar.total = total
-                    bar.write(
-                        f"train.max_minutes={cfg.train.max_minutes:g}: {total} of {cfg.train.steps} steps fit at "
-                        f"this machine's rate; learning-rate milestones moved to {sorted(sched.milestones)}"
-                    )
+                    if rank == 0:
+                        bar.write(
+                            f"train.max_minutes={cfg.train.max_minutes:g}: {total} of {cfg.train.steps} steps fit at "
+                            f"this machine's rate; learning-rate milestones moved to {sorted(sched.milestones)}"
+                        )
             if step % cfg.train.checkpoint_every == 0 or step == total or stop.signal or out_of_time:
                 last_path = checkpoint(step)
             if stop.signal is not None:

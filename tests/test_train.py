@@ -119,6 +119,21 @@ def test_a_time_budget_fits_the_schedule_to_the_steps_it_allows(tiny_data, tmp_p
     assert lr[half - 1] == pytest.approx(3e-4) and lr[half] == pytest.approx(3e-4 * cfg.optim.gamma)
 
 
+def test_an_ablation_gives_every_run_the_steps_its_first_run_fitted_to_the_budget(tiny_data, tmp_path):
+    from fova_warp.ablation import run_ablation
+
+    cfg = _cfg(tiny_data, tmp_path, steps=10_000, checkpoint_every=10_000)
+    cfg = replace(cfg, train=replace(cfg.train, max_minutes=0.05))
+    run_ablation(cfg, "era", [0])
+    (root,) = tmp_path.glob("ablation-era-*")
+    states = {p.parent.parent.name: load_checkpoint(p) for p in root.glob("*/checkpoints/last.pt")}
+    assert sorted(states) == ["with_ERA-seed0", "without_ERA-seed0"]
+    first, second = states["with_ERA-seed0"], states["without_ERA-seed0"]
+    assert 0 < first["step"] < 10_000 and second["step"] == first["step"]
+    assert second["run_config"]["train"]["max_minutes"] is None
+    assert second["run_config"]["train"]["era"] is False
+
+
 def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tiny_data, tmp_path, monkeypatch):
     import fova_warp.train as tr
 
