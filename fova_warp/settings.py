@@ -73,7 +73,7 @@ class TrainConfig:
     checkpoint_every: int = 200
     """Steps between checkpoints (one is always written at the end and on SIGINT/SIGTERM)."""
     max_minutes: float | None = None
-    """A wall-time budget: early in the run the step count is lowered to what fits it at the
+    """A wall-time budget: early in the run the step count is set to what fits it at the
     measured rate (never above `steps`) and the learning-rate milestones move with it; training
     stops with a checkpoint at that count, or when the time is up. A resumed run keeps the plan
     of the run it continues (the clock restarts with it)."""

@@ -76,23 +76,17 @@ def _milestones(cfg: RunConfig, total: int) -> list[int]:
 
 
 def _fit_budget(
-    cfg: RunConfig,
-    step: int,
-    total: int,
-    rate_from: tuple[int, float],
-    started: float,
-    world: int,
-    device: torch.device,
+    cfg: RunConfig, step: int, rate_from: tuple[int, float], started: float, world: int, device: torch.device
 ) -> int:
     """The step count that fits train.max_minutes at the rate measured since `rate_from`.
 
     A run cut by the clock before its learning-rate milestones never anneals, so the schedule is
-    fitted to the budget instead (rank 0 decides for every process). At most `total`.
+    fitted to the budget instead (rank 0 decides for every process). At most `train.steps`.
     """
     now = time.monotonic()
     rate = (step - rate_from[0]) / max(now - rate_from[1], 1e-9)
     remaining = 60.0 * cfg.train.max_minutes - (now - started)
-    fit = torch.tensor([min(total, step + max(1, int(0.97 * remaining * rate)))], device=device)
+    fit = torch.tensor([min(cfg.train.steps, step + max(1, int(0.97 * remaining * rate)))], device=device)
     if world > 1:
         dist.broadcast(fit, src=0)
     return int(fit)
@@ -115,7 +109,7 @@ def pick_device(choice: str, local_rank: int = 0) -> torch.device:
 
 
 @functools.cache
-def cpu_has_native_bfloat16() -> bool:
+def _cpu_has_native_bfloat16() -> bool:
     """Whether this CPU multiplies bfloat16 natively (AMX or AVX512-BF16, from /proc/cpuinfo).
 
     Elsewhere oneDNN emulates bfloat16 and autocast would be slower than float32.
@@ -128,14 +122,14 @@ def cpu_has_native_bfloat16() -> bool:
     return "amx_bf16" in flags or "avx512_bf16" in flags
 
 
-def autocast_dtype(amp: bool, device: torch.device) -> torch.dtype | None:
+def _autocast_dtype(amp: bool, device: torch.device) -> torch.dtype | None:
     """The training step's autocast dtype for `train.amp`: float16 on CUDA, bfloat16 on a CPU
     with native bfloat16 (2.3x faster per step there at the default preset), else None."""
     if not amp:
         return None
     if device.type == "cuda":
         return torch.float16
-    return torch.bfloat16 if cpu_has_native_bfloat16() else None
+    return torch.bfloat16 if _cpu_has_native_bfloat16() else None
 
 
 # ------------------------------------------------------------------------------ data order
@@ -295,7 +289,7 @@ def train(
     )
     total = cfg.train.steps  # re-fitted to train.max_minutes early in the run (_fit_budget), at most this
     sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=_milestones(cfg, total), gamma=cfg.optim.gamma)
-    amp_dtype = None if graphs else autocast_dtype(cfg.train.amp, device)  # graphs: bfloat16, no scaler
+    amp_dtype = None if graphs else _autocast_dtype(cfg.train.amp, device)  # graphs: bfloat16, no scaler
     use_scaler = amp_dtype == torch.float16  # bfloat16 has float32's range: no loss scaling
     scaler = torch.amp.GradScaler("cuda", enabled=use_scaler)
     era_gen = torch.Generator().manual_seed(cfg.train.seed * 7919 + rank)
@@ -425,9 +419,9 @@ def train(
             done = step - first_step
             if fit_budget and done == _RATE_FROM:
                 rate_from = (step, time.monotonic())
-            first_milestone = min(sched.milestones, default=total)
-            if rate_from is not None and _is_plan_point(done) and step < 0.5 * first_milestone:
-                new_total = _fit_budget(cfg, step, cfg.train.steps, rate_from, started, world, device)
+            # re-fit only while the first milestone is well ahead: the schedule never shifts near a drop
+            if rate_from is not None and _is_plan_point(done) and step < 0.5 * min(sched.milestones, default=total):
+                new_total = _fit_budget(cfg, step, rate_from, started, world, device)
                 if new_total != total:
                     total = new_total
                     # a milestone already passed would never fire: it moves to the next step
