@@ -83,6 +83,13 @@ class TrainConfig:
     """Replay each training step from one CUDA graph (fova_warp.graphs; one GPU, ERP models;
     with `amp` the autocast is bfloat16, which needs no loss scaling)."""
 
+    def __post_init__(self) -> None:
+        for key in ("steps", "batch_size", "log_every", "checkpoint_every"):
+            if getattr(self, key) < 1:
+                raise ValueError(f"{key} must be >= 1, got {getattr(self, key)}")
+        if self.max_minutes is not None and not self.max_minutes > 0:
+            raise ValueError(f"max_minutes must be > 0 or null (no budget), got {self.max_minutes}")
+
 
 @dataclass(frozen=True)
 class EvalConfig:

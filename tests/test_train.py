@@ -240,6 +240,10 @@ def test_config_errors_name_the_key(tiny_data, tmp_path):
         compose("small", overrides=["train.stepz=3"])
     with pytest.raises(ConfigError, match="model"):
         compose("small", overrides=["model.height=33"])
+    with pytest.raises(ConfigError, match=r"config.train: max_minutes must be > 0"):
+        compose("small", overrides=["train.max_minutes=0"])
+    with pytest.raises(ConfigError, match=r"config.train: steps must be >= 1"):
+        compose("small", overrides=["train.steps=0"])
     cfg = _cfg(tiny_data, tmp_path, batch_size=64)
     with pytest.raises(ConfigError, match="batch_size"):
         train(cfg, tmp_path / "x", progress=False)
