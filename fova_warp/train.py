@@ -62,7 +62,7 @@ def _init_distributed() -> tuple[int, int, int]:
 
 # Steps after the start (or resume): the rate is timed from _RATE_FROM (after warm-up); the step
 # count is fitted to train.max_minutes at _PLAN_AT, 2x, 4x, ... as long as the first learning-rate
-# milestone is still well ahead (the early steps can be slower than the later ones).
+# milestone is still ahead (the early steps can be slower than the later ones).
 _RATE_FROM, _PLAN_AT = 3, 13
 
 
@@ -419,8 +419,8 @@ def train(
             done = step - first_step
             if fit_budget and done == _RATE_FROM:
                 rate_from = (step, time.monotonic())
-            # re-fit only while the first milestone is well ahead: the schedule never shifts near a drop
-            if rate_from is not None and _is_plan_point(done) and step < 0.5 * min(sched.milestones, default=total):
+            # re-fit while no milestone has fired (a slow start must not lock in a short plan)
+            if rate_from is not None and _is_plan_point(done) and step < min(sched.milestones, default=total):
                 new_total = _fit_budget(cfg, step, rate_from, started, world, device)
                 if new_total != total:
                     total = new_total

@@ -110,9 +110,10 @@ def test_a_time_budget_fits_the_schedule_to_the_steps_it_allows(tiny_data, tmp_p
     cfg = replace(cfg, train=replace(cfg.train, max_minutes=0.1), optim=replace(cfg.optim, milestones=(0.5,)))
     state = load_checkpoint(train(cfg, tmp_path / "run", progress=False))
     planned = state["planned_steps"]  # kept for --resume
-    # 6 s budget, 2.15 s gone at step 13, then 20 steps/s: 13 + int(0.97 * 3.85 * 20) = 87 (at step
-    # 26 the moved milestone, 44, is too near to move again)
-    assert planned == 87 and state["step"] == planned == steps[0]
+    # 6 s budget, 20 steps/s after the warm-up: at step 13 (2.15 s gone) 13 + int(0.97 * 3.85 * 20)
+    # = 87, milestone 44; re-fitted at 26 (2.8 s gone) to 26 + int(0.97 * 3.2 * 20) = 88, milestone
+    # 44; at 52 the milestone has fired, so the plan stays
+    assert planned == 88 and state["step"] == planned == steps[0]
     (events,) = (tmp_path / "run" / "tb").glob("events.out.tfevents.*")
     lr = dict(read_scalars(events)["train/lr"])  # after step k: the rate of step k + 1
     half = round(0.5 * planned)
