@@ -14,6 +14,10 @@ as it would be alone. Writes `compare.md` (one table per test set) and `compare.
 
     python -m fova_warp.compare --budget-steps 3 --max-samples 2 --device cpu   # a smoke run
     python -m fova_warp.compare --device cuda                                   # the presets' budget
+    python -m fova_warp.compare --merge runs/compare-A runs/compare-B           # one table of parts
+
+A comparison too long for one session runs as parts (`--methods`, same budget and size), and
+`--merge` joins their compare.json files into one table; it refuses parts trained differently.
 """
 
 from __future__ import annotations
@@ -209,6 +213,49 @@ def write_comparison(root: Path, results: dict[str, dict], tests: Sequence[str])
     (root / "compare.md").write_text("\n".join(text) + "\n")
 
 
+# What every merged part must share for its rows to stand in one table (the methods' own
+# presets differ, so only the shared settings are compared).
+_SHARED_KEYS = (("train", "steps"), ("train", "batch_size"), ("train", "seed"), ("data", "train"), ("data", "test"))
+
+
+def merge_comparisons(parts: Sequence[str | Path], runs_dir: str | Path = "runs") -> Path:
+    """Join the compare.json of several comparison parts (folders or files) into a new folder."""
+    results: dict[str, dict] = {}
+    first: dict[str, tuple] = {}  # "shared" -> the first part's settings, canonical -> its size
+    for part in parts:
+        path = Path(part)
+        path = path / "compare.json" if path.is_dir() else path
+        if not path.is_file():
+            raise FileNotFoundError(f"--merge: {part}: no compare.json there")
+        try:
+            loaded = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"--merge: {path} is not valid JSON ({exc})") from None
+        for name, result in loaded.items():
+            if name not in METHODS:
+                raise ConfigError(f"--merge: {path} holds unknown method {name!r}; methods: {list(METHODS)}")
+            cfg = result["config"]
+            checks = {
+                "shared": tuple(str(cfg[a][b]) for a, b in _SHARED_KEYS),
+                cfg["model"]["canonical"]: (cfg["model"]["height"], cfg["model"]["width"]),
+            }
+            for key, value in checks.items():
+                expected = first.setdefault(key, value)
+                if value != expected:
+                    what = "size" if key != "shared" else "train.steps, batch_size, seed or data"
+                    raise ConfigError(
+                        f"--merge: {path} ({name}) differs from the first part in {what}: {value} vs {expected}"
+                    )
+            results[name] = result  # a later part's run of the same method replaces the earlier
+    if not results:
+        raise ConfigError("--merge: the parts hold no results")
+    tests = list(next(iter(results.values()))["metrics"])
+    ordered = {m: results[m] for m in METHODS if m in results}
+    root = Path(runs_dir) / f"compare-{time.strftime('%Y%m%d-%H%M%S')}-merged"
+    write_comparison(root, ordered, tests)
+    return root
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m fova_warp.compare", description=__doc__.split("\n")[0])
     p.add_argument("--budget-steps", type=int, default=None, help="training steps of every method (default: presets')")
@@ -218,12 +265,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--test", nargs="+", default=["synthetic:erp-test"], help="test sets as kind:where")
     p.add_argument("--max-samples", type=int, default=None, help="evaluate at most this many images per test set")
     p.add_argument("--runs-dir", default="runs")
+    p.add_argument("--merge", nargs="+", metavar="PART", help="join comparison parts (folders or compare.json)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override applied to every method (e.g. train.batch_size=4)")  # fmt: skip
     args = p.parse_args(argv)
     if args.budget_steps is not None and args.budget_steps < 1:
         print("error: --budget-steps must be >= 1", file=sys.stderr)
         return 2
+    if args.merge:
+        try:
+            root = merge_comparisons(args.merge, args.runs_dir)
+        except (ConfigError, FileNotFoundError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        print(f"merged comparison: {root / 'compare.md'}")
+        return 0
     try:
         run_compare(
             args.methods,

@@ -4,6 +4,7 @@ both feature extractors, its presets (with and without ERA), input and config ch
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import pytest
 import torch
@@ -153,3 +154,40 @@ def test_an_interrupted_method_stops_the_whole_comparison(monkeypatch, tmp_path,
     assert rc == 0 and len(calls) == 1
     assert "comparison stopped" in capsys.readouterr().out
     assert not list(tmp_path.glob("compare-*/compare.md"))
+
+
+def _fake_part(root, names, **config_kwargs):
+    """A comparison part as run_compare writes it, with made-up metrics (the merge reads only files)."""
+    from fova_warp.compare import method_config, write_comparison
+    from fova_warp.settings import to_dict
+
+    keys = ("abs_rel", "sq_rel", "rmse", "delta1", "delta2", "delta3")
+    results = {}
+    for i, name in enumerate(names):
+        m = dict.fromkeys(keys, 0.1 * (i + 1))
+        summary = {"coarse": m, "refined": m, "constant": m, "constant_distance_m": 2.0, "num_images": 3}
+        cfg = method_config(name, device="cpu", **config_kwargs)
+        results[name] = {"preset": name, "config": to_dict(cfg), "parameters": 1, "train_s": 1.0,
+                         "metrics": {"synthetic:erp-test": summary}}  # fmt: skip
+    write_comparison(root, results, ["synthetic:erp-test"])
+    return root
+
+
+def test_comparison_parts_merge_into_one_table_and_refuse_other_budgets(tmp_path, capsys):
+    from fova_warp import compare
+
+    a = _fake_part(tmp_path / "a", ["ours-erp", "360mvsnet-fcn"], steps=7)
+    b = _fake_part(tmp_path / "b", ["ours-cube"], steps=7)
+    rc = compare.main(["--merge", str(a), str(b / "compare.json"), "--runs-dir", str(tmp_path / "out")])
+    assert rc == 0
+    (merged,) = (tmp_path / "out").glob("compare-*-merged")
+    # the paper's order: baselines first, whichever part they came from
+    assert list(json.loads((merged / "compare.json").read_text())) == ["360mvsnet-fcn", "ours-cube", "ours-erp"]
+    table = (merged / "compare.md").read_text()
+    assert table.index("360MVSNet-FCN") < table.index("Ours Cube") < table.index("Ours ERP")
+    other_budget = _fake_part(tmp_path / "c", ["cascade-erp"], steps=9)
+    other_size = _fake_part(tmp_path / "d", ["cascade-erp"], steps=7, size="medium")
+    for part, why in ((other_budget, "train.steps"), (other_size, "size"), (tmp_path / "none", "no compare.json")):
+        capsys.readouterr()
+        assert compare.main(["--merge", str(a), str(part), "--runs-dir", str(tmp_path / "out")]) == 2
+        assert why in capsys.readouterr().err
