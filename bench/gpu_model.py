@@ -55,7 +55,8 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--iters", type=int, default=20, help="timed iterations per configuration")
     p.add_argument("--warmup", type=int, default=5)
     p.add_argument("--quick", action="store_true", help="3 timed iterations, 1 warm-up")
-    p.add_argument("--channels-last", action="store_true", help="4D weights in channels_last (experiment)")
+    p.add_argument("--channels-last", action="store_true", help="Conv2d weights in channels_last (experiment)")
+    p.add_argument("--channels-last-3d", action="store_true", help="Conv3d weights in channels_last_3d too")
     p.add_argument("--no-graphs", action="store_true", help="skip the CUDA-graph rows")
     p.add_argument("--no-train", action="store_true")
     p.add_argument("--no-infer", action="store_true")
@@ -135,12 +136,17 @@ def random_inputs(cfg: ModelConfig, b: int, v: int, device: torch.device, gen: t
     return images.to(device), valid.to(device), poses.float().to(device), gt.to(device)
 
 
-def build(cfg: ModelConfig, device: torch.device, channels_last: bool) -> FovaDepth:
+def build(cfg: ModelConfig, device: torch.device, args: argparse.Namespace) -> FovaDepth:
     model = FovaDepth(cfg).to(device)
-    if channels_last:  # 2D convolutions only: Module.to(memory_format=) refuses the 3D weights
-        for m in model.modules():
-            if isinstance(m, torch.nn.Conv2d):
-                m.weight.data = m.weight.data.contiguous(memory_format=torch.channels_last)
+    # per module: Module.to(memory_format=) refuses a model holding both 4-D and 5-D weights; a
+    # convolution whose weight is channels-last makes its output channels-last, so it spreads
+    formats = {torch.nn.Conv2d: torch.channels_last} if args.channels_last else {}
+    if args.channels_last_3d:
+        formats[torch.nn.Conv3d] = torch.channels_last_3d
+    for m in model.modules():
+        for kind, memory_format in formats.items():
+            if isinstance(m, kind):
+                m.weight.data = m.weight.data.contiguous(memory_format=memory_format)
     return model
 
 
@@ -177,7 +183,7 @@ def sweep_ms(cfg: ModelConfig, b: int, v: int, dtype: torch.dtype, backward: boo
 def bench_train(cfg: ModelConfig, b: int, device: torch.device, timer: Timer, args, graph: bool = False) -> dict:
     gen = torch.Generator().manual_seed(0)
     amp = args.train_dtype == "float16" and device.type == "cuda"
-    model = build(cfg, device, args.channels_last).train()
+    model = build(cfg, device, args).train()
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-4)
     scaler = torch.amp.GradScaler(device.type, enabled=amp)
     images, valid, poses, gt = random_inputs(cfg, b, args.views, device, gen)
@@ -252,7 +258,7 @@ def bench_infer(
     amp = dtype == "float16"
     if amp and device.type != "cuda":
         raise RuntimeError("float16 autocast inference is measured on CUDA only")
-    model = build(cfg, device, args.channels_last).eval()
+    model = build(cfg, device, args).eval()
     if fold:
         model.fold_batch_norm()
     images, valid, poses, _ = random_inputs(cfg, 1, args.views, device, gen)
@@ -380,6 +386,7 @@ def main() -> int:
         "warp": warp.__version__,
         "views": args.views,
         "channels_last": args.channels_last,
+        "channels_last_3d": args.channels_last_3d,
         "iters": args.iters,
     }
     print("gpu_model:", header, flush=True)

@@ -4,7 +4,8 @@
 #   perf     the CUDA-only tests, the model at the paper sizes (eager, folded, CUDA graphs) and
 #            the sweep against the naive torch sweep with its kernel variants;
 #   methods  the comparison of the paper's Table 2 (python -m fova_warp.compare) on the embedded
-#            benchmark, and the cascade's speed against the single-stage model;
+#            benchmark, and the cascade's speed against the single-stage model; METHODS="a b"
+#            runs a part of the table (join the parts' compare.json with compare --merge);
 #   train    short paper-preset training runs (learning curves, steps/s, memory) and the ERA
 #            ablation of the small preset;
 #   learn    the small preset at longer budgets and higher canonical resolutions, evaluated
@@ -29,9 +30,9 @@ case "$phase" in
     ;;
   methods)
     timeout "${COMPARE_S:-450}" python3 -m fova_warp.compare --device cuda --budget-steps "${STEPS:-1500}" \
-      --size "${SIZE:-medium}" --set train.normalise_baseline=false \
+      --size "${SIZE:-medium}" --set train.normalise_baseline=false ${METHODS:+--methods $METHODS} \
       --runs-dir /tmp/runs --set data.cache=/tmp/data_cache > "$OUT/compare.txt" 2>&1
-    cp /tmp/runs/compare-*/compare.md "$OUT/" 2>/dev/null
+    cp /tmp/runs/compare-*/compare.{md,json} "$OUT/" 2>/dev/null
     timeout "${CASCADE_S:-80}" python3 bench/gpu_cascade.py > "$OUT/gpu_cascade.txt" 2>&1
     ;;
   train)
