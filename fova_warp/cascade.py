@@ -264,6 +264,7 @@ def sweep_stages(
             groups=groups[k],
             src_valid=src_valid[k],
             per_view=per_view,
+            ref_faces=None if faces is None else faces.present,
         )
         if per_view:
             volume = view_weighting(volume, seen, group_dim=group_dim)

@@ -273,12 +273,14 @@ class FovaDepth(nn.Module):
             pad: Any = ref_faces
             to_sparse, to_dense = ref_faces.gather, ref_faces.scatter
             rgb = ref_faces.gather(images[:, 0])
+            swept_faces = present[:, 0]  # the culled reference faces are not swept either
         else:
             pad = ErpPadding()
             feats = self.features(images.flatten(0, 1), pad)
             feats = feats.reshape(b, v, *feats.shape[1:])
             to_sparse = to_dense = None
             rgb = images[:, 0]
+            swept_faces = None
 
         # With one source the weighting is the identity; it still runs in training so that every
         # parameter takes part in the graph (DDP requires it; the gradient is exactly 0).
@@ -292,6 +294,7 @@ class FovaDepth(nn.Module):
             groups=self.config.groups,
             src_valid=feat_valid[:, 1:],
             per_view=per_view,
+            ref_faces=swept_faces,
         )
         if per_view:
             volume = self.view_weighting(volume, seen, group_dim=3 if self.is_cube else 2)

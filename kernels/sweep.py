@@ -204,6 +204,32 @@ def unflatten(i: int, npix: int, num_d: int, num_faces: int):
     return r / num_faces, r % num_faces, d, p
 
 
+@wp.func
+def culled(ref_faces: wp.array(dtype=wp.uint8), has_faces: int, rrow: int):
+    """Whether the reference face of this row is skipped (cube face culling)."""
+    if has_faces == 0:
+        return False
+    return ref_faces[rrow] == wp.uint8(0)
+
+
+@wp.func
+def write_culled(
+    out: wp.array4d(dtype=Any), valid: wp.array3d(dtype=wp.uint8), b: int, f: int, d: int, p: int, num_views: int,
+    num_faces: int, per_view: int,
+):  # fmt: skip
+    """A culled face's output: zero and unseen, for every output row of this (b, f)."""
+    rows = 1
+    if per_view != 0:
+        rows = num_views
+    for v in range(rows):
+        orow = b * num_faces + f
+        if per_view != 0:
+            orow = (b * num_views + v) * num_faces + f
+        valid[orow, d, p] = wp.uint8(0)
+        for g in range(out.shape[1]):
+            out[orow, g, d, p] = out.dtype(0.0)
+
+
 # ------------------------------------------------------------------------------------ forward
 
 
@@ -222,6 +248,8 @@ def sweep_gwc_fwd(
     groups: int,
     per_view: int,
     has_valid: int,
+    ref_faces: wp.array(dtype=wp.uint8),
+    has_faces: int,
     # outputs
     out: wp.array4d(dtype=Any),
     valid: wp.array3d(dtype=wp.uint8),
@@ -231,6 +259,9 @@ def sweep_gwc_fwd(
     if cube != 0:
         num_faces = 6
     b, f, d, p = unflatten(wp.tid(), ref.shape[2], distances.shape[2], num_faces)
+    if culled(ref_faces, has_faces, b * num_faces + f):
+        write_culled(out, valid, b, f, d, p, num_views, num_faces, per_view)
+        return
     dist = distances[b, f, d, p]
     point = ref_ray(cube, f, p % width, p / width, width, height, dist) * dist
     rrow = b * num_faces + f
@@ -288,6 +319,8 @@ def sweep_variance_fwd(
     groups: int,
     per_view: int,
     has_valid: int,
+    ref_faces: wp.array(dtype=wp.uint8),
+    has_faces: int,
     # outputs
     out: wp.array4d(dtype=Any),
     valid: wp.array3d(dtype=wp.uint8),
@@ -303,6 +336,9 @@ def sweep_variance_fwd(
     if cube != 0:
         num_faces = 6
     b, f, d, p = unflatten(wp.tid(), ref.shape[2], distances.shape[2], num_faces)
+    if culled(ref_faces, has_faces, b * num_faces + f):
+        write_culled(out, valid, b, f, d, p, num_views, num_faces, per_view)
+        return
     dist = distances[b, f, d, p]
     point = ref_ray(cube, f, p % width, p / width, width, height, dist) * dist
     rrow = b * num_faces + f
@@ -389,6 +425,8 @@ def sweep_gwc_bwd(
     groups: int,
     per_view: int,
     has_valid: int,
+    ref_faces: wp.array(dtype=wp.uint8),
+    has_faces: int,
     grad_out: wp.array4d(dtype=Any),
     # outputs (accumulated into: zero them first)
     grad_ref: wp.array3d(dtype=Any),
@@ -399,6 +437,8 @@ def sweep_gwc_bwd(
     if cube != 0:
         num_faces = 6
     b, f, d, p = unflatten(wp.tid(), ref.shape[2], distances.shape[2], num_faces)
+    if culled(ref_faces, has_faces, b * num_faces + f):
+        return
     dist = distances[b, f, d, p]
     point = ref_ray(cube, f, p % width, p / width, width, height, dist) * dist
     rrow = b * num_faces + f
@@ -442,6 +482,8 @@ def sweep_variance_bwd(
     groups: int,
     per_view: int,
     has_valid: int,
+    ref_faces: wp.array(dtype=wp.uint8),
+    has_faces: int,
     grad_out: wp.array4d(dtype=Any),
     # outputs (accumulated into: zero them first)
     grad_ref: wp.array3d(dtype=Any),
@@ -454,6 +496,8 @@ def sweep_variance_bwd(
     if cube != 0:
         num_faces = 6
     b, f, d, p = unflatten(wp.tid(), ref.shape[2], distances.shape[2], num_faces)
+    if culled(ref_faces, has_faces, b * num_faces + f):
+        return
     dist = distances[b, f, d, p]
     point = ref_ray(cube, f, p % width, p / width, width, height, dist) * dist
     rrow = b * num_faces + f

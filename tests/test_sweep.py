@@ -374,3 +374,29 @@ def test_sweep_float16_gradients_match_float64():
     for g64, g16 in zip(*grads, strict=True):
         assert g16.dtype == torch.float16
         assert (g16.double() - g64).norm() / g64.norm() < 3e-3
+
+
+@pytest.mark.parametrize("fusion", ["gwc", "variance"])
+@pytest.mark.parametrize("per_view", [False, True])
+def test_culled_reference_faces_are_zero_unseen_and_the_rest_match_twin(fusion, per_view):
+    gen = torch.Generator().manual_seed(23)
+    b, v, c, w, g, d = 2, 2, 4, 3, 2, 3
+    ref, src, pose = random_inputs(True, b, v, c, w, w, gen)
+    src_valid = random_src_valid(True, b, v, w, w, gen)
+    dist = 0.5 + 2.5 * torch.rand(d, dtype=torch.float64, generator=gen)
+    faces = torch.tensor([[1, 0, 1, 1, 0, 0], [0, 0, 0, 1, 1, 0]], dtype=torch.bool)
+    ref.requires_grad_(True)
+    src.requires_grad_(True)
+    kw = {"fusion": fusion, "groups": g, "src_valid": src_valid, "per_view": per_view}
+    vol, valid = build_cost_volume(ref, src, pose, dist, ref_faces=faces, **kw)
+    want, want_valid = twin_cost_volume(ref, src, pose, dist, fusion, g, src_valid, per_view)
+    keep = faces.view(b, *(1,) * per_view, 6, 1, 1, 1, 1)
+    torch.testing.assert_close(vol, torch.where(keep, want, 0.0), rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(valid, want_valid & keep[..., 0])
+    assert valid[keep[..., 0].expand_as(valid)].any()  # the kept faces do see something
+    # no gradient from a culled face: the same as the twin's with those outputs masked out
+    seed = torch.randn(vol.shape, dtype=torch.float64, generator=gen)
+    got = torch.autograd.grad((vol * seed).sum(), (ref, src))
+    expected = torch.autograd.grad((want * keep * seed).sum(), (ref, src))
+    for x, y in zip(got, expected, strict=True):
+        torch.testing.assert_close(x, y, rtol=1e-9, atol=1e-10)

@@ -24,7 +24,7 @@ def _erp_inputs(b=1, v=2, c=8, h=4, w=8):
 def _call(**over):
     ref, src, pose, dist = _erp_inputs()
     args = {"ref_feat": ref, "src_feats": src, "src_from_ref": pose, "distances": dist}
-    kwargs = {k: over.pop(k) for k in ("fusion", "groups", "src_valid", "per_view") if k in over}
+    kwargs = {k: over.pop(k) for k in ("fusion", "groups", "src_valid", "per_view", "ref_faces") if k in over}
     args.update(over)
     return build_cost_volume(args["ref_feat"], args["src_feats"], args["src_from_ref"], args["distances"], **kwargs)
 
@@ -50,6 +50,15 @@ def test_valid_call_runs():
         ({"src_valid": torch.ones(1, 2, 4, 6, dtype=torch.bool)}, "src_valid"),
         ({"groups": 3}, "groups"),
         ({"groups": 0}, "groups"),
+        ({"ref_faces": torch.ones(1, 6, dtype=torch.bool)}, "ref_faces"),  # an ERP has no faces
+        (
+            {
+                "ref_feat": torch.randn(1, 6, 8, 4, 4),
+                "src_feats": torch.randn(1, 2, 6, 8, 4, 4),
+                "ref_faces": torch.ones(1, 5, dtype=torch.bool),
+            },
+            "ref_faces",
+        ),
         ({"fusion": "sum"}, "fusion"),
     ],
 )
@@ -77,6 +86,9 @@ def test_dtype_and_device_mix_are_rejected_naming_the_argument():
         build_cost_volume(ref.int(), src.int(), pose, dist)
     with pytest.raises(TypeError, match="src_valid"):
         build_cost_volume(ref, src, pose, dist, src_valid=torch.ones(1, 2, 4, 8))
+    cube_ref, cube_src = torch.randn(1, 6, 8, 4, 4), torch.randn(1, 2, 6, 8, 4, 4)
+    with pytest.raises(TypeError, match="ref_faces"):
+        build_cost_volume(cube_ref, cube_src, pose, dist, ref_faces=torch.ones(1, 6, dtype=torch.uint8))
     with pytest.raises(TypeError, match="src_from_ref"):
         build_cost_volume(ref, src, pose.long(), dist)
     with pytest.raises(TypeError, match="distances"):
@@ -169,7 +181,8 @@ def test_kernel_choice_is_checked():
 
 
 @pytest.mark.parametrize("per_view", [False, True])
-def test_sweep_custom_op_passes_torch_library_opcheck(monkeypatch, per_view):
+@pytest.mark.parametrize("culled", [False, True], ids=["erp", "cube-culled"])
+def test_sweep_custom_op_passes_torch_library_opcheck(monkeypatch, per_view, culled):
     # Captures the op's real arguments from a build_cost_volume call, then lets torch check the
     # fake (meta) registration, schema and autograd against the real kernel.
     from fova_warp.ops import sweep as sweep_ops
@@ -182,12 +195,14 @@ def test_sweep_custom_op_passes_torch_library_opcheck(monkeypatch, per_view):
         return real(*args)
 
     monkeypatch.setattr(sweep_ops, "_sweep", spy)
-    ref = torch.randn(1, 8, 4, 8, dtype=torch.float64)
-    src = torch.randn(1, 2, 8, 4, 8, dtype=torch.float64)
+    shape = (6, 8, 3, 3) if culled else (8, 4, 8)
+    ref = torch.randn(1, *shape, dtype=torch.float64)
+    src = torch.randn(1, 2, *shape, dtype=torch.float64)
     poses = torch.eye(4, dtype=torch.float64).repeat(1, 2, 1, 1)
     poses[:, :, 0, 3] = torch.tensor([0.3, -0.2], dtype=torch.float64)
     d = sweep_ops.reciprocal_tangent_distances(0.5, 10.0, 4, dtype=torch.float64)
-    sweep_ops.build_cost_volume(ref, src, poses, d, groups=2, per_view=per_view)
+    faces = torch.tensor([[1, 0, 0, 1, 1, 0]], dtype=torch.bool) if culled else None
+    sweep_ops.build_cost_volume(ref, src, poses, d, groups=2, per_view=per_view, ref_faces=faces)
     args = list(captured["args"])
     args[0] = args[0].clone().requires_grad_(True)
     args[1] = args[1].clone().requires_grad_(True)

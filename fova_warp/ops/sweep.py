@@ -69,8 +69,14 @@ def _new_outputs(ref, rot, distances, groups, per_view):
     return ref.new_empty((rows, groups, d, npix)), ref.new_empty((rows, d, npix), dtype=torch.uint8)
 
 
-def _fake_sweep(ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view):
+def _fake_sweep(ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view, *faces):
     return _new_outputs(ref, rot, distances, groups, per_view)
+
+
+def _faces_args(ref_faces: torch.Tensor | None, device: torch.device) -> list:
+    """Launch arguments of the optional per-(B*6) face mask of the reference (cube culling)."""
+    faces = ref_faces if ref_faces is not None else _dummy_valid(device).reshape(-1)
+    return [to_wp(faces), int(ref_faces is not None)]
 
 
 @torch.library.custom_op("fova_warp::sweep", mutates_args=())
@@ -87,6 +93,7 @@ def _sweep(
     groups: int,
     fusion: int,
     per_view: bool,
+    ref_faces: torch.Tensor | None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     bf, _, npix = ref.shape
     b, _, d, _ = distances.shape
@@ -109,6 +116,7 @@ def _sweep(
                 groups,
                 int(per_view),
                 int(src_valid is not None),
+                *_faces_args(ref_faces, ref.device),
             ],
             outputs=[to_wp(out), to_wp(valid)],
             device=wp_device(ref),
@@ -134,6 +142,7 @@ def _sweep_backward(
     groups: int,
     fusion: int,
     per_view: bool,
+    ref_faces: torch.Tensor | None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     comp = _compute_dtype(ref.dtype)
     # Scatter-adds accumulate in the compute dtype (float32 for float16 features).
@@ -157,6 +166,7 @@ def _sweep_backward(
                     groups,
                     int(per_view),
                     int(src_valid is not None),
+                    *_faces_args(ref_faces, ref.device),
                     to_wp(grad_out),
                 ],
                 outputs=[to_wp(grad_ref), to_wp(grad_src)],
@@ -166,7 +176,7 @@ def _sweep_backward(
 
 
 @_sweep_backward.register_fake
-def _(grad_out, ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view):
+def _(grad_out, ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view, faces):
     return ref.new_empty(ref.shape), src.new_empty(src.shape)
 
 
@@ -176,13 +186,19 @@ def _sweep_setup(ctx, inputs, output):
     ctx.flags = flags
 
 
+def _sweep_generic_setup(ctx, inputs, output):
+    ref, src, src_valid, rot, trans, distances, *flags, ref_faces = inputs
+    ctx.save_for_backward(ref, src, src_valid, rot, trans, distances, ref_faces)
+    ctx.flags = flags
+
+
 def _sweep_grad(ctx, grad_out, grad_valid):
-    ref, src, src_valid, rot, trans, distances = ctx.saved_tensors
-    grad_ref, grad_src = _sweep_backward(grad_out.contiguous(), ref, src, src_valid, rot, trans, distances, *ctx.flags)
-    return grad_ref, grad_src, None, None, None, None, None, None, None, None, None, None
+    *saved, ref_faces = ctx.saved_tensors
+    grads = _sweep_backward(grad_out.contiguous(), *saved, *ctx.flags, ref_faces)
+    return *grads, None, None, None, None, None, None, None, None, None, None, None
 
 
-_sweep.register_autograd(_sweep_grad, setup_context=_sweep_setup)
+_sweep.register_autograd(_sweep_grad, setup_context=_sweep_generic_setup)
 
 
 def _coop_config(c: int, groups: int, dtype: torch.dtype) -> tuple[int, int] | None:
@@ -385,6 +401,7 @@ def build_cost_volume(
     groups: int = 8,
     src_valid: torch.Tensor | None = None,
     per_view: bool = False,
+    ref_faces: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Sphere-sweep cost volume between a reference and V source feature maps (paper Eq. 2-3).
 
@@ -402,6 +419,9 @@ def build_cost_volume(
     groups: G, dividing C.
     src_valid: optional (B, V, H, W) / (B, V, 6, W, W) bool, the source pixels holding data.
     per_view: keep the source axis instead of averaging over sources.
+    ref_faces: cube only, optional (B, 6) bool, the reference faces to sweep (face culling: a
+        face with no valid pixel need not be computed); the others come back zero and unseen,
+        with no gradient.
 
     A source sees a point when the point is not at its centre and all of its bilinear taps land
     on pixels marked valid. Returns (volume, valid), volume of ref_feat's dtype:
@@ -420,6 +440,7 @@ def build_cost_volume(
         groups=groups,
         src_valid=src_valid,
         per_view=per_view,
+        ref_faces=ref_faces,
         impl="auto",
     )
 
@@ -434,6 +455,7 @@ def sweep_with(
     groups: int = 8,
     src_valid: torch.Tensor | None = None,
     per_view: bool = False,
+    ref_faces: torch.Tensor | None = None,
     impl: str = "auto",
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """`build_cost_volume` with a choice of kernels (tests and benchmarks pin one):
@@ -488,6 +510,17 @@ def sweep_with(
         if src_valid.device != device:
             raise ValueError(f"src_valid must be on ref_feat's device {device}, got {src_valid.device}")
         valid_rows = src_valid.contiguous().view(torch.uint8).reshape(b * v * f, -1)
+    if ref_faces is not None:
+        if not cube:
+            raise ValueError("ref_faces applies to cube maps only (an ERP has no faces to cull)")
+        if not isinstance(ref_faces, torch.Tensor):
+            raise TypeError(f"ref_faces must be a torch.Tensor or None, got {type(ref_faces).__name__}")
+        if ref_faces.dtype != torch.bool:
+            raise TypeError(f"ref_faces must be bool, got {ref_faces.dtype}")
+        if tuple(ref_faces.shape) != (b, 6):
+            raise ValueError(f"ref_faces must have shape ({b}, 6), got {tuple(ref_faces.shape)}")
+        if ref_faces.device != device:
+            raise ValueError(f"ref_faces must be on ref_feat's device {device}, got {ref_faces.device}")
     rot = pose[:, :, :3, :3].to(comp).reshape(b * v, 3, 3).contiguous()
     trans = pose[:, :, :3, 3].to(comp).reshape(b * v, 3).contiguous()
     npix = dist.shape[-1]
@@ -498,38 +531,34 @@ def sweep_with(
     )
     if impl == "coop" and not coop_ok:
         raise ValueError(f"impl='coop' does not cover this call (device, dtype, C={c}, groups={groups}, fusion)")
-    if impl != "generic" and coop_ok:
+    use_coop = impl != "generic" and coop_ok
+    if use_coop:
         # Channels-last views: free when the features already are channels-last in memory.
         last = (0, 2, 3, 1) if not cube else (0, 1, 3, 4, 2)
         ref_in = ref_feat.permute(*last).contiguous().reshape(b * f, npix, c)
         src_in = src_feats.permute(0, 1, *[a + 1 for a in last[1:]]).contiguous().reshape(b * v * f, npix, c)
         # 16-byte vector loads need aligned rows (a view into a larger tensor may not be).
         ref_in, src_in = (t if t.data_ptr() % 16 == 0 else t.clone() for t in (ref_in, src_in))
-        op = _sweep_coop
+        args = (ref_in, src_in, valid_rows, rot, trans, dist, cube, w, h, groups, _FUSIONS[fusion], per_view)
+        out, valid = _sweep_coop(*args)
     else:
         ref_in = ref_feat.contiguous().reshape(b * f, c, npix)
         src_in = src_feats.contiguous().reshape(b * v * f, c, npix)
-        op = _sweep
-    out, valid = op(
-        ref_in,
-        src_in,
-        valid_rows,
-        rot,
-        trans,
-        dist,
-        cube,
-        w,
-        h,
-        groups,
-        _FUSIONS[fusion],
-        per_view,
-    )
+        faces = None if ref_faces is None else ref_faces.contiguous().view(torch.uint8).reshape(-1)
+        args = (ref_in, src_in, valid_rows, rot, trans, dist, cube, w, h, groups, _FUSIONS[fusion], per_view, faces)
+        out, valid = _sweep(*args)
     d = dist.shape[2]
     lead = (b, v) if per_view else (b,)
     spatial = (6, groups, d, w, w) if cube else (groups, d, h, w)
     vspatial = (6, d, w, w) if cube else (d, h, w)
     out = out.reshape(*lead, *spatial)
-    return (out.to(torch.bfloat16) if bf16 else out), valid.view(torch.bool).reshape(*lead, *vspatial)
+    valid = valid.view(torch.bool).reshape(*lead, *vspatial)
+    if ref_faces is not None and use_coop:
+        # the cooperative kernels sweep every face: mask the culled ones afterwards
+        keep = ref_faces.view(b, *(1,) * (len(lead) - 1), 6, 1, 1, 1, 1)
+        out = torch.where(keep, out, 0.0)
+        valid = valid & keep[..., 0]
+    return (out.to(torch.bfloat16) if bf16 else out), valid
 
 
 # ------------------------------------------------------------------------------ hypotheses
