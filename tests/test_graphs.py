@@ -123,16 +123,21 @@ def test_graphed_training_steps_follow_eager_steps():
         model = FovaDepth(ERP).cuda().train()
         return model, torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-4, capturable=True)
 
-    model, opt = make()
-    initial = [p.detach().clone() for p in model.parameters()]
-    eager = []
-    for images, valid, poses, gt in batches:
-        loss, _ = distance_loss(model(images, valid, poses), gt)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        eager.append(loss.item())
-    eager_weights = [p.detach().clone() for p in model.parameters()]
+    def eager_run():
+        model, opt = make()
+        losses = []
+        for images, valid, poses, gt in batches:
+            loss, _ = distance_loss(model(images, valid, poses), gt)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            losses.append(loss.item())
+        return losses, torch.cat([p.detach().flatten() for p in model.parameters()])
+
+    torch.manual_seed(0)
+    initial = torch.cat([p.detach().flatten() for p in FovaDepth(ERP).parameters()]).cuda()
+    eager, eager_weights = eager_run()
+    _, again = eager_run()
 
     model, opt = make()
     step = GraphedTrainStep(model, opt, *batches[0], autocast_dtype=None)
@@ -141,8 +146,11 @@ def test_graphed_training_steps_follow_eager_steps():
     assert graphed[0] == pytest.approx(eager[0], rel=1e-5)
     assert graphed == pytest.approx(eager, rel=1e-3)
     # Adam moves a weight by ~lr whatever its gradient's size, so weights whose gradient is
-    # rounding noise (conv biases before a BatchNorm) may step either way (seen: 4.9e-4 max on
-    # an H100); the two runs must agree on the update as a whole.
-    moved = torch.cat([(q - p0).flatten() for q, p0 in zip(eager_weights, initial, strict=True)])
-    drift = torch.cat([(p.detach() - q).flatten() for p, q in zip(model.parameters(), eager_weights, strict=True)])
-    assert float(drift.norm() / moved.norm()) < 0.05
+    # rounding noise (conv biases before a BatchNorm; the sweep's backward adds with atomics)
+    # step either way from run to run: seen on an H100, 4.9e-4 max difference, 9 % of the update's
+    # norm. The graphed run must agree with the eager one as closely as two eager runs agree.
+    moved = (eager_weights - initial).norm()
+    noise = float((again - eager_weights).norm() / moved)
+    graphed_weights = torch.cat([p.detach().flatten() for p in model.parameters()])
+    drift = float((graphed_weights - eager_weights).norm() / moved)
+    assert drift < 1.5 * noise + 0.02, (drift, noise)
