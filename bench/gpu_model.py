@@ -56,7 +56,7 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--warmup", type=int, default=5)
     p.add_argument("--quick", action="store_true", help="3 timed iterations, 1 warm-up")
     p.add_argument("--channels-last", action="store_true", help="Conv2d weights in channels_last (experiment)")
-    p.add_argument("--channels-last-3d", action="store_true", help="Conv3d weights in channels_last_3d too")
+    p.add_argument("--channels-last-3d", action="store_true", help="Conv3d weights in channels_last_3d (experiment)")
     p.add_argument("--no-graphs", action="store_true", help="skip the CUDA-graph rows")
     p.add_argument("--no-train", action="store_true")
     p.add_argument("--no-infer", action="store_true")

@@ -206,22 +206,60 @@ def write_comparison(root: Path, results: dict[str, dict], tests: Sequence[str])
         constant = (summary["constant_distance_m"], summary["constant"])
         text += ["", f"## {spec} ({summary['num_images']} images)", ""]
         text += [format_table(comparison_rows(results, spec), constant)]
-    text += ["", "| method | preset | parameters | training time (s) |", "|---|---|---|---|"]
+    text += ["", "| method | preset | device | parameters | training time (s) |", "|---|---|---|---|---|"]
     text += [
-        f"| {n} | {r['preset']} | {r['parameters'] / 1e6:.2f} M | {r['train_s']:.0f} |" for n, r in results.items()
+        f"| {n} | {r['preset']} | {r['config']['train']['device']} | {r['parameters'] / 1e6:.2f} M "
+        f"| {r['train_s']:.0f} |"
+        for n, r in results.items()
     ]
     (root / "compare.md").write_text("\n".join(text) + "\n")
 
 
-# What every merged part must share for its rows to stand in one table (the methods' own
-# presets differ, so only the shared settings are compared).
-_SHARED_KEYS = (("train", "steps"), ("train", "batch_size"), ("train", "seed"), ("data", "train"), ("data", "test"))
+# What every merged row must share with the others for them to stand in one table (the methods'
+# own presets differ, so only the shared settings are compared); the test sets' image counts and
+# constants are compared too, as the table's constant row comes from one of them.
+_SHARED_KEYS = (
+    ("train", "steps"),
+    ("train", "batch_size"),
+    ("train", "seed"),
+    ("data", "train"),
+    ("data", "test"),
+    ("data", "num_views"),
+    ("data", "train_size"),
+    ("data", "test_size"),
+    ("eval", "max_samples"),
+)
+
+
+def _size_name(model: dict) -> str:
+    """The SIZES key of a method's canonical size (ERP height x width, or cube face)."""
+    for name, ((h, w), face) in SIZES.items():
+        if model["canonical"] == "cube":
+            if model["width"] == face:
+                return name
+        elif (model["height"], model["width"]) == (h, w):
+            return name
+    return f"{model['canonical']} {model['height']}x{model['width']} (not a --size)"
+
+
+def _signature(result: dict) -> dict[str, object]:
+    cfg = result["config"]
+    sig: dict[str, object] = {f"{a}.{b}": cfg[a][b] for a, b in _SHARED_KEYS}
+    sig["size"] = _size_name(cfg["model"])
+    for spec, summary in result["metrics"].items():
+        sig[f"{spec} images"] = summary["num_images"]
+        sig[f"{spec} constant"] = summary["constant_distance_m"]
+    return sig
 
 
 def merge_comparisons(parts: Sequence[str | Path], runs_dir: str | Path = "runs") -> Path:
-    """Join the compare.json of several comparison parts (folders or files) into a new folder."""
+    """Join the compare.json of several comparison parts (folders or files) into a new folder.
+
+    Every row must have been trained and evaluated alike (`--budget-steps`, `--size`, data and
+    test sets); a later part's run of a method replaces an earlier one.
+    """
     results: dict[str, dict] = {}
-    first: dict[str, tuple] = {}  # "shared" -> the first part's settings, canonical -> its size
+    first: tuple[str, str, dict[str, object]] | None = None  # (method, file, signature)
     for part in parts:
         path = Path(part)
         path = path / "compare.json" if path.is_dir() else path
@@ -229,24 +267,23 @@ def merge_comparisons(parts: Sequence[str | Path], runs_dir: str | Path = "runs"
             raise FileNotFoundError(f"--merge: {part}: no compare.json there")
         try:
             loaded = json.loads(path.read_text())
+            for name, result in loaded.items():
+                if name not in METHODS:
+                    raise ConfigError(f"--merge: {path} holds unknown method {name!r}; methods: {list(METHODS)}")
+                sig = _signature(result)
+                if first is None:
+                    first = (name, str(path), sig)
+                diff = [f"{k}: {v!r} vs {first[2].get(k)!r}" for k, v in sig.items() if first[2].get(k) != v]
+                if diff or sig.keys() != first[2].keys():
+                    raise ConfigError(
+                        f"--merge: {name} in {path} was not trained or evaluated like {first[0]} in {first[1]}: "
+                        + ("; ".join(diff) or "other test sets")
+                    )
+                results[name] = result
         except json.JSONDecodeError as exc:
             raise ConfigError(f"--merge: {path} is not valid JSON ({exc})") from None
-        for name, result in loaded.items():
-            if name not in METHODS:
-                raise ConfigError(f"--merge: {path} holds unknown method {name!r}; methods: {list(METHODS)}")
-            cfg = result["config"]
-            checks = {
-                "shared": tuple(str(cfg[a][b]) for a, b in _SHARED_KEYS),
-                cfg["model"]["canonical"]: (cfg["model"]["height"], cfg["model"]["width"]),
-            }
-            for key, value in checks.items():
-                expected = first.setdefault(key, value)
-                if value != expected:
-                    what = "size" if key != "shared" else "train.steps, batch_size, seed or data"
-                    raise ConfigError(
-                        f"--merge: {path} ({name}) differs from the first part in {what}: {value} vs {expected}"
-                    )
-            results[name] = result  # a later part's run of the same method replaces the earlier
+        except (KeyError, TypeError, AttributeError) as exc:
+            raise ConfigError(f"--merge: {path} is not a compare.json ({type(exc).__name__}: {exc})") from None
     if not results:
         raise ConfigError("--merge: the parts hold no results")
     tests = list(next(iter(results.values()))["metrics"])

@@ -156,7 +156,7 @@ def test_an_interrupted_method_stops_the_whole_comparison(monkeypatch, tmp_path,
     assert not list(tmp_path.glob("compare-*/compare.md"))
 
 
-def _fake_part(root, names, **config_kwargs):
+def _fake_part(root, names, images=3, **config_kwargs):
     """A comparison part as run_compare writes it, with made-up metrics (the merge reads only files)."""
     from fova_warp.compare import method_config, write_comparison
     from fova_warp.settings import to_dict
@@ -165,7 +165,7 @@ def _fake_part(root, names, **config_kwargs):
     results = {}
     for i, name in enumerate(names):
         m = dict.fromkeys(keys, 0.1 * (i + 1))
-        summary = {"coarse": m, "refined": m, "constant": m, "constant_distance_m": 2.0, "num_images": 3}
+        summary = {"coarse": m, "refined": m, "constant": m, "constant_distance_m": 2.0, "num_images": images}
         cfg = method_config(name, device="cpu", **config_kwargs)
         results[name] = {"preset": name, "config": to_dict(cfg), "parameters": 1, "train_s": 1.0,
                          "metrics": {"synthetic:erp-test": summary}}  # fmt: skip
@@ -187,7 +187,19 @@ def test_comparison_parts_merge_into_one_table_and_refuse_other_budgets(tmp_path
     assert table.index("360MVSNet-FCN") < table.index("Ours Cube") < table.index("Ours ERP")
     other_budget = _fake_part(tmp_path / "c", ["cascade-erp"], steps=9)
     other_size = _fake_part(tmp_path / "d", ["cascade-erp"], steps=7, size="medium")
-    for part, why in ((other_budget, "train.steps"), (other_size, "size"), (tmp_path / "none", "no compare.json")):
+    cube_other_size = _fake_part(tmp_path / "e", ["cascade-cube"], steps=7, size="medium")  # vs an ERP part
+    fewer_images = _fake_part(tmp_path / "f", ["cascade-erp"], images=2, steps=7)
+    (tmp_path / "g").mkdir()
+    (tmp_path / "g" / "compare.json").write_text('{"ours-erp": {"metrics": {}}}')
+    cases = [
+        (other_budget, "train.steps: 9 vs 7"),
+        (other_size, "size: 'medium' vs 'small'"),
+        (cube_other_size, "size"),
+        (fewer_images, "images: 2 vs 3"),
+        (tmp_path / "g", "not a compare.json"),
+        (tmp_path / "none", "no compare.json"),
+    ]
+    for part, why in cases:
         capsys.readouterr()
         assert compare.main(["--merge", str(a), str(part), "--runs-dir", str(tmp_path / "out")]) == 2
         assert why in capsys.readouterr().err
