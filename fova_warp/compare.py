@@ -18,6 +18,8 @@ as it would be alone. Writes `compare.md` (one table per test set) and `compare.
 
 A comparison too long for one session runs as parts (`--methods`, same budget and size), and
 `--merge` joins their compare.json files into one table; it refuses parts trained differently.
+SIGINT/SIGTERM stop the whole comparison with the running method checkpointed; the same command
+with `--resume <its folder>` keeps the finished methods and continues the stopped one.
 """
 
 from __future__ import annotations
@@ -107,6 +109,36 @@ def method_config(
     return replace(cfg, name=name)
 
 
+def _plain(x: object) -> object:
+    """A config dict as YAML/JSON give it back (tuples as lists), for comparing saved configs."""
+    return json.loads(json.dumps(x))
+
+
+def _resumable(root: Path, configs: dict[str, RunConfig]) -> dict[str, dict]:
+    """The finished results of an interrupted comparison, after checking that every method it
+    started (finished or checkpointed) was started with the configs of this call."""
+    import yaml
+
+    if not root.is_dir():
+        raise FileNotFoundError(f"--resume: {root} is not a comparison folder")
+    done = json.loads((root / "compare.json").read_text()) if (root / "compare.json").is_file() else {}
+    for name, cfg in configs.items():
+        saved = None
+        if name in done:
+            saved = done[name]["config"]
+        elif (root / name / "config.yaml").is_file():
+            saved = yaml.safe_load((root / name / "config.yaml").read_text())
+        if saved is not None and _plain(saved) != _plain(to_dict(cfg)):
+            want, got = _plain(to_dict(cfg)), _plain(saved)
+            keys = [f"{sec}.{k}" for sec in want if isinstance(want[sec], dict)
+                    for k in want[sec] if got.get(sec, {}).get(k) != want[sec][k]]  # fmt: skip
+            raise ConfigError(
+                f"--resume: {name} in {root} was started with other settings ({', '.join(keys) or 'name'}); "
+                "pass the options of the interrupted command"
+            )
+    return {m: r for m, r in done.items() if m in configs}
+
+
 def run_compare(
     methods: Sequence[str] = DEFAULT_METHODS,
     *,
@@ -118,11 +150,19 @@ def run_compare(
     runs_dir: str | Path = "runs",
     overrides: Sequence[str] = (),
     progress: bool = True,
+    resume: str | Path | None = None,
 ) -> Path:
-    """Train and evaluate each method (same data, budget, size); returns the comparison folder."""
+    """Train and evaluate each method (same data, budget, size); returns the comparison folder.
+
+    `resume`: an interrupted comparison's folder. Its finished methods are kept, a method stopped
+    by SIGINT/SIGTERM continues from its checkpoint, the others start; every one must have been
+    started with the settings given now (the same command), else a ConfigError says which.
+    """
     from fova_warp.evaluate import evaluate_dataset, load_model_from
     from fova_warp.train import pick_device, train
 
+    if resume is not None:
+        runs_dir = Path(resume).parent  # the methods' runs live beside it, as when it started
     configs = {
         m: method_config(
             m,
@@ -136,12 +176,22 @@ def run_compare(
         )
         for m in methods
     }  # every config is checked before the first training starts
-    root = Path(runs_dir) / f"compare-{time.strftime('%Y%m%d-%H%M%S')}"
     results: dict[str, dict] = {}
+    if resume is None:
+        root = Path(runs_dir) / f"compare-{time.strftime('%Y%m%d-%H%M%S')}"
+    else:
+        root = Path(resume)
+        results = _resumable(root, configs)
     for name, cfg in configs.items():
-        print(f"== {name}: preset {METHODS[name].preset}, {cfg.train.steps} steps, era={cfg.train.era}")
+        if name in results:
+            print(f"== {name}: kept from {root / 'compare.json'}")
+            continue
+        last = root / name / "checkpoints" / "last.pt"
+        again = resume is not None and last.is_file()
+        print(f"== {name}: preset {METHODS[name].preset}, {cfg.train.steps} steps, era={cfg.train.era}"
+              + (f", resumed from {last}" if again else ""))  # fmt: skip
         started = time.monotonic()
-        final = train(cfg, root / name, progress=progress)
+        final = train(cfg, root / name, resume=again, progress=progress)
         train_s = time.monotonic() - started
         model = load_model_from(final, pick_device(cfg.train.device))
         dev = next(model.parameters()).device
@@ -150,11 +200,11 @@ def run_compare(
             "preset": METHODS[name].preset,
             "config": to_dict(cfg),
             "parameters": sum(p.numel() for p in model.parameters()),
-            "train_s": train_s,
+            "train_s": train_s,  # of this process only, for a resumed method
             "metrics": metrics,
         }
         # Written after every method, so an interrupted comparison keeps what it measured.
-        write_comparison(root, results, tests)
+        write_comparison(root, {m: results[m] for m in configs if m in results}, tests)
     print(f"comparison folder: {root}")
     return root
 
@@ -303,6 +353,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--max-samples", type=int, default=None, help="evaluate at most this many images per test set")
     p.add_argument("--runs-dir", default="runs")
     p.add_argument("--merge", nargs="+", metavar="PART", help="join comparison parts (folders or compare.json)")
+    p.add_argument("--resume", metavar="DIR", help="continue an interrupted comparison (same options as it had)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override applied to every method (e.g. train.batch_size=4)")  # fmt: skip
     args = p.parse_args(argv)
@@ -327,9 +378,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             max_samples=args.max_samples,
             runs_dir=args.runs_dir,
             overrides=args.overrides,
+            resume=args.resume,
         )
     except TrainingInterrupted as exc:  # Ctrl-C / SIGTERM stops the whole comparison
-        print(f"{exc}\ncomparison stopped: no table written")
+        print(f"{exc}\ncomparison stopped; continue it with the same options and --resume <its folder>")
         return 0
     except (ConfigError, TrainingStopped, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -203,3 +203,48 @@ def test_comparison_parts_merge_into_one_table_and_refuse_other_budgets(tmp_path
         capsys.readouterr()
         assert compare.main(["--merge", str(a), str(part), "--runs-dir", str(tmp_path / "out")]) == 2
         assert why in capsys.readouterr().err
+
+
+def test_an_interrupted_comparison_resumes_keeping_finished_methods(monkeypatch, tmp_path, capsys):
+    # Control flow only (training and evaluation are exercised by their own tests): the fake
+    # training writes what the real one leaves behind — config.yaml, and a checkpoint on SIGTERM.
+    import yaml
+
+    import fova_warp.evaluate as evaluate_module
+    import fova_warp.train as train_module
+    from fova_warp import compare
+    from fova_warp.settings import to_dict
+
+    calls = []
+
+    def fake_train(cfg, run_dir, resume=False, progress=True):
+        calls.append((cfg.name, resume))
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+        if cfg.name == "ours-erp" and not resume:
+            (run_dir / "checkpoints").mkdir()
+            (run_dir / "checkpoints" / "last.pt").write_bytes(b"")
+            raise train_module.TrainingInterrupted(f"SIGTERM: checkpoint at step 3 in {run_dir}")
+        return run_dir / "final.pt"
+
+    keys = ("abs_rel", "sq_rel", "rmse", "delta1", "delta2", "delta3")
+    m = dict.fromkeys(keys, 0.5)
+    summary = {"coarse": m, "refined": m, "constant": m, "constant_distance_m": 2.0, "num_images": 3}
+    monkeypatch.setattr(train_module, "train", fake_train)
+    monkeypatch.setattr(evaluate_module, "load_model_from", lambda final, dev: torch.nn.Linear(2, 2))
+    monkeypatch.setattr(evaluate_module, "evaluate_dataset", lambda *a, **k: {"summary": summary})
+    args = ["--budget-steps", "5", "--device", "cpu", "--runs-dir", str(tmp_path), "--methods", "360mvsnet-fcn"]
+    args += ["ours-erp"]
+    assert compare.main(args) == 0
+    assert "--resume" in capsys.readouterr().out
+    (root,) = tmp_path.glob("compare-*")
+    assert list(json.loads((root / "compare.json").read_text())) == ["360mvsnet-fcn"]
+    assert compare.main([*args, "--resume", str(root)]) == 0
+    assert calls == [("360mvsnet-fcn", False), ("ours-erp", False), ("ours-erp", True)]
+    assert list(json.loads((root / "compare.json").read_text())) == ["360mvsnet-fcn", "ours-erp"]
+    assert "Ours ERP" in (root / "compare.md").read_text()
+    # other options than the interrupted command's: refused, naming the setting
+    other = ["--budget-steps", "6", *args[2:], "--resume", str(root)]
+    assert compare.main(other) == 2
+    assert "train.steps" in capsys.readouterr().err
+    assert compare.main([*args, "--resume", str(tmp_path / "none")]) == 2
