@@ -109,9 +109,13 @@ def method_config(
     return replace(cfg, name=name)
 
 
-def _plain(x: object) -> object:
-    """A config dict as YAML/JSON give it back (tuples as lists), for comparing saved configs."""
-    return json.loads(json.dumps(x))
+def _plain(cfg: dict) -> dict:
+    """A config dict as YAML/JSON give it back (tuples as lists), without the settings that say
+    where things are (a comparison folder may have moved; each machine has its data cache)."""
+    out = json.loads(json.dumps(cfg))
+    out.pop("runs_dir", None)
+    out.get("data", {}).pop("cache", None)
+    return out
 
 
 def _resumable(root: Path, configs: dict[str, RunConfig]) -> dict[str, dict]:

@@ -239,6 +239,9 @@ def test_an_interrupted_comparison_resumes_keeping_finished_methods(monkeypatch,
     assert "--resume" in capsys.readouterr().out
     (root,) = tmp_path.glob("compare-*")
     assert list(json.loads((root / "compare.json").read_text())) == ["360mvsnet-fcn"]
+    moved = tmp_path / "elsewhere" / root.name  # a comparison folder may be moved before it resumes
+    moved.parent.mkdir()
+    root = root.rename(moved)
     assert compare.main([*args, "--resume", str(root)]) == 0
     assert calls == [("360mvsnet-fcn", False), ("ours-erp", False), ("ours-erp", True)]
     assert list(json.loads((root / "compare.json").read_text())) == ["360mvsnet-fcn", "ours-erp"]
