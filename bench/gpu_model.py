@@ -10,7 +10,9 @@ i.e. the 360-degree worst case with no cube face culled):
   infer+fold the same after `model.fold_batch_norm()` (BatchNorms folded into the convs);
   infer+graph folded, replayed from one CUDA graph (fova_warp.graphs.GraphedInference; ERP);
   train+graph a training step replayed from one CUDA graph (GraphedTrainStep, bfloat16
-             autocast, capturable AdamW; ERP).
+             autocast, capturable foreach AdamW; ERP);
+  train+graph+fused  the same with the fused AdamW (one kernel per update; what
+             `python -m fova_warp.train` uses on CUDA).
 Each configuration runs on its own; an out-of-memory or other error is recorded in its row and
 the next one goes on. Batch-1 rows of both kinds run first; configurations not started within
 --budget-s (default 130 s, for a 150 s session slot; 0 for none) are marked skipped. Each row is
@@ -180,7 +182,9 @@ def sweep_ms(cfg: ModelConfig, b: int, v: int, dtype: torch.dtype, backward: boo
         return statistics.median(timer(run, args.iters, args.warmup))
 
 
-def bench_train(cfg: ModelConfig, b: int, device: torch.device, timer: Timer, args, graph: bool = False) -> dict:
+def bench_train(
+    cfg: ModelConfig, b: int, device: torch.device, timer: Timer, args, graph: bool = False, fused: bool = False
+) -> dict:
     gen = torch.Generator().manual_seed(0)
     amp = args.train_dtype == "float16" and device.type == "cuda"
     model = build(cfg, device, args).train()
@@ -197,7 +201,8 @@ def bench_train(cfg: ModelConfig, b: int, device: torch.device, timer: Timer, ar
         scaler.update()
 
     if graph:
-        opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-4, capturable=True)
+        # fused: one kernel per update instead of foreach's dozen passes over the 37 M weights
+        opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-4, capturable=True, fused=fused)
         graphed = GraphedTrainStep(model, opt, images, valid, poses, gt, autocast_dtype=torch.bfloat16)
 
         def step() -> None:  # noqa: F811  (the graphed replacement of the eager step)
@@ -325,13 +330,13 @@ def fmt(x: float | None, spec: str = ".1f") -> str:
     return "-" if x is None else format(x, spec)
 
 
-COLUMNS = "kind  size        mode        B  dtype     ms       min ms   peak GiB  sweep ms  sweep %  status"
+COLUMNS = "kind  size        mode              B  dtype     ms       min ms   peak GiB  sweep ms  sweep %  status"
 
 
 def table_line(r: dict) -> str:
     share = 100 * r["sweep_share"] if "sweep_share" in r else None
     return (
-        f"{r['kind']:<5} {r['size']:<11} {r['mode']:<11} {r['batch']:<2} {r['dtype']:<8} "
+        f"{r['kind']:<5} {r['size']:<11} {r['mode']:<17} {r['batch']:<2} {r['dtype']:<8} "
         f"{fmt(r.get('ms')):>8} {fmt(r.get('min_ms')):>8} {fmt(r.get('peak_gib'), '.2f'):>9} "
         f"{fmt(r.get('sweep_ms'), '.2f'):>9} {fmt(share):>8}  {r['status']}"
     )
@@ -352,9 +357,10 @@ def plan(args, device: torch.device) -> list[tuple[ModelConfig, str, int, str]]:
         if not args.no_train:
             batches = sorted(args.batches)
             first += [(cfg, "train", b, train_dtype) for b in batches[:1]]
-            first += [(cfg, "train+graph", b, "bfloat16") for b in batches[:1] if graphs]
+            graphed = ("train+graph", "train+graph+fused") if graphs else ()
+            first += [(cfg, m, b, "bfloat16") for b in batches[:1] for m in graphed]
             later += [(cfg, "train", b, train_dtype) for b in batches[1:]]
-            later += [(cfg, "train+graph", b, "bfloat16") for b in batches[1:] if graphs]
+            later += [(cfg, m, b, "bfloat16") for b in batches[1:] for m in graphed]
     return first + later
 
 
@@ -404,7 +410,8 @@ def main() -> int:
             row.update(guarded(run, device))
             with_sweep(row, cfg, False, device, timer, args)
         else:
-            run = functools.partial(bench_train, cfg, b, device, timer, args, mode == "train+graph")
+            graph, fused = mode.startswith("train+graph"), mode.endswith("+fused")
+            run = functools.partial(bench_train, cfg, b, device, timer, args, graph, fused)
             row.update(guarded(run, device))
             with_sweep(row, cfg, True, device, timer, args)
         rows.append(row)

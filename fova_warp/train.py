@@ -232,14 +232,23 @@ def _plain_lr(state: dict) -> dict:
     return state
 
 
-def _set_capturable(opt: torch.optim.Optimizer, capturable: bool, device: torch.device) -> None:
-    """After loading a state_dict saved by a run with(out) CUDA graphs: this run's setting wins
-    (AdamW keeps its step counters on the device when capturable, on the CPU otherwise)."""
+def _adamw_flags(device: torch.device, graphs: bool) -> dict:
+    """How AdamW runs here: fused (one kernel per update) on CUDA; on CPU foreach, one multi-tensor
+    pass per update, several times faster than the per-tensor loop; capturable under CUDA graphs."""
+    fused = device.type == "cuda"
+    return {"fused": fused, "foreach": not fused, "capturable": graphs}
+
+
+def _set_adamw_flags(opt: torch.optim.Optimizer, flags: dict, device: torch.device) -> None:
+    """After loading a state_dict saved by another kind of run (CPU or CUDA, with or without
+    CUDA graphs): this run's flags win. AdamW keeps its step counters on the device when fused or
+    capturable, on the CPU otherwise."""
     for group in opt.param_groups:
-        group["capturable"] = capturable
+        group.update(flags)
+    on_device = flags["fused"] or flags["capturable"]
     for state in opt.state.values():
         if isinstance(state.get("step"), torch.Tensor):
-            state["step"] = state["step"].to(device if capturable else "cpu")
+            state["step"] = state["step"].to(device if on_device else "cpu", torch.float32)
 
 
 def _make_run_dir(cfg: RunConfig) -> Path:
@@ -283,10 +292,8 @@ def train(
     camera = canonical_camera(cfg.model.canonical, cfg.model.height, cfg.model.width)
 
     model = build_model(cfg.model).to(device)
-    # foreach: one multi-tensor pass per update, several times faster than the per-tensor loop on CPU
-    opt = torch.optim.AdamW(
-        model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay, foreach=True, capturable=graphs
-    )
+    adamw = _adamw_flags(device, graphs)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay, **adamw)
     total = cfg.train.steps  # re-fitted to train.max_minutes early in the run (_fit_budget), at most this
     sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=_milestones(cfg, total), gamma=cfg.optim.gamma)
     amp_dtype = None if graphs else _autocast_dtype(cfg.train.amp, device)  # graphs: bfloat16, no scaler
@@ -300,7 +307,7 @@ def train(
         state = load_checkpoint(ckpt_dir / "last.pt", map_location="cpu")
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
-        _set_capturable(opt, graphs, device)
+        _set_adamw_flags(opt, adamw, device)
         sched.load_state_dict(state["scheduler"])
         scaler.load_state_dict(state["scaler"])
         torch.set_rng_state(state["rng"]["torch"])

@@ -115,13 +115,15 @@ def test_graphed_inference_matches_eager_and_checks_its_inputs():
 
 
 @cuda
-def test_graphed_training_steps_follow_eager_steps():
+@pytest.mark.parametrize("fused", [False, True], ids=["foreach", "fused"])
+def test_graphed_training_steps_follow_eager_steps(fused):
     batches = [inputs(ERP, 10 + k, "cuda", b=2) for k in range(3)]
 
     def make():
         torch.manual_seed(0)
         model = FovaDepth(ERP).cuda().train()
-        return model, torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-4, capturable=True)
+        opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-4, capturable=True, fused=fused)
+        return model, opt
 
     def eager_run():
         model, opt = make()

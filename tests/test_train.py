@@ -20,7 +20,7 @@ from fova_warp.checkpoint import load_checkpoint
 from fova_warp.config import ConfigError
 from fova_warp.data.synth import build_preset
 from fova_warp.settings import compose
-from fova_warp.train import TrainingStopped, train
+from fova_warp.train import TrainingStopped, _adamw_flags, _set_adamw_flags, train
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -86,6 +86,40 @@ def test_resume_reproduces_the_uninterrupted_run_bit_for_bit(tiny_data, tmp_path
     assert load_checkpoint(resumed)["step"] == 4
     for key in a:
         assert torch.equal(a[key], b[key]), key
+
+
+def test_an_optimiser_state_saved_by_a_cuda_run_resumes_on_the_cpu_with_this_runs_flags():
+    """A CUDA run saves a fused (maybe capturable) AdamW, a CPU run resumes it as foreach with
+    its step counters on the CPU, and continues exactly as an uninterrupted CPU run would."""
+    torch.manual_seed(0)
+    start = torch.randn(5, 3)
+    grads = [torch.randn(5, 3) for _ in range(4)]
+
+    def run(opt, p, steps):
+        for g in steps:
+            p.grad = g.clone()
+            opt.step()
+
+    cpu = _adamw_flags(torch.device("cpu"), graphs=False)
+    assert cpu == {"fused": False, "foreach": True, "capturable": False}
+    assert _adamw_flags(torch.device("cuda"), graphs=True) == {"fused": True, "foreach": False, "capturable": True}
+    p_ref = torch.nn.Parameter(start.clone())
+    ref = torch.optim.AdamW([p_ref], lr=1e-2, **cpu)
+    run(ref, p_ref, grads)
+
+    p_a = torch.nn.Parameter(start.clone())
+    saved_by_cuda = torch.optim.AdamW([p_a], lr=1e-2, fused=True)  # fused exists on the CPU too
+    run(saved_by_cuda, p_a, grads[:2])
+    p_b = torch.nn.Parameter(p_a.detach().clone())
+    resumed = torch.optim.AdamW([p_b], lr=1e-2, **cpu)
+    resumed.load_state_dict(saved_by_cuda.state_dict())
+    assert resumed.param_groups[0]["fused"]  # what load_state_dict alone keeps
+    _set_adamw_flags(resumed, cpu, torch.device("cpu"))
+    group = resumed.param_groups[0]
+    assert (group["fused"], group["foreach"], group["capturable"]) == (False, True, False)
+    assert resumed.state[p_b]["step"].device.type == "cpu"
+    run(resumed, p_b, grads[2:])
+    torch.testing.assert_close(p_b.detach(), p_ref.detach(), rtol=1e-6, atol=1e-7)
 
 
 def test_a_time_budget_fits_the_schedule_to_the_steps_it_allows(tiny_data, tmp_path, monkeypatch):
