@@ -198,13 +198,13 @@ def variant_study() -> list[str]:
         out = torch.empty((1, g, d, h * w), dtype=dtype, device=DEV)
         valid = torch.empty((1, d, h * w), dtype=torch.uint8, device=DEV)
         gout = torch.randn((1, g, d, h * w), generator=gen).to(DEV, dtype)
-        # (unroll, min_blocks, shared-memory tap table); the first is the default
+        # (unroll, min_blocks, shared-memory tap table, quad); the first is the shuffle default
         if dtype == torch.float32:
-            variants = ((4, 0, False), (1, 0, False), (2, 4, False), (2, 0, True), (4, 0, True))
+            variants = ((4, 0, False, False), (4, 0, True, False), (1, 0, False, True), (2, 0, False, True))
         else:
-            variants = ((4, 0, False), (2, 0, True))
-        for unroll, min_blocks, table in variants:
-            fwd, bwd = sweep_kernels.coop_kernels(sweep_ops._TO_WP_FLOAT[dtype], 4, 4, unroll, min_blocks, table)
+            variants = ((4, 0, False, False), (2, 0, True, False), (1, 0, False, True), (2, 0, False, True))
+        for unroll, min_blocks, table, quad in variants:
+            fwd, bwd = sweep_kernels.coop_kernels(sweep_ops._TO_WP_FLOAT[dtype], 4, 4, unroll, min_blocks, table, quad)
 
             def run_fwd(i, fwd=fwd, sets=sets, out=out, valid=valid):
                 r, s_ = sets[i]
@@ -243,7 +243,7 @@ def variant_study() -> list[str]:
             tf = kernel_ms(run_fwd, ("coop_fwd",))["coop_fwd"]
             tb = kernel_ms(run_bwd, ("coop_bwd",))["coop_bwd"]
             lines.append(
-                f"variant {str(dtype)[6:]} unroll={unroll} min_blocks={min_blocks} table={table}: "
+                f"variant {str(dtype)[6:]} unroll={unroll} min_blocks={min_blocks} table={table} quad={quad}: "
                 f"fwd kernel {tf * 1e3:7.1f} us "
                 f"bwd kernel {tb * 1e3:7.1f} us  rel err {err:.1e}"
             )
@@ -345,7 +345,16 @@ def main() -> int:
     ap.add_argument("--skip-checks", action="store_true")
     ap.add_argument("--quick", action="store_true", help="only ERP 96x256 B=1 V=1 float32")
     ap.add_argument("--variants", action="store_true", help="also time cooperative-kernel variants")
+    ap.add_argument(
+        "--coop",
+        choices=["default", "shuffle", "table", "quad"],
+        default="default",
+        help="cooperative kernels the op uses for the checks and the table (quad: table backward)",
+    )
     args = ap.parse_args()
+    if args.coop != "default":
+        sweep_ops.COOP_VARIANT.update(table=args.coop in ("table", "quad"), quad=args.coop == "quad")
+    print(f"cooperative kernels: {sweep_ops.COOP_VARIANT}")
     import warp as wp
 
     props = torch.cuda.get_device_properties(0)

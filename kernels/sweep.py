@@ -621,6 +621,10 @@ def shfl_int(x: int, lane: int) -> int: ...
 def shfl_float(x: wp.float32, lane: int) -> wp.float32: ...
 
 
+@wp.func_native(_ON_CUDA.format(cuda="return __shfl_xor_sync(0xffffffffu, x, mask);", cpu="return x;"))
+def shfl_xor_float(x: wp.float32, mask: int) -> wp.float32: ...
+
+
 @wp.func_native(
     _ON_CUDA.format(
         cuda="for (int m = width >> 1; m > 0; m >>= 1) x += __shfl_xor_sync(0xffffffffu, x, m);\nreturn x;",
@@ -809,6 +813,7 @@ def coop_kernels(
     unroll: int = 4,
     min_blocks: int = 0,
     table: bool = False,
+    quad: bool = False,
 ) -> tuple[wp.Kernel, wp.Kernel]:
     """(forward, backward) cooperative kernels for `cpl` = C / 32 channels per lane (1, 2, 4) and
     groups of `lanes_per_group` lanes (a power of two), float16 or float32 channels-last features.
@@ -817,7 +822,11 @@ def coop_kernels(
     gradients (float32) like ref and src. `unroll` hypotheses are processed per step, branch-free,
     so their loads are in flight together; `min_blocks` > 0 caps registers for that many blocks
     per multiprocessor; `table` broadcasts the taps through a shared-memory table instead of
-    shuffles (an experiment, not yet run on a GPU: see bench/RESULTS.md). Launch with
+    shuffles. `quad` (C=128 in groups of 16 only; forward only, the backward is the table's):
+    the forward's warp walks 4 hypotheses at a time, 8 lanes each, a lane owning the channels
+    {32k + 4l + i : k, i < 4} of its hypothesis (l its lane in the 8), so each of the 16 tap loads
+    of a step is 4 hypotheses' whole cache lines, the taps come from the table, and a group sum is
+    3 shuffles for 4 hypotheses instead of 2 each. Launch with
     block_dim=COOP_BLOCK and dim = COOP_BLOCK * B * F * chunks * tiles. Both fusions; variance only per view or with one
     source (its pairwise form needs two sources' taps at once).
     """
@@ -826,6 +835,9 @@ def coop_kernels(
     lane_vec = _LANE_VEC[cpl]
     lpg = lanes_per_group
     chans = 32 * cpl
+    if quad and (cpl, lpg) != (4, 4):
+        raise ValueError(f"quad covers C=128 in groups of 16 only, got {chans} channels, {lpg * cpl} per group")
+    table = table or quad
     bounds = (COOP_BLOCK, min_blocks) if min_blocks > 0 else COOP_BLOCK
 
     @wp.kernel(module="unique", enable_backward=False, grid_stride=False, launch_bounds=bounds)
@@ -967,41 +979,153 @@ def coop_kernels(
                             tap_table(1, warp_id, lane, o_tab, w_tab, c_tab)
                             if lane < nd and m_own > 0.0:  # lane d owns hypothesis d's count
                                 smem_int(acc_mode, lane * COOP_TILE + j, 1)
-                            for dd0 in range(0, nd, wp.static(unroll)):
-                                for u in range(wp.static(unroll)):
-                                    # An unseen hypothesis weighs 0 and its taps are valid addresses, so
-                                    # the unrolled hypotheses need no branch and their loads overlap.
-                                    dd = wp.min(dd0 + u, nd - 1)
-                                    tap_table(0, warp_id, dd, o_tab, w_tab, c_tab)
-                                    at_corner = o_tab[0] < 0
-                                    if at_corner:
-                                        o_tab[0] = -1 - o_tab[0]
-                                    s = (
-                                        w_tab[0] * wp.static(load)(src, o_tab[0] * wp.static(chans) + e)
-                                        + w_tab[1] * wp.static(load)(src, o_tab[1] * wp.static(chans) + e)
-                                        + w_tab[2] * wp.static(load)(src, o_tab[2] * wp.static(chans) + e)
-                                        + w_tab[3] * wp.static(load)(src, o_tab[3] * wp.static(chans) + e)
-                                    )
-                                    if at_corner:
-                                        s2 = (
-                                            w_tab[0] * wp.static(load)(src, c_tab[0] * wp.static(chans) + e)
-                                            + w_tab[1] * wp.static(load)(src, c_tab[1] * wp.static(chans) + e)
-                                            + w_tab[2] * wp.static(load)(src, c_tab[2] * wp.static(chans) + e)
-                                            + w_tab[3] * wp.static(load)(src, c_tab[3] * wp.static(chans) + e)
+                            if wp.static(quad):
+                                # lane l of the 8 serving one hypothesis owns channels 32k + 4l + i
+                                sub = lane % 8
+                                q = sub % 4
+                                lo = q < 2
+                                even = q % 2 == 0
+                                slot_g = 2 * q + sub / 4  # the group whose sum lane q ends with
+                                e4 = 4 * sub
+                                rbase = (rrow * npix + p) * 128 + e4
+                                rq0 = wp.static(load)(ref, rbase)
+                                rq1 = wp.static(load)(ref, rbase + 32)
+                                rq2 = wp.static(load)(ref, rbase + 64)
+                                rq3 = wp.static(load)(ref, rbase + 96)
+                                for dd0 in range(0, nd, wp.static(4 * unroll)):
+                                    for u in range(wp.static(unroll)):
+                                        dq = dd0 + 4 * u + lane / 8
+                                        dd = wp.min(dq, nd - 1)
+                                        tap_table(0, warp_id, dd, o_tab, w_tab, c_tab)
+                                        at_corner = o_tab[0] < 0
+                                        if at_corner:
+                                            o_tab[0] = -1 - o_tab[0]
+                                        t0 = o_tab[0] * 128 + e4
+                                        t1 = o_tab[1] * 128 + e4
+                                        t2 = o_tab[2] * 128 + e4
+                                        t3 = o_tab[3] * 128 + e4
+                                        sq0 = (
+                                            w_tab[0] * wp.static(load)(src, t0)
+                                            + w_tab[1] * wp.static(load)(src, t1)
+                                            + w_tab[2] * wp.static(load)(src, t2)
+                                            + w_tab[3] * wp.static(load)(src, t3)
                                         )
-                                        s = (s + s2) * 0.5
-                                    part = wp.float32(0.0)
-                                    if fusion == 0:
-                                        part = lane_dot(r, s)
-                                    else:
-                                        m = wp.where(w_tab[0] + w_tab[1] + w_tab[2] + w_tab[3] > 0.5, 1.0, 0.0)
-                                        y = s - r * m
-                                        part = lane_dot(y, y)
-                                    part = group_sum(part, wp.static(lpg))
-                                    if dd0 + u < nd and lane % wp.static(lpg) == 0:
-                                        smem_float(
-                                            acc_mode, ((lane / wp.static(lpg)) * nd + dd) * COOP_TILE + j, part * scale
+                                        sq1 = (
+                                            w_tab[0] * wp.static(load)(src, t0 + 32)
+                                            + w_tab[1] * wp.static(load)(src, t1 + 32)
+                                            + w_tab[2] * wp.static(load)(src, t2 + 32)
+                                            + w_tab[3] * wp.static(load)(src, t3 + 32)
                                         )
+                                        sq2 = (
+                                            w_tab[0] * wp.static(load)(src, t0 + 64)
+                                            + w_tab[1] * wp.static(load)(src, t1 + 64)
+                                            + w_tab[2] * wp.static(load)(src, t2 + 64)
+                                            + w_tab[3] * wp.static(load)(src, t3 + 64)
+                                        )
+                                        sq3 = (
+                                            w_tab[0] * wp.static(load)(src, t0 + 96)
+                                            + w_tab[1] * wp.static(load)(src, t1 + 96)
+                                            + w_tab[2] * wp.static(load)(src, t2 + 96)
+                                            + w_tab[3] * wp.static(load)(src, t3 + 96)
+                                        )
+                                        if at_corner:
+                                            c0 = c_tab[0] * 128 + e4
+                                            c1 = c_tab[1] * 128 + e4
+                                            c2 = c_tab[2] * 128 + e4
+                                            c3 = c_tab[3] * 128 + e4
+                                            sq0 = 0.5 * (
+                                                sq0
+                                                + w_tab[0] * wp.static(load)(src, c0)
+                                                + w_tab[1] * wp.static(load)(src, c1)
+                                                + w_tab[2] * wp.static(load)(src, c2)
+                                                + w_tab[3] * wp.static(load)(src, c3)
+                                            )
+                                            sq1 = 0.5 * (
+                                                sq1
+                                                + w_tab[0] * wp.static(load)(src, c0 + 32)
+                                                + w_tab[1] * wp.static(load)(src, c1 + 32)
+                                                + w_tab[2] * wp.static(load)(src, c2 + 32)
+                                                + w_tab[3] * wp.static(load)(src, c3 + 32)
+                                            )
+                                            sq2 = 0.5 * (
+                                                sq2
+                                                + w_tab[0] * wp.static(load)(src, c0 + 64)
+                                                + w_tab[1] * wp.static(load)(src, c1 + 64)
+                                                + w_tab[2] * wp.static(load)(src, c2 + 64)
+                                                + w_tab[3] * wp.static(load)(src, c3 + 64)
+                                            )
+                                            sq3 = 0.5 * (
+                                                sq3
+                                                + w_tab[0] * wp.static(load)(src, c0 + 96)
+                                                + w_tab[1] * wp.static(load)(src, c1 + 96)
+                                                + w_tab[2] * wp.static(load)(src, c2 + 96)
+                                                + w_tab[3] * wp.static(load)(src, c3 + 96)
+                                            )
+                                        pk0 = wp.float32(0.0)
+                                        pk1 = wp.float32(0.0)
+                                        pk2 = wp.float32(0.0)
+                                        pk3 = wp.float32(0.0)
+                                        if fusion != 0:
+                                            mq = wp.where(w_tab[0] + w_tab[1] + w_tab[2] + w_tab[3] > 0.5, 1.0, 0.0)
+                                            sq0 = sq0 - rq0 * mq
+                                            sq1 = sq1 - rq1 * mq
+                                            sq2 = sq2 - rq2 * mq
+                                            sq3 = sq3 - rq3 * mq
+                                            pk0 = wp.dot(sq0, sq0)
+                                            pk1 = wp.dot(sq1, sq1)
+                                            pk2 = wp.dot(sq2, sq2)
+                                            pk3 = wp.dot(sq3, sq3)
+                                        else:
+                                            pk0 = wp.dot(rq0, sq0)
+                                            pk1 = wp.dot(rq1, sq1)
+                                            pk2 = wp.dot(rq2, sq2)
+                                            pk3 = wp.dot(rq3, sq3)
+                                        # Transposed butterfly over the 4 lanes sharing a group: after
+                                        # xor 2 a lane keeps 2 of its 4 partial sums, after xor 1 one,
+                                        # that of group 2q + sub/4 summed over the 4 lanes.
+                                        hi0 = wp.where(lo, pk0, pk2) + shfl_xor_float(wp.where(lo, pk2, pk0), 2)
+                                        hi1 = wp.where(lo, pk1, pk3) + shfl_xor_float(wp.where(lo, pk3, pk1), 2)
+                                        total = wp.where(even, hi0, hi1) + shfl_xor_float(wp.where(even, hi1, hi0), 1)
+                                        if dq < nd:
+                                            smem_float(acc_mode, (slot_g * nd + dq) * COOP_TILE + j, total * scale)
+                            if wp.static(not quad):
+                                for dd0 in range(0, nd, wp.static(unroll)):
+                                    for u in range(wp.static(unroll)):
+                                        # An unseen hypothesis weighs 0 and its taps are valid addresses, so
+                                        # the unrolled hypotheses need no branch and their loads overlap.
+                                        dd = wp.min(dd0 + u, nd - 1)
+                                        tap_table(0, warp_id, dd, o_tab, w_tab, c_tab)
+                                        at_corner = o_tab[0] < 0
+                                        if at_corner:
+                                            o_tab[0] = -1 - o_tab[0]
+                                        s = (
+                                            w_tab[0] * wp.static(load)(src, o_tab[0] * wp.static(chans) + e)
+                                            + w_tab[1] * wp.static(load)(src, o_tab[1] * wp.static(chans) + e)
+                                            + w_tab[2] * wp.static(load)(src, o_tab[2] * wp.static(chans) + e)
+                                            + w_tab[3] * wp.static(load)(src, o_tab[3] * wp.static(chans) + e)
+                                        )
+                                        if at_corner:
+                                            s2 = (
+                                                w_tab[0] * wp.static(load)(src, c_tab[0] * wp.static(chans) + e)
+                                                + w_tab[1] * wp.static(load)(src, c_tab[1] * wp.static(chans) + e)
+                                                + w_tab[2] * wp.static(load)(src, c_tab[2] * wp.static(chans) + e)
+                                                + w_tab[3] * wp.static(load)(src, c_tab[3] * wp.static(chans) + e)
+                                            )
+                                            s = (s + s2) * 0.5
+                                        part = wp.float32(0.0)
+                                        if fusion == 0:
+                                            part = lane_dot(r, s)
+                                        else:
+                                            m = wp.where(w_tab[0] + w_tab[1] + w_tab[2] + w_tab[3] > 0.5, 1.0, 0.0)
+                                            y = s - r * m
+                                            part = lane_dot(y, y)
+                                        part = group_sum(part, wp.static(lpg))
+                                        if dd0 + u < nd and lane % wp.static(lpg) == 0:
+                                            smem_float(
+                                                acc_mode,
+                                                ((lane / wp.static(lpg)) * nd + dd) * COOP_TILE + j,
+                                                part * scale,
+                                            )
             block_sync()
             orow = rrow
             if per_view != 0:

@@ -201,6 +201,18 @@ def _sweep_grad(ctx, grad_out, grad_valid):
 _sweep.register_autograd(_sweep_grad, setup_context=_sweep_generic_setup)
 
 
+# Options of the cooperative kernels (kernels.sweep.coop_kernels) used by the ops; the shapes they
+# do not cover (`quad`: C=128 in groups of 16) fall back to the shuffle kernels. bench/gpu_sweep.py
+# --coop picks another for a whole run, so that its checks and timings cover that variant.
+COOP_VARIANT: dict[str, bool] = {"table": False, "quad": False}
+
+
+def _coop_kernels(dtype: torch.dtype, c: int, groups: int):
+    cpl, lpg = _coop_config(c, groups, dtype)
+    quad = COOP_VARIANT["quad"] and (cpl, lpg) == (4, 4)
+    return _k.coop_kernels(_TO_WP_FLOAT[dtype], cpl, lpg, table=COOP_VARIANT["table"], quad=quad)
+
+
 def _coop_config(c: int, groups: int, dtype: torch.dtype) -> tuple[int, int] | None:
     """(channels per lane, lanes per group) when the cooperative kernels cover this shape, else None."""
     if dtype not in (torch.float16, torch.float32) or c % 32:
@@ -267,7 +279,7 @@ def _sweep_coop(
     out, valid = _new_outputs(ref, rot, distances, groups, per_view)
     if out.numel() == 0:
         return out, valid
-    fwd, _ = _k.coop_kernels(_TO_WP_FLOAT[ref.dtype], *_coop_config(ref.shape[2], groups, ref.dtype))
+    fwd, _ = _coop_kernels(ref.dtype, ref.shape[2], groups)
     flags = (cube, width, height, groups, fusion, per_view)
     _coop_launch(fwd, ref, src, src_valid, rot, trans, distances, flags, [_wp_arg(out.reshape(-1)), _wp_arg(valid)])
     return out, valid
@@ -295,7 +307,7 @@ def _sweep_coop_backward(
     grad_ref = torch.zeros(ref.shape, dtype=torch.float32, device=ref.device)
     grad_src = torch.zeros(src.shape, dtype=torch.float32, device=ref.device)
     if grad_out.numel() > 0:
-        _, bwd = _k.coop_kernels(_TO_WP_FLOAT[ref.dtype], *_coop_config(ref.shape[2], groups, ref.dtype))
+        _, bwd = _coop_kernels(ref.dtype, ref.shape[2], groups)
         flags = (cube, width, height, groups, fusion, per_view)
         _coop_launch(
             bwd,
