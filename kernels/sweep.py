@@ -269,7 +269,7 @@ def sweep_gwc_fwd(
     zero = type(dist)(0.0)
     scale = type(dist)(1.0) / type(dist)(cg)
     n = 1
-    if per_view == 0:
+    if per_view == 0 and num_views > 1:  # one source: its own `seen` is the count (no second projection)
         n = count_seen(cube, rot, trans, point, width, height, src_valid, b, num_views, num_faces, has_valid)
         if n > 0:
             scale = scale / type(dist)(n)
@@ -280,6 +280,8 @@ def sweep_gwc_fwd(
         seen, faces, texels, w, corner = view_taps(
             cube, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
         )
+        if num_views == 1:
+            n = wp.where(seen, 1, 0)
         orow = rrow
         if per_view != 0:
             orow = srow + f
@@ -444,7 +446,7 @@ def sweep_gwc_bwd(
     rrow = b * num_faces + f
     cg = ref.shape[1] / groups
     scale = type(dist)(1.0) / type(dist)(cg)
-    if per_view == 0:
+    if per_view == 0 and num_views > 1:  # one source: the mean is over it alone where it sees the point
         n = count_seen(cube, rot, trans, point, width, height, src_valid, b, num_views, num_faces, has_valid)
         if n > 0:
             scale = scale / type(dist)(n)
