@@ -68,7 +68,13 @@ def erp_wrap_texel(x: int, y: int, w: int, h: int):
     elif yy >= h:
         yy = 2 * h - 1 - yy
         xx = xx + w / 2
-    xx = ((xx % w) + w) % w
+    # the samplers' taps are at most one width out: two compares instead of two modulos
+    if xx < 0:
+        xx = xx + w
+    elif xx >= w:
+        xx = xx - w
+    if xx < 0 or xx >= w:
+        xx = ((xx % w) + w) % w
     return xx, yy
 
 
