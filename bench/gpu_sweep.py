@@ -200,7 +200,13 @@ def variant_study() -> list[str]:
         gout = torch.randn((1, g, d, h * w), generator=gen).to(DEV, dtype)
         # (unroll, min_blocks, shared-memory tap table, quad); the first is the shuffle default
         if dtype == torch.float32:
-            variants = ((4, 0, False, False), (4, 0, True, False), (1, 0, False, True), (2, 0, False, True))
+            variants = (
+                (4, 0, False, False),
+                (4, 0, True, False),
+                (1, 0, False, True),
+                (2, 0, False, True),
+                (1, 4, False, True),
+            )
         else:
             variants = ((4, 0, False, False), (2, 0, True, False), (1, 0, False, True), (2, 0, False, True))
         for unroll, min_blocks, table, quad in variants:

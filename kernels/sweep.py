@@ -798,6 +798,27 @@ _LANE_VEC = {4: wp.vec4f, 2: wp.vec2f, 1: wp.float32}
 
 
 @wp.func
+def tap_mix4(src: wp.array(dtype=wp.float32), t: wp.vec4i, w: wp.vec4f, off: int) -> wp.vec4f:
+    """The quad kernel's bilinear mix of 4 channels at offset `off` of the 4 taps' texels t."""
+    return (
+        w[0] * load_f32x4(src, t[0] + off)
+        + w[1] * load_f32x4(src, t[1] + off)
+        + w[2] * load_f32x4(src, t[2] + off)
+        + w[3] * load_f32x4(src, t[3] + off)
+    )
+
+
+@wp.func
+def tap_mix4(src: wp.array(dtype=wp.float16), t: wp.vec4i, w: wp.vec4f, off: int) -> wp.vec4f:  # noqa: F811
+    return (
+        w[0] * load_f16x4(src, t[0] + off)
+        + w[1] * load_f16x4(src, t[1] + off)
+        + w[2] * load_f16x4(src, t[2] + off)
+        + w[3] * load_f16x4(src, t[3] + off)
+    )
+
+
+@wp.func
 def lane_dot(a: Any, b: Any):
     return wp.dot(a, b)
 
@@ -1002,67 +1023,17 @@ def coop_kernels(
                                         at_corner = o_tab[0] < 0
                                         if at_corner:
                                             o_tab[0] = -1 - o_tab[0]
-                                        t0 = o_tab[0] * 128 + e4
-                                        t1 = o_tab[1] * 128 + e4
-                                        t2 = o_tab[2] * 128 + e4
-                                        t3 = o_tab[3] * 128 + e4
-                                        sq0 = (
-                                            w_tab[0] * wp.static(load)(src, t0)
-                                            + w_tab[1] * wp.static(load)(src, t1)
-                                            + w_tab[2] * wp.static(load)(src, t2)
-                                            + w_tab[3] * wp.static(load)(src, t3)
-                                        )
-                                        sq1 = (
-                                            w_tab[0] * wp.static(load)(src, t0 + 32)
-                                            + w_tab[1] * wp.static(load)(src, t1 + 32)
-                                            + w_tab[2] * wp.static(load)(src, t2 + 32)
-                                            + w_tab[3] * wp.static(load)(src, t3 + 32)
-                                        )
-                                        sq2 = (
-                                            w_tab[0] * wp.static(load)(src, t0 + 64)
-                                            + w_tab[1] * wp.static(load)(src, t1 + 64)
-                                            + w_tab[2] * wp.static(load)(src, t2 + 64)
-                                            + w_tab[3] * wp.static(load)(src, t3 + 64)
-                                        )
-                                        sq3 = (
-                                            w_tab[0] * wp.static(load)(src, t0 + 96)
-                                            + w_tab[1] * wp.static(load)(src, t1 + 96)
-                                            + w_tab[2] * wp.static(load)(src, t2 + 96)
-                                            + w_tab[3] * wp.static(load)(src, t3 + 96)
-                                        )
+                                        tq = o_tab * 128 + wp.vec4i(e4)
+                                        sq0 = tap_mix4(src, tq, w_tab, 0)
+                                        sq1 = tap_mix4(src, tq, w_tab, 32)
+                                        sq2 = tap_mix4(src, tq, w_tab, 64)
+                                        sq3 = tap_mix4(src, tq, w_tab, 96)
                                         if at_corner:
-                                            c0 = c_tab[0] * 128 + e4
-                                            c1 = c_tab[1] * 128 + e4
-                                            c2 = c_tab[2] * 128 + e4
-                                            c3 = c_tab[3] * 128 + e4
-                                            sq0 = 0.5 * (
-                                                sq0
-                                                + w_tab[0] * wp.static(load)(src, c0)
-                                                + w_tab[1] * wp.static(load)(src, c1)
-                                                + w_tab[2] * wp.static(load)(src, c2)
-                                                + w_tab[3] * wp.static(load)(src, c3)
-                                            )
-                                            sq1 = 0.5 * (
-                                                sq1
-                                                + w_tab[0] * wp.static(load)(src, c0 + 32)
-                                                + w_tab[1] * wp.static(load)(src, c1 + 32)
-                                                + w_tab[2] * wp.static(load)(src, c2 + 32)
-                                                + w_tab[3] * wp.static(load)(src, c3 + 32)
-                                            )
-                                            sq2 = 0.5 * (
-                                                sq2
-                                                + w_tab[0] * wp.static(load)(src, c0 + 64)
-                                                + w_tab[1] * wp.static(load)(src, c1 + 64)
-                                                + w_tab[2] * wp.static(load)(src, c2 + 64)
-                                                + w_tab[3] * wp.static(load)(src, c3 + 64)
-                                            )
-                                            sq3 = 0.5 * (
-                                                sq3
-                                                + w_tab[0] * wp.static(load)(src, c0 + 96)
-                                                + w_tab[1] * wp.static(load)(src, c1 + 96)
-                                                + w_tab[2] * wp.static(load)(src, c2 + 96)
-                                                + w_tab[3] * wp.static(load)(src, c3 + 96)
-                                            )
+                                            tc = c_tab * 128 + wp.vec4i(e4)
+                                            sq0 = 0.5 * (sq0 + tap_mix4(src, tc, w_tab, 0))
+                                            sq1 = 0.5 * (sq1 + tap_mix4(src, tc, w_tab, 32))
+                                            sq2 = 0.5 * (sq2 + tap_mix4(src, tc, w_tab, 64))
+                                            sq3 = 0.5 * (sq3 + tap_mix4(src, tc, w_tab, 96))
                                         pk0 = wp.float32(0.0)
                                         pk1 = wp.float32(0.0)
                                         pk2 = wp.float32(0.0)

@@ -1,0 +1,102 @@
+"""Compile the project's Warp kernels for a CUDA architecture ahead of time, on any machine
+(NVRTC ships inside warp-lang; no GPU or driver needed), into Warp's kernel cache layout.
+
+    python bench/precompile.py --arch 90 --cache .warp-cache      # then, on the GPU machine:
+    WARP_CACHE_PATH=.warp-cache python bench/gpu_sweep.py          # loads instead of compiling
+
+Covers the modules of kernels/ (every declared overload) and the cooperative sweep kernels the
+ops and `bench/gpu_sweep.py --variants` build. Prints each module's registers per thread and
+stack frame (bytes; spills show as frames larger than the 32-64 bytes of the kernels' small
+local arrays), read from the cubin: the resource report that decides occupancy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import struct
+import sys
+import time
+
+
+def cubin_resources(path: str) -> dict[str, int | None]:
+    """Registers per thread (EIATTR_REGCOUNT) and stack frame (EIATTR_FRAME_SIZE) of a cubin's
+    first kernel, from its .nv.info sections (ELF64)."""
+    with open(path, "rb") as f:
+        b = f.read()
+    shoff = struct.unpack_from("<Q", b, 0x28)[0]
+    shentsize, shnum, shstrndx = struct.unpack_from("<HHH", b, 0x3A)
+    secs = [struct.unpack_from("<IIQQQQIIQQ", b, shoff + i * shentsize) for i in range(shnum)]
+    strtab = secs[shstrndx][4]
+    found: dict[int, int] = {}
+    for sec in secs:
+        name = b[strtab + sec[0] : b.index(b"\0", strtab + sec[0])]
+        if not name.startswith(b".nv.info"):
+            continue
+        i, end = sec[4], sec[4] + sec[5]
+        while i < end:
+            fmt, attr = b[i], b[i + 1]
+            if fmt == 0x04:  # EIFMT_SVAL: u16 size, then the value
+                size = struct.unpack_from("<H", b, i + 2)[0]
+                if size == 8:
+                    found[attr] = struct.unpack_from("<II", b, i + 4)[1]
+                i += 4 + size
+            else:
+                i += 4
+    return {"regs": found.get(0x2F), "frame": found.get(0x11)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--arch", type=int, nargs="+", default=[90], help="CUDA architectures (90: H100/H200)")
+    p.add_argument("--cache", default=None, help="kernel cache folder (default: Warp's)")
+    p.add_argument("--ptx", action="store_true", help="also write PTX (for drivers that load PTX)")
+    args = p.parse_args(argv)
+    if args.cache:
+        os.environ["WARP_CACHE_PATH"] = os.path.abspath(args.cache)
+    import warp as wp
+
+    if args.cache:
+        wp.config.kernel_cache_dir = os.path.abspath(args.cache)
+    wp.config.quiet = True
+    wp.init()
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import fova_warp.kernels.cameras  # noqa: F401  (their modules register on import)
+    import fova_warp.kernels.render  # noqa: F401
+    import fova_warp.kernels.sampling  # noqa: F401
+    import fova_warp.kernels.warping  # noqa: F401
+    from fova_warp.kernels import sweep as sweep_kernels
+    from fova_warp.ops import sweep as sweep_ops
+
+    # the cooperative kernels: the op's variants and the variant study's (bench/gpu_sweep.py)
+    for dtype in (wp.float16, wp.float32):
+        for cpl, lpg in ((4, 4),):
+            for opts in ((4, 0, False, False), (4, 0, True, False), (1, 0, False, True), (2, 0, False, True)):
+                sweep_kernels.coop_kernels(dtype, cpl, lpg, *opts)
+    sweep_kernels.coop_kernels(wp.float32, 4, 4, 1, 4, False, True)
+    del sweep_ops
+    from warp._src.context import user_modules
+
+    started = time.monotonic()
+    for name, module in sorted(user_modules.items()):
+        if not module.kernels:
+            continue
+        if "coop_kernels" in name:  # launched with blocks of COOP_BLOCK threads: part of the cache key
+            module.options["block_dim"] = sweep_kernels.COOP_BLOCK
+        for arch in args.arch:
+            for use_ptx in (False, True) if args.ptx else (False,):
+                t0 = time.monotonic()
+                try:
+                    paths = wp.compile_aot_module(module, arch=arch, use_ptx=use_ptx)
+                except Exception as exc:  # a module without overloads to compile, say
+                    print(f"{name}: skipped ({type(exc).__name__}: {str(exc)[:80]})")
+                    continue
+                res = {} if use_ptx else cubin_resources(str(paths[0]))
+                kind = "ptx" if use_ptx else "cubin"
+                print(f"{name[-60:]:60s} sm{arch} {kind:5s} {time.monotonic() - t0:5.1f} s {res}", flush=True)
+    print(f"compiled in {time.monotonic() - started:.0f} s into {wp.config.kernel_cache_dir}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
