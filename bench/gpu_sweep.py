@@ -359,7 +359,7 @@ def main() -> int:
     )
     args = ap.parse_args()
     if args.coop != "default":
-        sweep_ops.COOP_VARIANT.update(table=args.coop in ("table", "quad"), quad=args.coop == "quad")
+        sweep_ops.COOP_VARIANT.update(table=args.coop == "table", quad=args.coop == "quad")
     print(f"cooperative kernels: {sweep_ops.COOP_VARIANT}")
     import warp as wp
 

@@ -18,6 +18,8 @@ import struct
 import sys
 import time
 
+import torch
+
 
 def cubin_resources(path: str) -> dict[str, int | None]:
     """Registers per thread (EIATTR_REGCOUNT) and stack frame (EIATTR_FRAME_SIZE) of a cubin's
@@ -74,7 +76,8 @@ def main(argv: list[str] | None = None) -> int:
             for opts in ((4, 0, False, False), (4, 0, True, False), (1, 0, False, True), (2, 0, False, True)):
                 sweep_kernels.coop_kernels(dtype, cpl, lpg, *opts)
     sweep_kernels.coop_kernels(wp.float32, 4, 4, 1, 4, False, True)
-    del sweep_ops
+    for dtype in (torch.float16, torch.float32):
+        sweep_ops._coop_kernels(dtype, 128, 8)  # the ops' own choice for the model's features
     from warp._src.context import user_modules
 
     started = time.monotonic()

@@ -201,16 +201,18 @@ def _sweep_grad(ctx, grad_out, grad_valid):
 _sweep.register_autograd(_sweep_grad, setup_context=_sweep_generic_setup)
 
 
-# Options of the cooperative kernels (kernels.sweep.coop_kernels) used by the ops; the shapes they
-# do not cover (`quad`: C=128 in groups of 16) fall back to the shuffle kernels. bench/gpu_sweep.py
-# --coop picks another for a whole run, so that its checks and timings cover that variant.
-COOP_VARIANT: dict[str, bool] = {"table": False, "quad": False}
+# Options of the cooperative kernels (kernels.sweep.coop_kernels) used by the ops: `quad` where it
+# applies (C=128 in groups of 16, the model's features; 19 % faster forward than the shuffle
+# kernel on an H100, bench/RESULTS.md), else the shuffle kernels, or the tap table with `table`.
+# bench/gpu_sweep.py --coop picks another for a whole run, so that its checks and timings cover it.
+COOP_VARIANT: dict[str, bool] = {"table": False, "quad": True}
 
 
 def _coop_kernels(dtype: torch.dtype, c: int, groups: int):
     cpl, lpg = _coop_config(c, groups, dtype)
-    quad = COOP_VARIANT["quad"] and (cpl, lpg) == (4, 4)
-    return _k.coop_kernels(_TO_WP_FLOAT[dtype], cpl, lpg, table=COOP_VARIANT["table"], quad=quad)
+    if COOP_VARIANT["quad"] and (cpl, lpg) == (4, 4):  # its fastest setting in bench/RESULTS.md
+        return _k.coop_kernels(_TO_WP_FLOAT[dtype], cpl, lpg, unroll=1, min_blocks=4, quad=True)
+    return _k.coop_kernels(_TO_WP_FLOAT[dtype], cpl, lpg, table=COOP_VARIANT["table"])
 
 
 def _coop_config(c: int, groups: int, dtype: torch.dtype) -> tuple[int, int] | None:

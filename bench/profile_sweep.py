@@ -1,0 +1,34 @@
+"""One cooperative sweep forward per kernel variant at ERP 96x256, C=128, G=8, D=48, B=1, V=1
+(float32, rotated pose), each launched twice (the first loads the module): a target for Nsight
+Compute, e.g. `ncu --clock-control none -k regex:coop_fwd --launch-skip 1 --launch-skip-before-match 0
+--section SpeedOfLight --section Occupancy --section WarpStateStats python3 bench/profile_sweep.py`."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from gpu_sweep import features, random_pose  # noqa: E402
+
+from fova_warp.ops import sweep as sweep_ops  # noqa: E402
+from fova_warp.ops.sweep import reciprocal_tangent_distances, sweep_with  # noqa: E402
+
+
+def main() -> None:
+    gen = torch.Generator().manual_seed(3)
+    ref, src = features(False, 1, 1, 128, 96, 256, torch.float32, gen, channels_last=True)
+    pose = random_pose(1, 1, gen).cuda()
+    dist = reciprocal_tangent_distances(0.5, 100.0, 48).cuda()
+    for variant in ({"table": False, "quad": False}, {"table": True, "quad": False}, {"table": True, "quad": True}):
+        sweep_ops.COOP_VARIANT.update(variant)
+        for _ in range(2):
+            sweep_with(ref, src, pose, dist, groups=8, impl="coop")
+        torch.cuda.synchronize()
+        print("ran", variant, flush=True)
+
+
+if __name__ == "__main__":
+    main()
