@@ -1,6 +1,7 @@
 """CPU benchmark of build_cost_volume (the generic Warp kernel: CPU kernels run serially) against
 the naive torch sweep (bench/naive_sweep.py: grid_sample into the full warped volume, then the
-group mean), forward and forward+backward, at a small shape: ERP 32x64 and cube 6x16x16,
+group mean; its grid precomputed, and in "naive+proj" computed in the timing as the fused op
+does), forward and forward+backward, at a small shape: ERP 32x64 and cube 6x16x16,
 C=32, G=8, D=16, B=1, V=1, float32, a random rotation and translation between the views.
 `pytest bench/bench_sweep.py --benchmark-only` (torch threads in the header)."""
 
@@ -49,8 +50,14 @@ def naive(ref, src, grid, index):
     return naive_cost_volume(ref, src, grid, D, G, "gwc", index)
 
 
+def naive_proj(ref, src, pose, dist, cube, index):
+    """The naive sweep computing its sampling grid too (the fused op projects inside)."""
+    h, w = ref.shape[-2:]
+    return naive(ref, src, sampling_grid(cube, h, w, pose.float(), dist), index)
+
+
 @pytest.mark.parametrize("cube", [False, True], ids=["erp", "cube"])
-@pytest.mark.parametrize("impl", ["fused", "naive"])
+@pytest.mark.parametrize("impl", ["fused", "naive", "naive+proj"])
 def test_sweep_forward(benchmark, threads, cube, impl):
     ref, src, pose, dist, grid, index = setup(cube)
     # both project in float32: a few 1e-5 apart at the seam
@@ -58,8 +65,11 @@ def test_sweep_forward(benchmark, threads, cube, impl):
     benchmark.group = f"sweep forward {shape_name(cube)}, torch threads {threads}"
     if impl == "fused":
         benchmark(fused, ref, src, pose, dist)
-    else:
+    elif impl == "naive":
         benchmark(naive, ref, src, grid, index)
+    else:
+        torch.testing.assert_close(naive_proj(ref, src, pose, dist, cube, index), naive(ref, src, grid, index))
+        benchmark(naive_proj, ref, src, pose, dist, cube, index)
 
 
 @pytest.mark.parametrize("cube", [False, True], ids=["erp", "cube"])
