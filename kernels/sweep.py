@@ -601,7 +601,8 @@ _declare_overloads()
 # whatever the geometry. The reference feature of the pixel stays in registers for all the
 # block's hypotheses. Group sums are butterfly shuffles; a block of 4 warps stages its
 # (G, hypotheses, 32 pixels) output tile in shared memory and writes it pixel-contiguous.
-# The backward scatters with 16-byte vector atomics (red.global.add.v4.f32, sm_90).
+# The backward scatters with 16-byte vector atomics (red.global.add.v4.f32, sm_90; scalar
+# atomics on older GPUs).
 # CUDA only: the shuffles and shared memory live in `wp.func_native` snippets whose CPU
 # branch is a stub, and the ops never launch these kernels on the CPU.
 
@@ -755,11 +756,16 @@ def load_f16x2(a: wp.array(dtype=wp.float16), i: int) -> wp.vec2f: ...
 def load_f16x1(a: wp.array(dtype=wp.float16), i: int) -> wp.float32: ...
 
 
-# Vector atomic adds of `width` consecutive float32 elements starting at i.
+# Vector atomic adds of `width` consecutive float32 elements starting at i: one 16- or 8-byte
+# reduction on sm_90 and later (Hopper), element-wise atomics on older GPUs, which lack it.
 @wp.func_native(
     _ON_CUDA.format(
-        cuda='asm volatile("red.global.add.v4.f32 [%0], {%1, %2, %3, %4};" :: "l"(a.data + i), '
-        '"f"(v[0]), "f"(v[1]), "f"(v[2]), "f"(v[3]) : "memory");',
+        cuda="#if __CUDA_ARCH__ >= 900\n"
+        'asm volatile("red.global.add.v4.f32 [%0], {%1, %2, %3, %4};" :: "l"(a.data + i), '
+        '"f"(v[0]), "f"(v[1]), "f"(v[2]), "f"(v[3]) : "memory");\n'
+        "#else\n"
+        "for (int k = 0; k < 4; ++k) atomicAdd(a.data + i + k, v[k]);\n"
+        "#endif",
         cpu="for (int k = 0; k < 4; ++k) a.data[i + k] += v[k];",
     )
 )
@@ -768,8 +774,12 @@ def red_f32x4(a: wp.array(dtype=wp.float32), i: int, v: wp.vec4f): ...
 
 @wp.func_native(
     _ON_CUDA.format(
-        cuda='asm volatile("red.global.add.v2.f32 [%0], {%1, %2};" :: "l"(a.data + i), '
-        '"f"(v[0]), "f"(v[1]) : "memory");',
+        cuda="#if __CUDA_ARCH__ >= 900\n"
+        'asm volatile("red.global.add.v2.f32 [%0], {%1, %2};" :: "l"(a.data + i), '
+        '"f"(v[0]), "f"(v[1]) : "memory");\n'
+        "#else\n"
+        "for (int k = 0; k < 2; ++k) atomicAdd(a.data + i + k, v[k]);\n"
+        "#endif",
         cpu="for (int k = 0; k < 2; ++k) a.data[i + k] += v[k];",
     )
 )
