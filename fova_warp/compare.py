@@ -162,6 +162,7 @@ def run_compare(
     by SIGINT/SIGTERM continues from its checkpoint, the others start; every one must have been
     started with the settings given now (the same command), else a ConfigError says which.
     """
+    from fova_warp.checkpoint import load_checkpoint
     from fova_warp.evaluate import evaluate_dataset, load_model_from
     from fova_warp.train import pick_device, train
 
@@ -194,9 +195,11 @@ def run_compare(
         again = resume is not None and last.is_file()
         print(f"== {name}: preset {METHODS[name].preset}, {cfg.train.steps} steps, era={cfg.train.era}"
               + (f", resumed from {last}" if again else ""))  # fmt: skip
+        # a resumed method's time includes its earlier segments' training loops (its checkpoint counts them)
+        before = float(load_checkpoint(last).get("train_seconds", 0.0)) if again else 0.0
         started = time.monotonic()
         final = train(cfg, root / name, resume=again, progress=progress)
-        train_s = time.monotonic() - started
+        train_s = before + time.monotonic() - started
         model = load_model_from(final, pick_device(cfg.train.device))
         dev = next(model.parameters()).device
         metrics = {spec: evaluate_dataset(model, cfg, spec, dev, progress=progress)["summary"] for spec in tests}
@@ -204,7 +207,7 @@ def run_compare(
             "preset": METHODS[name].preset,
             "config": to_dict(cfg),
             "parameters": sum(p.numel() for p in model.parameters()),
-            "train_s": train_s,  # of this process only, for a resumed method
+            "train_s": train_s,
             "metrics": metrics,
         }
         # Written after every method, so an interrupted comparison keeps what it measured.

@@ -302,6 +302,7 @@ def train(
     era_gen = torch.Generator().manual_seed(cfg.train.seed * 7919 + rank)
 
     step = 0
+    seconds_before = 0.0  # training-loop time of the segments before a resume
     fit_budget = cfg.train.max_minutes is not None
     if resume:
         state = load_checkpoint(ckpt_dir / "last.pt", map_location="cpu")
@@ -315,6 +316,7 @@ def train(
         if "cuda" in state["rng"] and torch.cuda.is_available():
             torch.cuda.set_rng_state(state["rng"]["cuda"])
         step = int(state["step"])
+        seconds_before = float(state.get("train_seconds", 0.0))
         if state.get("planned_steps") is not None:  # the interrupted run had fitted its budget:
             total = min(int(state["planned_steps"]), total)  # keep its plan and its moved milestones
             fit_budget = False
@@ -339,6 +341,7 @@ def train(
                     "rng": _rng_state(era_gen),
                     "step": path_step,
                     "planned_steps": total if total != cfg.train.steps else None,
+                    "train_seconds": seconds_before + time.monotonic() - started,  # every segment's loop
                 },
                 path,
             )

@@ -213,6 +213,7 @@ def test_an_interrupted_comparison_resumes_keeping_finished_methods(monkeypatch,
     import fova_warp.evaluate as evaluate_module
     import fova_warp.train as train_module
     from fova_warp import compare
+    from fova_warp.checkpoint import save_checkpoint
     from fova_warp.settings import to_dict
 
     calls = []
@@ -221,9 +222,8 @@ def test_an_interrupted_comparison_resumes_keeping_finished_methods(monkeypatch,
         calls.append((cfg.name, resume))
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
-        if cfg.name == "ours-erp" and not resume:
-            (run_dir / "checkpoints").mkdir()
-            (run_dir / "checkpoints" / "last.pt").write_bytes(b"")
+        if cfg.name == "ours-erp" and not resume:  # an hour of training before the signal
+            save_checkpoint({"step": 3, "train_seconds": 3600.0}, run_dir / "checkpoints" / "last.pt")
             raise train_module.TrainingInterrupted(f"SIGTERM: checkpoint at step 3 in {run_dir}")
         return run_dir / "final.pt"
 
@@ -244,7 +244,9 @@ def test_an_interrupted_comparison_resumes_keeping_finished_methods(monkeypatch,
     root = root.rename(moved)
     assert compare.main([*args, "--resume", str(root)]) == 0
     assert calls == [("360mvsnet-fcn", False), ("ours-erp", False), ("ours-erp", True)]
-    assert list(json.loads((root / "compare.json").read_text())) == ["360mvsnet-fcn", "ours-erp"]
+    results = json.loads((root / "compare.json").read_text())
+    assert list(results) == ["360mvsnet-fcn", "ours-erp"]
+    assert results["ours-erp"]["train_s"] >= 3600.0  # the interrupted segment counts too
     assert "Ours ERP" in (root / "compare.md").read_text()
     # other options than the interrupted command's: refused, naming the setting
     other = ["--budget-steps", "6", *args[2:], "--resume", str(root)]

@@ -80,10 +80,11 @@ def test_resume_reproduces_the_uninterrupted_run_bit_for_bit(tiny_data, tmp_path
     full = _cfg(tiny_data, tmp_path, steps=4, checkpoint_every=100)
     straight = train(full, tmp_path / "a", progress=False)
     half = replace(full, train=replace(full.train, steps=2))
-    train(half, tmp_path / "b", progress=False)
+    first = load_checkpoint(train(half, tmp_path / "b", progress=False))["train_seconds"]
     resumed = train(full, tmp_path / "b", resume=True, progress=False)
     a, b = _weights(straight), _weights(resumed)
     assert load_checkpoint(resumed)["step"] == 4
+    assert load_checkpoint(resumed)["train_seconds"] > first > 0  # the loop time of both segments
     for key in a:
         assert torch.equal(a[key], b[key]), key
 
