@@ -38,6 +38,19 @@ from fova_warp.ops.sweep import reciprocal_tangent_distances, sweep_with  # noqa
 
 DEV = torch.device("cuda")
 
+# The variant study's cooperative kernels at C=128, G=8: (unroll, min_blocks, shared-memory tap
+# table, quad); the first is the shuffle kernel, the op's default before quad.
+VARIANTS = {
+    torch.float32: (
+        (4, 0, False, False),
+        (4, 0, True, False),
+        (1, 0, False, True),
+        (2, 0, False, True),
+        (1, 4, False, True),
+    ),
+    torch.float16: ((4, 0, False, False), (2, 0, True, False), (1, 0, False, True), (2, 0, False, True)),
+}
+
 
 def random_pose(b: int, v: int, gen: torch.Generator, rotate: bool = True, shift: float = 0.3) -> torch.Tensor:
     pose = torch.eye(4, dtype=torch.float64).repeat(b, v, 1, 1)
@@ -198,18 +211,7 @@ def variant_study() -> list[str]:
         out = torch.empty((1, g, d, h * w), dtype=dtype, device=DEV)
         valid = torch.empty((1, d, h * w), dtype=torch.uint8, device=DEV)
         gout = torch.randn((1, g, d, h * w), generator=gen).to(DEV, dtype)
-        # (unroll, min_blocks, shared-memory tap table, quad); the first is the shuffle default
-        if dtype == torch.float32:
-            variants = (
-                (4, 0, False, False),
-                (4, 0, True, False),
-                (1, 0, False, True),
-                (2, 0, False, True),
-                (1, 4, False, True),
-            )
-        else:
-            variants = ((4, 0, False, False), (2, 0, True, False), (1, 0, False, True), (2, 0, False, True))
-        for unroll, min_blocks, table, quad in variants:
+        for unroll, min_blocks, table, quad in VARIANTS[dtype]:
             fwd, bwd = sweep_kernels.coop_kernels(sweep_ops._TO_WP_FLOAT[dtype], 4, 4, unroll, min_blocks, table, quad)
 
             def run_fwd(i, fwd=fwd, sets=sets, out=out, valid=valid):

@@ -18,8 +18,6 @@ import struct
 import sys
 import time
 
-import torch
-
 
 def cubin_resources(path: str) -> dict[str, int | None]:
     """Registers per thread (EIATTR_REGCOUNT) and stack frame (EIATTR_FRAME_SIZE) of a cubin's
@@ -63,6 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     wp.config.quiet = True
     wp.init()
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from gpu_sweep import VARIANTS
+
     import fova_warp.kernels.cameras  # noqa: F401  (their modules register on import)
     import fova_warp.kernels.render  # noqa: F401
     import fova_warp.kernels.sampling  # noqa: F401
@@ -70,22 +70,17 @@ def main(argv: list[str] | None = None) -> int:
     from fova_warp.kernels import sweep as sweep_kernels
     from fova_warp.ops import sweep as sweep_ops
 
-    # the cooperative kernels: the op's variants and the variant study's (bench/gpu_sweep.py)
-    for dtype in (wp.float16, wp.float32):
-        for cpl, lpg in ((4, 4),):
-            for opts in ((4, 0, False, False), (4, 0, True, False), (1, 0, False, True), (2, 0, False, True)):
-                sweep_kernels.coop_kernels(dtype, cpl, lpg, *opts)
-    sweep_kernels.coop_kernels(wp.float32, 4, 4, 1, 4, False, True)
-    for dtype in (torch.float16, torch.float32):
-        sweep_ops._coop_kernels(dtype, 128, 8)  # the ops' own choice for the model's features
+    # the cooperative kernels the op launches for the model's features, and the variant study's
+    for dtype, variants in VARIANTS.items():
+        sweep_ops._coop_kernels(dtype, 128, 8)
+        for opts in variants:
+            sweep_kernels.coop_kernels(sweep_ops._TO_WP_FLOAT[dtype], 4, 4, *opts)
     from warp._src.context import user_modules
 
     started = time.monotonic()
     for name, module in sorted(user_modules.items()):
         if not module.kernels:
             continue
-        if "coop_kernels" in name:  # launched with blocks of COOP_BLOCK threads: part of the cache key
-            module.options["block_dim"] = sweep_kernels.COOP_BLOCK
         for arch in args.arch:
             for use_ptx in (False, True) if args.ptx else (False,):
                 t0 = time.monotonic()

@@ -1,7 +1,8 @@
 """One cooperative sweep forward per kernel variant at ERP 96x256, C=128, G=8, D=48, B=1, V=1
 (float32, rotated pose), each launched twice (the first loads the module): a target for Nsight
-Compute, e.g. `ncu --clock-control none -k regex:coop_fwd --launch-skip 1 --launch-skip-before-match 0
---section SpeedOfLight --section Occupancy --section WarpStateStats python3 bench/profile_sweep.py`."""
+Compute, e.g. `ncu --clock-control none -k regex:coop_fwd --section SpeedOfLight --section Occupancy
+--section WarpStateStats --section MemoryWorkloadAnalysis python3 bench/profile_sweep.py` (every
+second report is the warm launch)."""
 
 from __future__ import annotations
 

@@ -1361,4 +1361,8 @@ def coop_kernels(
                     wp.static(red)(grad_ref, (rrow * npix + p) * wp.static(chans) + e, grad_r)
             block_sync()
 
+    for kernel in (coop_fwd, coop_bwd):
+        # always launched with COOP_BLOCK threads per block: part of the module's cache key, so a
+        # kernel compiled ahead of time (bench/precompile.py) is the one a launch looks for
+        kernel.module.options["block_dim"] = COOP_BLOCK
     return coop_fwd, coop_bwd

@@ -34,6 +34,5 @@ def test_the_ops_cooperative_kernels_build_for_each_gpu_architecture(can_compile
     # autocast) and, for other shapes, the shuffle kernels with 2 channels per lane
     kernels = [*sweep_ops._coop_kernels(torch.float16, 128, 8), sweep_kernels.coop_kernels(wp.float32, 2, 8)[1]]
     for kernel in kernels:
-        kernel.module.options["block_dim"] = sweep_kernels.COOP_BLOCK
         paths = wp.compile_aot_module(kernel.module, arch=arch, use_ptx=False, module_dir=str(tmp_path))
         assert paths and paths[0].stat().st_size > 0, kernel.key
