@@ -78,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     from warp._src.context import user_modules
 
     started = time.monotonic()
+    failed = []
     for name, module in sorted(user_modules.items()):
         if not module.kernels:
             continue
@@ -86,13 +87,17 @@ def main(argv: list[str] | None = None) -> int:
                 t0 = time.monotonic()
                 try:
                     paths = wp.compile_aot_module(module, arch=arch, use_ptx=use_ptx)
-                except Exception as exc:  # a module without overloads to compile, say
-                    print(f"{name}: skipped ({type(exc).__name__}: {str(exc)[:80]})")
+                except Exception as exc:  # a build error: reported, the other modules go on
+                    failed.append(f"{name} sm{arch}: {type(exc).__name__}: {exc}")
+                    print(f"{name[-60:]:60s} sm{arch} FAILED ({type(exc).__name__}: {str(exc)[:80]})", flush=True)
                     continue
                 res = {} if use_ptx else cubin_resources(str(paths[0]))
                 kind = "ptx" if use_ptx else "cubin"
                 print(f"{name[-60:]:60s} sm{arch} {kind:5s} {time.monotonic() - t0:5.1f} s {res}", flush=True)
     print(f"compiled in {time.monotonic() - started:.0f} s into {wp.config.kernel_cache_dir}")
+    if failed:
+        print(f"{len(failed)} module build(s) failed:\n  " + "\n  ".join(failed), file=sys.stderr)
+        return 1
     return 0
 
 
