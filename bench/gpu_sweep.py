@@ -39,16 +39,23 @@ from fova_warp.ops.sweep import reciprocal_tangent_distances, sweep_with  # noqa
 DEV = torch.device("cuda")
 
 # The variant study's cooperative kernels at C=128, G=8: (unroll, min_blocks, shared-memory tap
-# table, quad); the first is the shuffle kernel, the op's default before quad.
+# table, quad, reuse); the first is the shuffle kernel, the op's default before quad.
 VARIANTS = {
     torch.float32: (
-        (4, 0, False, False),
-        (4, 0, True, False),
-        (1, 0, False, True),
-        (2, 0, False, True),
-        (1, 4, False, True),
+        (4, 0, False, False, False),
+        (4, 0, True, False, False),
+        (1, 0, False, True, False),
+        (1, 4, False, True, False),
+        (1, 0, True, False, True),
+        (1, 4, True, False, True),
+        (1, 4, False, True, True),
     ),
-    torch.float16: ((4, 0, False, False), (2, 0, True, False), (1, 0, False, True), (2, 0, False, True)),
+    torch.float16: (
+        (4, 0, False, False, False),
+        (2, 0, True, False, False),
+        (1, 0, False, True, False),
+        (1, 0, True, False, True),
+    ),
 }
 
 
@@ -181,8 +188,9 @@ def kernel_ms(fn, keys: tuple[str, ...], iters: int = 6) -> dict[str, float]:
     return out
 
 
-def variant_study() -> list[str]:
-    """Kernel-only times of cooperative-kernel variants at ERP 96x256, C=128, G=8, D=48, B=1, V=1."""
+def variant_study(failures: list[str]) -> list[str]:
+    """Kernel-only times of cooperative-kernel variants at ERP 96x256, C=128, G=8, D=48, B=1, V=1,
+    each checked first against the float64 generic kernel (forward and both gradients)."""
     lines = []
     gen = torch.Generator().manual_seed(3)
     c, g, d, h, w = 128, 8, 48, 96, 256
@@ -211,8 +219,16 @@ def variant_study() -> list[str]:
         out = torch.empty((1, g, d, h * w), dtype=dtype, device=DEV)
         valid = torch.empty((1, d, h * w), dtype=torch.uint8, device=DEV)
         gout = torch.randn((1, g, d, h * w), generator=gen).to(DEV, dtype)
-        for unroll, min_blocks, table, quad in VARIANTS[dtype]:
-            fwd, bwd = sweep_kernels.coop_kernels(sweep_ops._TO_WP_FLOAT[dtype], 4, 4, unroll, min_blocks, table, quad)
+        r64, s64 = ref64.clone().requires_grad_(), src64.clone().requires_grad_()
+        vol, _ = sweep_with(r64, s64, pose, dist, groups=g, impl="generic")
+        want_gr, want_gs = torch.autograd.grad(vol, (r64, s64), gout.to(torch.float64).reshape(vol.shape))
+        want_gr = want_gr.permute(0, 2, 3, 1).reshape(1, h * w, c)
+        want_gs = want_gs.permute(0, 1, 3, 4, 2).reshape(1, h * w, c)
+        tol = 1e-4 if dtype == torch.float32 else 2e-3
+        for unroll, min_blocks, table, quad, reuse in VARIANTS[dtype]:
+            fwd, bwd = sweep_kernels.coop_kernels(
+                sweep_ops._TO_WP_FLOAT[dtype], 4, 4, unroll, min_blocks, table, quad, reuse
+            )
 
             def run_fwd(i, fwd=fwd, sets=sets, out=out, valid=valid):
                 r, s_ = sets[i]
@@ -244,17 +260,22 @@ def variant_study() -> list[str]:
                     [sweep_ops._wp_arg(gr.reshape(-1)), sweep_ops._wp_arg(gs.reshape(-1))],
                     extra=(sweep_ops._wp_arg(gout.reshape(-1)),),
                 )
+                return gr, gs
 
             run_fwd(0)
             torch.cuda.synchronize()
             err = rel(out, want)
+            gr64, gs64 = (x.to(torch.float64) for x in run_bwd(0))
+            berr = max(rel(gr64, want_gr), rel(gs64, want_gs))
             tf = kernel_ms(run_fwd, ("coop_fwd",))["coop_fwd"]
             tb = kernel_ms(run_bwd, ("coop_bwd",))["coop_bwd"]
             lines.append(
-                f"variant {str(dtype)[6:]} unroll={unroll} min_blocks={min_blocks} table={table} quad={quad}: "
-                f"fwd kernel {tf * 1e3:7.1f} us "
-                f"bwd kernel {tb * 1e3:7.1f} us  rel err {err:.1e}"
+                f"variant {str(dtype)[6:]} unroll={unroll} min_blocks={min_blocks} table={table} quad={quad} "
+                f"reuse={reuse}: fwd kernel {tf * 1e3:7.1f} us bwd kernel {tb * 1e3:7.1f} us  "
+                f"rel err fwd {err:.1e} bwd {berr:.1e}"
             )
+            if not (err < tol and berr < tol):
+                failures.append(f"variant {dtype} {unroll} {min_blocks} {table} {quad} {reuse}")
             print(lines[-1], flush=True)
     return lines
 
@@ -355,13 +376,14 @@ def main() -> int:
     ap.add_argument("--variants", action="store_true", help="also time cooperative-kernel variants")
     ap.add_argument(
         "--coop",
-        choices=["default", "shuffle", "table", "quad"],
+        choices=["default", "shuffle", "table", "quad", "reuse", "quad+reuse"],
         default="default",
-        help="cooperative kernels the op uses for the checks and the table (quad: table backward)",
+        help="cooperative kernels the op uses for the checks and the table (quad: table backward; "
+        "reuse: table kernels keeping repeated taps; quad+reuse: quad forward, reuse backward)",
     )
     args = ap.parse_args()
     if args.coop != "default":
-        sweep_ops.COOP_VARIANT.update(table=args.coop == "table", quad=args.coop == "quad")
+        sweep_ops.COOP_VARIANT.update(table=args.coop == "table", quad="quad" in args.coop, reuse="reuse" in args.coop)
     print(f"cooperative kernels: {sweep_ops.COOP_VARIANT}")
     import warp as wp
 
@@ -376,7 +398,7 @@ def main() -> int:
     variants = []
     if args.variants:
         try:
-            variants = variant_study()
+            variants = variant_study(failures)
         except Exception as exc:  # keep the table even if a variant breaks
             import traceback
 

@@ -71,10 +71,20 @@ def main(argv: list[str] | None = None) -> int:
     from fova_warp.ops import sweep as sweep_ops
 
     # the cooperative kernels the op launches for the model's features, and the variant study's
+    labels: dict[str, str] = {}  # module name -> which kernel and options (unroll, min_blocks, table, quad, reuse)
     for dtype, variants in VARIANTS.items():
         sweep_ops._coop_kernels(dtype, 128, 8)
         for opts in variants:
-            sweep_kernels.coop_kernels(sweep_ops._TO_WP_FLOAT[dtype], 4, 4, *opts)
+            for kernel in sweep_kernels.coop_kernels(sweep_ops._TO_WP_FLOAT[dtype], 4, 4, *opts):
+                labels[kernel.module.name] = f"{kernel.key} {str(dtype)[6:]} {opts}"
+        default = dict(sweep_ops.COOP_VARIANT)
+        for reuse in (False, True):  # the op's kernels, also as gpu_sweep.py --coop quad+reuse sets them
+            sweep_ops.COOP_VARIANT.update(reuse=reuse)
+            for kernel in sweep_ops._coop_kernels(dtype, 128, 8):
+                name = kernel.module.name
+                labels[name] = labels.get(name, f"{kernel.key} {str(dtype)[6:]}") + f" (op, reuse={reuse})"
+        sweep_ops.COOP_VARIANT.update(default)
+
     from warp._src.context import user_modules
 
     started = time.monotonic()
@@ -93,7 +103,8 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 res = {} if use_ptx else cubin_resources(str(paths[0]))
                 kind = "ptx" if use_ptx else "cubin"
-                print(f"{name[-60:]:60s} sm{arch} {kind:5s} {time.monotonic() - t0:5.1f} s {res}", flush=True)
+                label = labels.get(name, name[-60:])
+                print(f"{label:60s} sm{arch} {kind:5s} {time.monotonic() - t0:5.1f} s {res}", flush=True)
     print(f"compiled in {time.monotonic() - started:.0f} s into {wp.config.kernel_cache_dir}")
     if failed:
         print(f"{len(failed)} module build(s) failed:\n  " + "\n  ".join(failed), file=sys.stderr)

@@ -1,6 +1,6 @@
 """One cooperative sweep forward per kernel variant at ERP 96x256, C=128, G=8, D=48, B=1, V=1
-(float32, rotated pose), each launched twice (the first loads the module): a target for Nsight
-Compute, e.g. `ncu --clock-control none -k regex:coop_fwd --section SpeedOfLight --section Occupancy
+(float32, rotated pose), forward and backward, each launched twice (the first loads the module): a target for Nsight
+Compute, e.g. `ncu --clock-control none -k regex:coop --section SpeedOfLight --section Occupancy
 --section WarpStateStats --section MemoryWorkloadAnalysis python3 bench/profile_sweep.py` (every
 second report is the warm launch)."""
 
@@ -21,12 +21,21 @@ from fova_warp.ops.sweep import reciprocal_tangent_distances, sweep_with  # noqa
 def main() -> None:
     gen = torch.Generator().manual_seed(3)
     ref, src = features(False, 1, 1, 128, 96, 256, torch.float32, gen, channels_last=True)
+    ref.requires_grad_()
+    src.requires_grad_()
     pose = random_pose(1, 1, gen).cuda()
     dist = reciprocal_tangent_distances(0.5, 100.0, 48).cuda()
-    for variant in ({"table": False, "quad": False}, {"table": True, "quad": False}, {"table": True, "quad": True}):
+    variants = (
+        {"table": False, "quad": False, "reuse": False},
+        {"table": True, "quad": False, "reuse": False},
+        {"table": True, "quad": True, "reuse": False},
+        {"table": True, "quad": False, "reuse": True},
+    )
+    for variant in variants:
         sweep_ops.COOP_VARIANT.update(variant)
         for _ in range(2):
-            sweep_with(ref, src, pose, dist, groups=8, impl="coop")
+            vol, _ = sweep_with(ref, src, pose, dist, groups=8, impl="coop")
+            vol.sum().backward()
         torch.cuda.synchronize()
         print("ran", variant, flush=True)
 

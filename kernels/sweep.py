@@ -838,6 +838,11 @@ def lane_dot(a: wp.float32, b: wp.float32):  # noqa: F811 (Warp overload for one
     return a * b
 
 
+@wp.func
+def same_taps(a: wp.vec4i, b: wp.vec4i) -> bool:
+    return a[0] == b[0] and a[1] == b[1] and a[2] == b[2] and a[3] == b[3]
+
+
 @functools.cache
 def coop_kernels(
     feat_dtype: type,
@@ -847,21 +852,26 @@ def coop_kernels(
     min_blocks: int = 0,
     table: bool = False,
     quad: bool = False,
+    reuse: bool = False,
 ) -> tuple[wp.Kernel, wp.Kernel]:
     """(forward, backward) cooperative kernels for `cpl` = C / 32 channels per lane (1, 2, 4) and
     groups of `lanes_per_group` lanes (a power of two), float16 or float32 channels-last features.
 
     Layouts (flat, channels-last): ref (B*F, Pf, C), src (B*V*F, Pf, C), out (B*Vout*F, G, D, Pf);
     gradients (float32) like ref and src. `unroll` hypotheses are processed per step, branch-free,
-    so their loads are in flight together; `min_blocks` > 0 caps registers for that many blocks
-    per multiprocessor; `table` broadcasts the taps through a shared-memory table instead of
-    shuffles. `quad` (C=128 in groups of 16 only; forward only, the backward is the table's):
-    the forward's warp walks 4 hypotheses at a time, 8 lanes each, a lane owning the channels
-    {32k + 4l + i : k, i < 4} of its hypothesis (l its lane in the 8), so each of the 16 tap loads
-    of a step is 4 hypotheses' whole cache lines, the taps come from the table, and a group sum is
-    3 shuffles for 4 hypotheses instead of 2 each. Launch with
-    block_dim=COOP_BLOCK and dim = COOP_BLOCK * B * F * chunks * tiles. Both fusions; variance only per view or with one
-    source (its pairwise form needs two sources' taps at once).
+    so their loads are in flight together; `min_blocks` > 0 caps registers for that many blocks per
+    multiprocessor (the forward only, with `reuse`); `table` broadcasts the taps through a shared-
+    memory table instead of shuffles. `quad` (C=128 in groups of 16 only; forward only, the backward
+    is the table's): the forward's warp walks 4 hypotheses at a time, 8 lanes each, a lane owning
+    the channels {32k + 4l + i : k, i < 4} of its hypothesis (l its lane in the 8), so each of the
+    16 tap loads of a step is 4 hypotheses' whole cache lines, the taps come from the table, and a
+    group sum is 3 shuffles for 4 hypotheses instead of 2 each. `reuse` (with the table; one
+    hypothesis per step): consecutive hypotheses of a pixel often tap the same four texels (far
+    hypotheses move less than a texel), so their loaded taps are kept and, in the backward, their
+    gradients summed in registers and scattered once per run of equal taps instead of once per
+    hypothesis. Launch with block_dim=COOP_BLOCK and dim = COOP_BLOCK * B * F * chunks * tiles. Both
+    fusions; variance only per view or with one source (its pairwise form needs two sources' taps at
+    once).
     """
     load = _LOADS[(feat_dtype, cpl)]
     red = _REDS[cpl]
@@ -870,8 +880,12 @@ def coop_kernels(
     chans = 32 * cpl
     if quad and (cpl, lpg) != (4, 4):
         raise ValueError(f"quad covers C=128 in groups of 16 only, got {chans} channels, {lpg * cpl} per group")
-    table = table or quad
+    table = table or quad or reuse
+    if reuse:
+        unroll = 1
     bounds = (COOP_BLOCK, min_blocks) if min_blocks > 0 else COOP_BLOCK
+    # the reuse backward holds two sets of taps: capped at 128 registers it spills (440 B frame)
+    bwd_bounds = COOP_BLOCK if reuse else bounds
 
     @wp.kernel(module="unique", enable_backward=False, grid_stride=False, launch_bounds=bounds)
     def coop_fwd(
@@ -1071,7 +1085,45 @@ def coop_kernels(
                                         total = wp.where(even, hi0, hi1) + shfl_xor_float(wp.where(even, hi1, hi0), 1)
                                         if dq < nd:
                                             smem_float(acc_mode, (slot_g * nd + dq) * COOP_TILE + j, total * scale)
-                            if wp.static(not quad):
+                            if wp.static(reuse and not quad):
+                                last = wp.vec4i(-1)  # the taps held in v0..v3
+                                v0 = lane_vec(0.0)
+                                v1 = lane_vec(0.0)
+                                v2 = lane_vec(0.0)
+                                v3 = lane_vec(0.0)
+                                for dd in range(nd):
+                                    tap_table(0, warp_id, dd, o_tab, w_tab, c_tab)
+                                    at_corner = o_tab[0] < 0
+                                    if at_corner:
+                                        o_tab[0] = -1 - o_tab[0]
+                                    if not same_taps(o_tab, last):  # warp-uniform: one table slot
+                                        v0 = wp.static(load)(src, o_tab[0] * wp.static(chans) + e)
+                                        v1 = wp.static(load)(src, o_tab[1] * wp.static(chans) + e)
+                                        v2 = wp.static(load)(src, o_tab[2] * wp.static(chans) + e)
+                                        v3 = wp.static(load)(src, o_tab[3] * wp.static(chans) + e)
+                                        last = o_tab
+                                    s = w_tab[0] * v0 + w_tab[1] * v1 + w_tab[2] * v2 + w_tab[3] * v3
+                                    if at_corner:
+                                        s2 = (
+                                            w_tab[0] * wp.static(load)(src, c_tab[0] * wp.static(chans) + e)
+                                            + w_tab[1] * wp.static(load)(src, c_tab[1] * wp.static(chans) + e)
+                                            + w_tab[2] * wp.static(load)(src, c_tab[2] * wp.static(chans) + e)
+                                            + w_tab[3] * wp.static(load)(src, c_tab[3] * wp.static(chans) + e)
+                                        )
+                                        s = (s + s2) * 0.5
+                                    part = wp.float32(0.0)
+                                    if fusion == 0:
+                                        part = lane_dot(r, s)
+                                    else:
+                                        m = wp.where(w_tab[0] + w_tab[1] + w_tab[2] + w_tab[3] > 0.5, 1.0, 0.0)
+                                        y = s - r * m
+                                        part = lane_dot(y, y)
+                                    part = group_sum(part, wp.static(lpg))
+                                    if lane % wp.static(lpg) == 0:
+                                        smem_float(
+                                            acc_mode, ((lane / wp.static(lpg)) * nd + dd) * COOP_TILE + j, part * scale
+                                        )
+                            if wp.static(not quad and not reuse):
                                 for dd0 in range(0, nd, wp.static(unroll)):
                                     for u in range(wp.static(unroll)):
                                         # An unseen hypothesis weighs 0 and its taps are valid addresses, so
@@ -1129,7 +1181,7 @@ def coop_kernels(
                         valid[orow, d0 + dd, p] = wp.where(n > 0, wp.uint8(1), wp.uint8(0))
             block_sync()
 
-    @wp.kernel(module="unique", enable_backward=False, grid_stride=False, launch_bounds=bounds)
+    @wp.kernel(module="unique", enable_backward=False, grid_stride=False, launch_bounds=bwd_bounds)
     def coop_bwd(
         ref: wp.array(dtype=feat_dtype),
         src: wp.array(dtype=feat_dtype),
@@ -1309,37 +1361,37 @@ def coop_kernels(
                                 (srow + faces[7]) * npix + texels[7],
                             )
                             tap_table(1, warp_id, lane, o_tab, w_tab, c_tab)
-                            for dd0 in range(0, nd, wp.static(unroll)):
-                                for u in range(wp.static(unroll)):
-                                    dd = wp.min(dd0 + u, nd - 1)
+                            if wp.static(reuse):
+                                last = wp.vec4i(-1)  # the taps held in v0..v3
+                                v0 = lane_vec(0.0)
+                                v1 = lane_vec(0.0)
+                                v2 = lane_vec(0.0)
+                                v3 = lane_vec(0.0)
+                                run = wp.vec4i(-1)  # the taps whose gradients a0..a3 hold
+                                a0 = lane_vec(0.0)
+                                a1 = lane_vec(0.0)
+                                a2 = lane_vec(0.0)
+                                a3 = lane_vec(0.0)
+                                for dd in range(nd):
                                     tap_table(0, warp_id, dd, o_tab, w_tab, c_tab)
-                                    seen_dd = w_tab[0] + w_tab[1] + w_tab[2] + w_tab[3] > 0.5
-                                    if dd0 + u < nd and seen_dd:  # warp-uniform
-                                        slot = ((lane / wp.static(lpg)) * nd + dd) * COOP_TILE + j
-                                        gg = smem_float(0, slot, 0.0)
+                                    if w_tab[0] + w_tab[1] + w_tab[2] + w_tab[3] > 0.5:  # warp-uniform
+                                        gg = smem_float(0, ((lane / wp.static(lpg)) * nd + dd) * COOP_TILE + j, 0.0)
                                         at_corner = o_tab[0] < 0
                                         if at_corner:
                                             o_tab[0] = -1 - o_tab[0]
-                                        t0 = o_tab[0] * wp.static(chans) + e
-                                        t1 = o_tab[1] * wp.static(chans) + e
-                                        t2 = o_tab[2] * wp.static(chans) + e
-                                        t3 = o_tab[3] * wp.static(chans) + e
-                                        t4 = c_tab[0] * wp.static(chans) + e
-                                        t5 = c_tab[1] * wp.static(chans) + e
-                                        t6 = c_tab[2] * wp.static(chans) + e
-                                        t7 = c_tab[3] * wp.static(chans) + e
-                                        s = (
-                                            w_tab[0] * wp.static(load)(src, t0)
-                                            + w_tab[1] * wp.static(load)(src, t1)
-                                            + w_tab[2] * wp.static(load)(src, t2)
-                                            + w_tab[3] * wp.static(load)(src, t3)
-                                        )
+                                        if not same_taps(o_tab, last):
+                                            v0 = wp.static(load)(src, o_tab[0] * wp.static(chans) + e)
+                                            v1 = wp.static(load)(src, o_tab[1] * wp.static(chans) + e)
+                                            v2 = wp.static(load)(src, o_tab[2] * wp.static(chans) + e)
+                                            v3 = wp.static(load)(src, o_tab[3] * wp.static(chans) + e)
+                                            last = o_tab
+                                        s = w_tab[0] * v0 + w_tab[1] * v1 + w_tab[2] * v2 + w_tab[3] * v3
                                         if at_corner:
                                             s2 = (
-                                                w_tab[0] * wp.static(load)(src, t4)
-                                                + w_tab[1] * wp.static(load)(src, t5)
-                                                + w_tab[2] * wp.static(load)(src, t6)
-                                                + w_tab[3] * wp.static(load)(src, t7)
+                                                w_tab[0] * wp.static(load)(src, c_tab[0] * wp.static(chans) + e)
+                                                + w_tab[1] * wp.static(load)(src, c_tab[1] * wp.static(chans) + e)
+                                                + w_tab[2] * wp.static(load)(src, c_tab[2] * wp.static(chans) + e)
+                                                + w_tab[3] * wp.static(load)(src, c_tab[3] * wp.static(chans) + e)
                                             )
                                             s = (s + s2) * 0.5
                                         ds = r * gg
@@ -1348,16 +1400,83 @@ def coop_kernels(
                                         else:
                                             ds = (s - r) * gg
                                             grad_r -= ds
+                                        if at_corner or not same_taps(o_tab, run):
+                                            if run[0] >= 0:  # scatter the finished run
+                                                wp.static(red)(grad_src, run[0] * wp.static(chans) + e, a0)
+                                                wp.static(red)(grad_src, run[1] * wp.static(chans) + e, a1)
+                                                wp.static(red)(grad_src, run[2] * wp.static(chans) + e, a2)
+                                                wp.static(red)(grad_src, run[3] * wp.static(chans) + e, a3)
+                                            run = o_tab
+                                            a0 = lane_vec(0.0)
+                                            a1 = lane_vec(0.0)
+                                            a2 = lane_vec(0.0)
+                                            a3 = lane_vec(0.0)
                                         if at_corner:
+                                            # half to each texel set; the run restarts with the main taps
                                             ds = ds * 0.5
-                                            wp.static(red)(grad_src, t4, ds * w_tab[0])
-                                            wp.static(red)(grad_src, t5, ds * w_tab[1])
-                                            wp.static(red)(grad_src, t6, ds * w_tab[2])
-                                            wp.static(red)(grad_src, t7, ds * w_tab[3])
-                                        wp.static(red)(grad_src, t0, ds * w_tab[0])
-                                        wp.static(red)(grad_src, t1, ds * w_tab[1])
-                                        wp.static(red)(grad_src, t2, ds * w_tab[2])
-                                        wp.static(red)(grad_src, t3, ds * w_tab[3])
+                                            wp.static(red)(grad_src, c_tab[0] * wp.static(chans) + e, ds * w_tab[0])
+                                            wp.static(red)(grad_src, c_tab[1] * wp.static(chans) + e, ds * w_tab[1])
+                                            wp.static(red)(grad_src, c_tab[2] * wp.static(chans) + e, ds * w_tab[2])
+                                            wp.static(red)(grad_src, c_tab[3] * wp.static(chans) + e, ds * w_tab[3])
+                                        a0 += ds * w_tab[0]
+                                        a1 += ds * w_tab[1]
+                                        a2 += ds * w_tab[2]
+                                        a3 += ds * w_tab[3]
+                                if run[0] >= 0:
+                                    wp.static(red)(grad_src, run[0] * wp.static(chans) + e, a0)
+                                    wp.static(red)(grad_src, run[1] * wp.static(chans) + e, a1)
+                                    wp.static(red)(grad_src, run[2] * wp.static(chans) + e, a2)
+                                    wp.static(red)(grad_src, run[3] * wp.static(chans) + e, a3)
+                            if wp.static(not reuse):
+                                for dd0 in range(0, nd, wp.static(unroll)):
+                                    for u in range(wp.static(unroll)):
+                                        dd = wp.min(dd0 + u, nd - 1)
+                                        tap_table(0, warp_id, dd, o_tab, w_tab, c_tab)
+                                        seen_dd = w_tab[0] + w_tab[1] + w_tab[2] + w_tab[3] > 0.5
+                                        if dd0 + u < nd and seen_dd:  # warp-uniform
+                                            slot = ((lane / wp.static(lpg)) * nd + dd) * COOP_TILE + j
+                                            gg = smem_float(0, slot, 0.0)
+                                            at_corner = o_tab[0] < 0
+                                            if at_corner:
+                                                o_tab[0] = -1 - o_tab[0]
+                                            t0 = o_tab[0] * wp.static(chans) + e
+                                            t1 = o_tab[1] * wp.static(chans) + e
+                                            t2 = o_tab[2] * wp.static(chans) + e
+                                            t3 = o_tab[3] * wp.static(chans) + e
+                                            t4 = c_tab[0] * wp.static(chans) + e
+                                            t5 = c_tab[1] * wp.static(chans) + e
+                                            t6 = c_tab[2] * wp.static(chans) + e
+                                            t7 = c_tab[3] * wp.static(chans) + e
+                                            s = (
+                                                w_tab[0] * wp.static(load)(src, t0)
+                                                + w_tab[1] * wp.static(load)(src, t1)
+                                                + w_tab[2] * wp.static(load)(src, t2)
+                                                + w_tab[3] * wp.static(load)(src, t3)
+                                            )
+                                            if at_corner:
+                                                s2 = (
+                                                    w_tab[0] * wp.static(load)(src, t4)
+                                                    + w_tab[1] * wp.static(load)(src, t5)
+                                                    + w_tab[2] * wp.static(load)(src, t6)
+                                                    + w_tab[3] * wp.static(load)(src, t7)
+                                                )
+                                                s = (s + s2) * 0.5
+                                            ds = r * gg
+                                            if fusion == 0:
+                                                grad_r += s * gg
+                                            else:
+                                                ds = (s - r) * gg
+                                                grad_r -= ds
+                                            if at_corner:
+                                                ds = ds * 0.5
+                                                wp.static(red)(grad_src, t4, ds * w_tab[0])
+                                                wp.static(red)(grad_src, t5, ds * w_tab[1])
+                                                wp.static(red)(grad_src, t6, ds * w_tab[2])
+                                                wp.static(red)(grad_src, t7, ds * w_tab[3])
+                                            wp.static(red)(grad_src, t0, ds * w_tab[0])
+                                            wp.static(red)(grad_src, t1, ds * w_tab[1])
+                                            wp.static(red)(grad_src, t2, ds * w_tab[2])
+                                            wp.static(red)(grad_src, t3, ds * w_tab[3])
                     wp.static(red)(grad_ref, (rrow * npix + p) * wp.static(chans) + e, grad_r)
             block_sync()
 

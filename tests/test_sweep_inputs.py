@@ -207,3 +207,70 @@ def test_sweep_custom_op_passes_torch_library_opcheck(monkeypatch, per_view, cul
     args[0] = args[0].clone().requires_grad_(True)
     args[1] = args[1].clone().requires_grad_(True)
     torch.library.opcheck(real, tuple(args))
+
+
+def test_projection_of_non_finite_values_stays_on_valid_texels():
+    """The CUDA op queues its kernels before it reads the verdict on the poses and distances, so
+    a non-finite pose or distance must still project to texels inside the grid."""
+    import numpy as np
+    import warp as wp
+
+    from fova_warp.kernels import sweep as sk
+
+    @wp.kernel(enable_backward=False)
+    def taps_of(
+        rot: wp.array(dtype=wp.mat33f),
+        trans: wp.array(dtype=wp.vec3f),
+        point: wp.array(dtype=wp.vec3f),
+        cube: int,
+        width: int,
+        height: int,
+        valid: wp.array2d(dtype=wp.uint8),
+        faces: wp.array(dtype=sk.vec8i),
+        texels: wp.array(dtype=sk.vec8i),
+    ):
+        i = wp.tid()
+        seen, f, t, w, corner = sk.view_taps(cube, rot[i], trans[i], point[i], width, height, valid, 0, 1)
+        faces[i] = f
+        texels[i] = t
+
+    bad = (float("nan"), float("inf"), -float("inf"), 3.0e38)
+    rng = np.random.default_rng(0)
+    rots, transs, points = [], [], []
+    for x in bad:
+        for slot in range(3):
+            for where in ("rot", "trans", "point"):
+                r, t, p = np.eye(3), rng.normal(size=3), rng.normal(size=3)
+                if where == "rot":
+                    r[slot, (slot + 1) % 3] = x
+                elif where == "trans":
+                    t[slot] = x
+                else:
+                    p[slot] = x
+                rots.append(r)
+                transs.append(t)
+                points.append(p)
+    n = len(rots)
+    for cube, width, height in ((0, 8, 4), (1, 4, 4)):
+        rows = 6 if cube else 1
+        valid = wp.array(np.ones((rows, width * height), np.uint8), dtype=wp.uint8)
+        faces = wp.zeros(n, dtype=sk.vec8i)
+        texels = wp.zeros(n, dtype=sk.vec8i)
+        wp.launch(
+            taps_of,
+            dim=n,
+            inputs=[
+                wp.array(np.array(rots, np.float32), dtype=wp.mat33f),
+                wp.array(np.array(transs, np.float32), dtype=wp.vec3f),
+                wp.array(np.array(points, np.float32), dtype=wp.vec3f),
+                cube,
+                width,
+                height,
+                valid,
+            ],
+            outputs=[faces, texels],
+            device="cpu",
+        )
+        f, t = faces.numpy(), texels.numpy()
+        assert f.min() >= 0 and f.max() < rows, (cube, f)
+        assert t.min() >= 0 and t.max() < width * height, (cube, t)

@@ -203,16 +203,18 @@ _sweep.register_autograd(_sweep_grad, setup_context=_sweep_generic_setup)
 
 # Options of the cooperative kernels (kernels.sweep.coop_kernels) used by the ops: `quad` where it
 # applies (C=128 in groups of 16, the model's features; 19 % faster forward than the shuffle
-# kernel on an H100, bench/RESULTS.md), else the shuffle kernels, or the tap table with `table`.
+# kernel on an H100, bench/RESULTS.md), else the shuffle kernels, or the tap table with `table`;
+# `reuse` keeps repeated taps (table kernels; with quad, its backward only).
 # bench/gpu_sweep.py --coop picks another for a whole run, so that its checks and timings cover it.
-COOP_VARIANT: dict[str, bool] = {"table": False, "quad": True}
+COOP_VARIANT: dict[str, bool] = {"table": False, "quad": True, "reuse": False}
 
 
 def _coop_kernels(dtype: torch.dtype, c: int, groups: int):
     cpl, lpg = _coop_config(c, groups, dtype)
+    reuse = COOP_VARIANT["reuse"]
     if COOP_VARIANT["quad"] and (cpl, lpg) == (4, 4):  # its fastest setting in bench/RESULTS.md
-        return _k.coop_kernels(_TO_WP_FLOAT[dtype], cpl, lpg, unroll=1, min_blocks=4, quad=True)
-    return _k.coop_kernels(_TO_WP_FLOAT[dtype], cpl, lpg, table=COOP_VARIANT["table"])
+        return _k.coop_kernels(_TO_WP_FLOAT[dtype], cpl, lpg, unroll=1, min_blocks=4, quad=True, reuse=reuse)
+    return _k.coop_kernels(_TO_WP_FLOAT[dtype], cpl, lpg, table=COOP_VARIANT["table"], reuse=reuse)
 
 
 def _coop_config(c: int, groups: int, dtype: torch.dtype) -> tuple[int, int] | None:
@@ -388,6 +390,14 @@ def _check_float(name: str, t: object, device: torch.device) -> torch.Tensor:
     return t
 
 
+def _raise_on_bad_values(bad: list[bool]) -> None:
+    """bad: [src_from_ref not all finite, distances not all finite and > 0]."""
+    if bad[0]:
+        raise ValueError("src_from_ref must be finite")
+    if bad[1]:
+        raise ValueError("distances must be finite and > 0")
+
+
 def _distance_view(distances: torch.Tensor, cube: bool, b: int, h: int, w: int, comp: torch.dtype):
     """(D,), (B, D) or per pixel -> (B, F, D, Pf) in the compute dtype (broadcast, not copied)."""
     f, npix = (6, w * w) if cube else (1, h * w)
@@ -501,16 +511,23 @@ def sweep_with(
     comp = _compute_dtype(ref_feat.dtype)
     dist = _distance_view(distances, cube, b, h, w, comp)
     pose = src_from_ref.detach()
-    # The value checks need a host sync, which CUDA-graph capture forbids: a captured call
-    # (fova_warp.graphs) checks its inputs on the host before every replay instead.
+    pending = None
+    # The value checks need the host to see a verdict, which CUDA-graph capture forbids: a captured
+    # call (fova_warp.graphs) checks its inputs on the host before every replay instead.
     if not (ref_feat.is_cuda and torch.cuda.is_current_stream_capturing()):
-        bad_pose, bad_dist = torch.stack(
-            [~torch.isfinite(pose).all(), ~(torch.isfinite(distances) & (distances > 0)).all()]
-        ).tolist()
-        if bad_pose:
-            raise ValueError("src_from_ref must be finite")
-        if bad_dist:
-            raise ValueError("distances must be finite and > 0")
+        bad = torch.stack([~torch.isfinite(pose).all(), ~(torch.isfinite(distances) & (distances > 0)).all()])
+        if ref_feat.is_cuda:
+            # The verdict travels to pinned memory behind the inputs and is read once the sweep is
+            # queued, so the host waits for the inputs, not for the sweep, and the GPU does not idle
+            # through the rest of this call. Queuing first is safe: the kernels clamp non-finite
+            # projections to valid texels and count them unseen; a bad call's volume is dropped.
+            verdict = torch.empty(2, dtype=torch.bool, pin_memory=True)
+            verdict.copy_(bad, non_blocking=True)
+            ready = torch.cuda.Event()
+            ready.record(torch.cuda.current_stream(device))
+            pending = (verdict, ready)
+        else:
+            _raise_on_bad_values(bad.tolist())
     f = 6 if cube else 1
     valid_rows = None
     if src_valid is not None:
@@ -561,6 +578,10 @@ def sweep_with(
         faces = None if ref_faces is None else ref_faces.contiguous().view(torch.uint8).reshape(-1)
         args = (ref_in, src_in, valid_rows, rot, trans, dist, cube, w, h, groups, _FUSIONS[fusion], per_view, faces)
         out, valid = _sweep(*args)
+    if pending is not None:
+        verdict, ready = pending
+        ready.synchronize()
+        _raise_on_bad_values(verdict.tolist())
     d = dist.shape[2]
     lead = (b, v) if per_view else (b,)
     spatial = (6, groups, d, w, w) if cube else (groups, d, h, w)
