@@ -390,6 +390,11 @@ def _check_float(name: str, t: object, device: torch.device) -> torch.Tensor:
     return t
 
 
+# How the CUDA op reads the verdict of its value checks: "deferred" (after queuing the kernels) or
+# "sync" (before); bench/op_overhead.py compares the two.
+_VALUE_CHECK = "deferred"
+
+
 def _raise_on_bad_values(bad: list[bool]) -> None:
     """bad: [src_from_ref not all finite, distances not all finite and > 0]."""
     if bad[0]:
@@ -512,11 +517,14 @@ def sweep_with(
     dist = _distance_view(distances, cube, b, h, w, comp)
     pose = src_from_ref.detach()
     pending = None
+    check = _VALUE_CHECK
     # The value checks need the host to see a verdict, which CUDA-graph capture forbids: a captured
     # call (fova_warp.graphs) checks its inputs on the host before every replay instead.
     if not (ref_feat.is_cuda and torch.cuda.is_current_stream_capturing()):
         bad = torch.stack([~torch.isfinite(pose).all(), ~(torch.isfinite(distances) & (distances > 0)).all()])
-        if ref_feat.is_cuda:
+        if check == "sync":
+            _raise_on_bad_values(bad.tolist())
+        elif ref_feat.is_cuda:
             # The verdict travels to pinned memory behind the inputs and is read once the sweep is
             # queued, so the host waits for the inputs, not for the sweep, and the GPU does not idle
             # through the rest of this call. Queuing first is safe: the kernels clamp non-finite
