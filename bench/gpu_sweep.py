@@ -39,22 +39,20 @@ from fova_warp.ops.sweep import reciprocal_tangent_distances, sweep_with  # noqa
 DEV = torch.device("cuda")
 
 # The variant study's cooperative kernels at C=128, G=8: (unroll, min_blocks, shared-memory tap
-# table, quad, reuse); the first is the shuffle kernel, the op's default before quad.
+# table, quad, reuse, bwd_min_blocks), printed as such; the first is the shuffle kernel, the op's default before quad.
 VARIANTS = {
     torch.float32: (
-        (4, 0, False, False, False),
-        (4, 0, True, False, False),
-        (1, 0, False, True, False),
-        (1, 4, False, True, False),
-        (1, 0, True, False, True),
-        (1, 4, True, False, True),
-        (1, 4, False, True, True),
+        (4, 0, False, False, False, 0),
+        (4, 0, True, False, False, 0),
+        (1, 4, False, True, False, 0),
+        (4, 0, True, False, True, 0),
+        (1, 4, False, True, True, 0),
+        (1, 4, False, True, True, 3),
     ),
     torch.float16: (
-        (4, 0, False, False, False),
-        (2, 0, True, False, False),
-        (1, 0, False, True, False),
-        (1, 0, True, False, True),
+        (4, 0, False, False, False, 0),
+        (1, 0, False, True, False, 0),
+        (1, 0, False, True, True, 0),
     ),
 }
 
@@ -225,10 +223,8 @@ def variant_study(failures: list[str]) -> list[str]:
         want_gr = want_gr.permute(0, 2, 3, 1).reshape(1, h * w, c)
         want_gs = want_gs.permute(0, 1, 3, 4, 2).reshape(1, h * w, c)
         tol = 1e-4 if dtype == torch.float32 else 2e-3
-        for unroll, min_blocks, table, quad, reuse in VARIANTS[dtype]:
-            fwd, bwd = sweep_kernels.coop_kernels(
-                sweep_ops._TO_WP_FLOAT[dtype], 4, 4, unroll, min_blocks, table, quad, reuse
-            )
+        for opts in VARIANTS[dtype]:
+            fwd, bwd = sweep_kernels.coop_kernels(sweep_ops._TO_WP_FLOAT[dtype], 4, 4, *opts)
 
             def run_fwd(i, fwd=fwd, sets=sets, out=out, valid=valid):
                 r, s_ = sets[i]
@@ -270,12 +266,11 @@ def variant_study(failures: list[str]) -> list[str]:
             tf = kernel_ms(run_fwd, ("coop_fwd",))["coop_fwd"]
             tb = kernel_ms(run_bwd, ("coop_bwd",))["coop_bwd"]
             lines.append(
-                f"variant {str(dtype)[6:]} unroll={unroll} min_blocks={min_blocks} table={table} quad={quad} "
-                f"reuse={reuse}: fwd kernel {tf * 1e3:7.1f} us bwd kernel {tb * 1e3:7.1f} us  "
+                f"variant {str(dtype)[6:]} {opts}: fwd kernel {tf * 1e3:7.1f} us bwd kernel {tb * 1e3:7.1f} us  "
                 f"rel err fwd {err:.1e} bwd {berr:.1e}"
             )
             if not (err < tol and berr < tol):
-                failures.append(f"variant {dtype} {unroll} {min_blocks} {table} {quad} {reuse}")
+                failures.append(f"variant {dtype} {opts}")
             print(lines[-1], flush=True)
     return lines
 
@@ -376,10 +371,10 @@ def main() -> int:
     ap.add_argument("--variants", action="store_true", help="also time cooperative-kernel variants")
     ap.add_argument(
         "--coop",
-        choices=["default", "shuffle", "table", "quad", "reuse", "quad+reuse"],
+        choices=["default", "shuffle", "table", "quad", "table+reuse", "quad+reuse"],
         default="default",
         help="cooperative kernels the op uses for the checks and the table (quad: table backward; "
-        "reuse: table kernels keeping repeated taps; quad+reuse: quad forward, reuse backward)",
+        "+reuse: the backward keeping repeated taps)",
     )
     args = ap.parse_args()
     if args.coop != "default":

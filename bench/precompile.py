@@ -78,13 +78,16 @@ def main(argv: list[str] | None = None) -> int:
             for kernel in sweep_kernels.coop_kernels(sweep_ops._TO_WP_FLOAT[dtype], 4, 4, *opts):
                 labels[kernel.module.name] = f"{kernel.key} {str(dtype)[6:]} {opts}"
         default = dict(sweep_ops.COOP_VARIANT)
-        for reuse in (False, True):  # the op's kernels, also as gpu_sweep.py --coop quad+reuse sets them
+        for reuse in (False, True):  # the op's kernels with and without the reuse backward
             sweep_ops.COOP_VARIANT.update(reuse=reuse)
             for kernel in sweep_ops._coop_kernels(dtype, 128, 8):
                 name = kernel.module.name
                 labels[name] = labels.get(name, f"{kernel.key} {str(dtype)[6:]}") + f" (op, reuse={reuse})"
         sweep_ops.COOP_VARIANT.update(default)
 
+    for pose_dtype in (wp.float32, wp.float64):  # the op's per-call geometry preparation
+        for comp_dtype in (wp.float32, wp.float64):
+            sweep_kernels.geometry_kernel(pose_dtype, comp_dtype)
     from warp._src.context import user_modules
 
     started = time.monotonic()

@@ -29,7 +29,7 @@ def main() -> None:
         {"table": False, "quad": False, "reuse": False},
         {"table": True, "quad": False, "reuse": False},
         {"table": True, "quad": True, "reuse": False},
-        {"table": True, "quad": False, "reuse": True},
+        {"table": False, "quad": True, "reuse": True},
     )
     for variant in variants:
         sweep_ops.COOP_VARIANT.update(variant)

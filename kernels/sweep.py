@@ -838,6 +838,49 @@ def lane_dot(a: wp.float32, b: wp.float32):  # noqa: F811 (Warp overload for one
     return a * b
 
 
+@functools.cache
+def geometry_kernel(pose_dtype: type, comp_dtype: type) -> wp.Kernel:
+    """The sweep's per-call preparation in one launch: (B*V, 4, 4) poses -> rotations (B*V) and
+    translations (B*V) in the compute dtype, and the value checks' verdict, bad[0] = 1 where a pose
+    holds a non-finite entry, bad[1] = 1 where a distance (flat, compute dtype) is not finite and
+    > 0 (`bad` zeroed first). Launch with dim = max(B*V, number of distances)."""
+    mat = wp.types.matrix(shape=(3, 3), dtype=comp_dtype)
+    vec = wp.types.vector(length=3, dtype=comp_dtype)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def prepare_geometry(
+        pose: wp.array3d(dtype=pose_dtype),
+        distances: wp.array(dtype=comp_dtype),
+        rot: wp.array(dtype=mat),
+        trans: wp.array(dtype=vec),
+        bad: wp.array(dtype=wp.int32),
+    ):
+        pose_unit = pose_dtype(1.0)  # (names pose_dtype in the body, so the annotations can see it)
+        i = wp.tid()
+        if i < pose.shape[0]:
+            finite = pose_unit > pose_dtype(0.0)  # True, and dynamic (mutated in the loop)  # noqa: UP018 (Warp: mutated in a loop, so declared dynamic)
+            for r in range(4):
+                for c in range(4):
+                    if not wp.isfinite(pose[i, r, c]):
+                        finite = False
+            m = mat()
+            t = vec()
+            for r in range(3):
+                t[r] = comp_dtype(pose[i, r, 3])
+                for c in range(3):
+                    m[r, c] = comp_dtype(pose[i, r, c])
+            rot[i] = m
+            trans[i] = t
+            if not finite:
+                bad[0] = 1
+        if i < distances.shape[0]:
+            d = distances[i]
+            if not (wp.isfinite(d) and d > comp_dtype(0.0)):
+                bad[1] = 1
+
+    return prepare_geometry
+
+
 @wp.func
 def same_taps(a: wp.vec4i, b: wp.vec4i) -> bool:
     return a[0] == b[0] and a[1] == b[1] and a[2] == b[2] and a[3] == b[3]
@@ -853,6 +896,7 @@ def coop_kernels(
     table: bool = False,
     quad: bool = False,
     reuse: bool = False,
+    bwd_min_blocks: int = 0,
 ) -> tuple[wp.Kernel, wp.Kernel]:
     """(forward, backward) cooperative kernels for `cpl` = C / 32 channels per lane (1, 2, 4) and
     groups of `lanes_per_group` lanes (a power of two), float16 or float32 channels-last features.
@@ -860,18 +904,18 @@ def coop_kernels(
     Layouts (flat, channels-last): ref (B*F, Pf, C), src (B*V*F, Pf, C), out (B*Vout*F, G, D, Pf);
     gradients (float32) like ref and src. `unroll` hypotheses are processed per step, branch-free,
     so their loads are in flight together; `min_blocks` > 0 caps registers for that many blocks per
-    multiprocessor (the forward only, with `reuse`); `table` broadcasts the taps through a shared-
-    memory table instead of shuffles. `quad` (C=128 in groups of 16 only; forward only, the backward
-    is the table's): the forward's warp walks 4 hypotheses at a time, 8 lanes each, a lane owning
-    the channels {32k + 4l + i : k, i < 4} of its hypothesis (l its lane in the 8), so each of the
-    16 tap loads of a step is 4 hypotheses' whole cache lines, the taps come from the table, and a
-    group sum is 3 shuffles for 4 hypotheses instead of 2 each. `reuse` (with the table; one
-    hypothesis per step): consecutive hypotheses of a pixel often tap the same four texels (far
-    hypotheses move less than a texel), so their loaded taps are kept and, in the backward, their
-    gradients summed in registers and scattered once per run of equal taps instead of once per
-    hypothesis. Launch with block_dim=COOP_BLOCK and dim = COOP_BLOCK * B * F * chunks * tiles. Both
-    fusions; variance only per view or with one source (its pairwise form needs two sources' taps at
-    once).
+    multiprocessor; `table` broadcasts the taps through a shared-memory table instead of shuffles.
+    `quad` (C=128 in groups of 16 only; forward only, the backward is the table's): the forward's
+    warp walks 4 hypotheses at a time, 8 lanes each, a lane owning the channels {32k + 4l + i :
+    k, i < 4} of its hypothesis (l its lane in the 8), so each of the 16 tap loads of a step is 4
+    hypotheses' whole cache lines, the taps come from the table, and a group sum is 3 shuffles for 4
+    hypotheses instead of 2 each. `reuse` (the backward only, with the table, one hypothesis per
+    step): consecutive hypotheses of a pixel often tap the same four texels (far hypotheses move
+    less than a texel), so the backward keeps their loaded taps and sums their gradients in
+    registers, scattering once per run of equal taps instead of once per hypothesis; it holds two
+    sets of taps, so its register cap is `bwd_min_blocks` (capped at 128 it spills). Launch with
+    block_dim=COOP_BLOCK and dim = COOP_BLOCK * B * F * chunks * tiles. Both fusions; variance only
+    per view or with one source (its pairwise form needs two sources' taps at once).
     """
     load = _LOADS[(feat_dtype, cpl)]
     red = _REDS[cpl]
@@ -880,12 +924,12 @@ def coop_kernels(
     chans = 32 * cpl
     if quad and (cpl, lpg) != (4, 4):
         raise ValueError(f"quad covers C=128 in groups of 16 only, got {chans} channels, {lpg * cpl} per group")
-    table = table or quad or reuse
-    if reuse:
-        unroll = 1
+    fwd_table = table or quad
+    bwd_table = table or quad or reuse
     bounds = (COOP_BLOCK, min_blocks) if min_blocks > 0 else COOP_BLOCK
-    # the reuse backward holds two sets of taps: capped at 128 registers it spills (440 B frame)
-    bwd_bounds = COOP_BLOCK if reuse else bounds
+    bwd_bounds = bounds
+    if reuse:
+        bwd_bounds = (COOP_BLOCK, bwd_min_blocks) if bwd_min_blocks > 0 else COOP_BLOCK
 
     @wp.kernel(module="unique", enable_backward=False, grid_stride=False, launch_bounds=bounds)
     def coop_fwd(
@@ -956,7 +1000,7 @@ def coop_kernels(
                         seen, faces, texels, w, corner = view_taps(
                             cube, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
                         )
-                        if wp.static(not table):
+                        if wp.static(not fwd_table):
                             seen_i = wp.where(seen and lane < nd, 1, 0)
                             corner_i = wp.where(corner, 1, 0)
                             o0 = (srow + faces[0]) * npix + texels[0]
@@ -1006,7 +1050,7 @@ def coop_kernels(
                                             )
                                         if lane == 0 and m > 0.0:
                                             smem_int(2, dd * COOP_TILE + j, 1)
-                        if wp.static(table):
+                        if wp.static(fwd_table):
                             m_own = wp.where(seen and lane < nd, 1.0, 0.0)
                             o_tab = wp.vec4i(
                                 (srow + faces[0]) * npix + texels[0],
@@ -1085,45 +1129,7 @@ def coop_kernels(
                                         total = wp.where(even, hi0, hi1) + shfl_xor_float(wp.where(even, hi1, hi0), 1)
                                         if dq < nd:
                                             smem_float(acc_mode, (slot_g * nd + dq) * COOP_TILE + j, total * scale)
-                            if wp.static(reuse and not quad):
-                                last = wp.vec4i(-1)  # the taps held in v0..v3
-                                v0 = lane_vec(0.0)
-                                v1 = lane_vec(0.0)
-                                v2 = lane_vec(0.0)
-                                v3 = lane_vec(0.0)
-                                for dd in range(nd):
-                                    tap_table(0, warp_id, dd, o_tab, w_tab, c_tab)
-                                    at_corner = o_tab[0] < 0
-                                    if at_corner:
-                                        o_tab[0] = -1 - o_tab[0]
-                                    if not same_taps(o_tab, last):  # warp-uniform: one table slot
-                                        v0 = wp.static(load)(src, o_tab[0] * wp.static(chans) + e)
-                                        v1 = wp.static(load)(src, o_tab[1] * wp.static(chans) + e)
-                                        v2 = wp.static(load)(src, o_tab[2] * wp.static(chans) + e)
-                                        v3 = wp.static(load)(src, o_tab[3] * wp.static(chans) + e)
-                                        last = o_tab
-                                    s = w_tab[0] * v0 + w_tab[1] * v1 + w_tab[2] * v2 + w_tab[3] * v3
-                                    if at_corner:
-                                        s2 = (
-                                            w_tab[0] * wp.static(load)(src, c_tab[0] * wp.static(chans) + e)
-                                            + w_tab[1] * wp.static(load)(src, c_tab[1] * wp.static(chans) + e)
-                                            + w_tab[2] * wp.static(load)(src, c_tab[2] * wp.static(chans) + e)
-                                            + w_tab[3] * wp.static(load)(src, c_tab[3] * wp.static(chans) + e)
-                                        )
-                                        s = (s + s2) * 0.5
-                                    part = wp.float32(0.0)
-                                    if fusion == 0:
-                                        part = lane_dot(r, s)
-                                    else:
-                                        m = wp.where(w_tab[0] + w_tab[1] + w_tab[2] + w_tab[3] > 0.5, 1.0, 0.0)
-                                        y = s - r * m
-                                        part = lane_dot(y, y)
-                                    part = group_sum(part, wp.static(lpg))
-                                    if lane % wp.static(lpg) == 0:
-                                        smem_float(
-                                            acc_mode, ((lane / wp.static(lpg)) * nd + dd) * COOP_TILE + j, part * scale
-                                        )
-                            if wp.static(not quad and not reuse):
+                            if wp.static(not quad):
                                 for dd0 in range(0, nd, wp.static(unroll)):
                                     for u in range(wp.static(unroll)):
                                         # An unseen hypothesis weighs 0 and its taps are valid addresses, so
@@ -1279,7 +1285,7 @@ def coop_kernels(
                         seen, faces, texels, w, corner = view_taps(
                             cube, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
                         )
-                        if wp.static(not table):
+                        if wp.static(not bwd_table):
                             seen_i = wp.where(seen and lane < nd, 1, 0)
                             corner_i = wp.where(corner, 1, 0)
                             o0 = (srow + faces[0]) * npix + texels[0]
@@ -1343,7 +1349,7 @@ def coop_kernels(
                                         wp.static(red)(grad_src, t1, ds * w1)
                                         wp.static(red)(grad_src, t2, ds * w2)
                                         wp.static(red)(grad_src, t3, ds * w3)
-                        if wp.static(table):
+                        if wp.static(bwd_table):
                             m_own = wp.where(seen and lane < nd, 1.0, 0.0)
                             o_tab = wp.vec4i(
                                 (srow + faces[0]) * npix + texels[0],

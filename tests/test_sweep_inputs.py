@@ -188,13 +188,14 @@ def test_sweep_custom_op_passes_torch_library_opcheck(monkeypatch, per_view, cul
     from fova_warp.ops import sweep as sweep_ops
 
     captured = {}
-    real = sweep_ops._sweep
+    impl = sweep_ops._sweep_impl
 
     def spy(*args):
         captured["args"] = args
-        return real(*args)
+        return impl(*args)
 
-    monkeypatch.setattr(sweep_ops, "_sweep", spy)
+    # eager calls run the custom op's implementation directly (ops.sweep._dispatch)
+    monkeypatch.setattr(sweep_ops, "_sweep_impl", spy)
     shape = (6, 8, 3, 3) if culled else (8, 4, 8)
     ref = torch.randn(1, *shape, dtype=torch.float64)
     src = torch.randn(1, 2, *shape, dtype=torch.float64)
@@ -206,7 +207,7 @@ def test_sweep_custom_op_passes_torch_library_opcheck(monkeypatch, per_view, cul
     args = list(captured["args"])
     args[0] = args[0].clone().requires_grad_(True)
     args[1] = args[1].clone().requires_grad_(True)
-    torch.library.opcheck(real, tuple(args))
+    torch.library.opcheck(sweep_ops._sweep, tuple(args))
 
 
 def test_projection_of_non_finite_values_stays_on_valid_texels():

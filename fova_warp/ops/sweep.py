@@ -2,7 +2,8 @@
 
 `build_cost_volume` checks its inputs once, flattens them into the kernels' layouts (views, no
 copies of the feature maps) and calls a `torch.library.custom_op` whose backward is itself a
-custom op, so networks train through it and `torch.compile` sees around it.
+custom op, so networks train through it and `torch.compile` sees around it; eager calls run the
+same implementations through a plain autograd Function (`_dispatch`), which costs less.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ _MAT33 = {torch.float32: wp.mat33f, torch.float64: wp.mat33d}
 _VEC3 = {torch.float32: wp.vec3f, torch.float64: wp.vec3d}
 _FWD = (_k.sweep_gwc_fwd, _k.sweep_variance_fwd)
 _TO_WP_FLOAT = {torch.float16: wp.float16, torch.float32: wp.float32}
+_WP_REAL = {torch.float32: wp.float32, torch.float64: wp.float64}
 _IMPLS = ("auto", "generic", "coop")
 _BWD = (_k.sweep_gwc_bwd, _k.sweep_variance_bwd)
 
@@ -31,8 +33,19 @@ def _compute_dtype(dtype: torch.dtype) -> torch.dtype:
     return torch.float64 if dtype == torch.float64 else torch.float32
 
 
+_DUMMIES: dict[torch.device, torch.Tensor] = {}
+
+
 def _dummy_valid(device: torch.device) -> torch.Tensor:
-    return torch.ones((1, 1), dtype=torch.uint8, device=device)
+    """A (1, 1) uint8 one standing in for an absent mask; kept per device (a fill launch per call
+    costs more than the sweep's host path can spare), except one made inside CUDA-graph capture,
+    whose memory belongs to the graph."""
+    dummy = _DUMMIES.get(device)
+    if dummy is None:
+        dummy = torch.ones((1, 1), dtype=torch.uint8, device=device)
+        if not (dummy.is_cuda and torch.cuda.is_current_stream_capturing()):
+            _DUMMIES[device] = dummy
+    return dummy
 
 
 def _wp_arg(t: torch.Tensor, dtype=None, ctype: bool = True):
@@ -79,8 +92,7 @@ def _faces_args(ref_faces: torch.Tensor | None, device: torch.device) -> list:
     return [to_wp(faces), int(ref_faces is not None)]
 
 
-@torch.library.custom_op("fova_warp::sweep", mutates_args=())
-def _sweep(
+def _sweep_impl(
     ref: torch.Tensor,
     src: torch.Tensor,
     src_valid: torch.Tensor | None,
@@ -124,11 +136,11 @@ def _sweep(
     return out, valid
 
 
+_sweep = torch.library.custom_op("fova_warp::sweep", _sweep_impl, mutates_args=())
 _sweep.register_fake(_fake_sweep)
 
 
-@torch.library.custom_op("fova_warp::sweep_backward", mutates_args=())
-def _sweep_backward(
+def _sweep_backward_impl(
     grad_out: torch.Tensor,
     ref: torch.Tensor,
     src: torch.Tensor,
@@ -175,6 +187,9 @@ def _sweep_backward(
     return grad_ref.to(ref.dtype), grad_src.to(ref.dtype)
 
 
+_sweep_backward = torch.library.custom_op("fova_warp::sweep_backward", _sweep_backward_impl, mutates_args=())
+
+
 @_sweep_backward.register_fake
 def _(grad_out, ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view, faces):
     return ref.new_empty(ref.shape), src.new_empty(src.shape)
@@ -194,19 +209,21 @@ def _sweep_generic_setup(ctx, inputs, output):
 
 def _sweep_grad(ctx, grad_out, grad_valid):
     *saved, ref_faces = ctx.saved_tensors
-    grads = _sweep_backward(grad_out.contiguous(), *saved, *ctx.flags, ref_faces)
+    backward = _sweep_backward_impl if getattr(ctx, "eager", False) else _sweep_backward
+    grads = backward(grad_out.contiguous(), *saved, *ctx.flags, ref_faces)
     return *grads, None, None, None, None, None, None, None, None, None, None, None
 
 
 _sweep.register_autograd(_sweep_grad, setup_context=_sweep_generic_setup)
 
 
-# Options of the cooperative kernels (kernels.sweep.coop_kernels) used by the ops: `quad` where it
-# applies (C=128 in groups of 16, the model's features; 19 % faster forward than the shuffle
-# kernel on an H100, bench/RESULTS.md), else the shuffle kernels, or the tap table with `table`;
-# `reuse` keeps repeated taps (table kernels; with quad, its backward only).
-# bench/gpu_sweep.py --coop picks another for a whole run, so that its checks and timings cover it.
-COOP_VARIANT: dict[str, bool] = {"table": False, "quad": True, "reuse": False}
+# Options of the cooperative kernels (kernels.sweep.coop_kernels) used by the ops: the `quad`
+# forward where it applies (C=128 in groups of 16, the model's features; 19 % faster than the
+# shuffle kernel on an H100), else the shuffle kernels, or the tap table with `table`; `reuse`:
+# the backward that scatters a run of equal taps once (22 % faster on an H100). bench/RESULTS.md
+# has the figures; bench/gpu_sweep.py --coop picks another for a whole run, so that its checks
+# and timings cover it.
+COOP_VARIANT: dict[str, bool] = {"table": False, "quad": True, "reuse": True}
 
 
 def _coop_kernels(dtype: torch.dtype, c: int, groups: int):
@@ -264,8 +281,7 @@ def _coop_launch(kernel, ref, src, src_valid, rot, trans, distances, flags, outp
         )
 
 
-@torch.library.custom_op("fova_warp::sweep_coop", mutates_args=())
-def _sweep_coop(
+def _sweep_coop_impl(
     ref: torch.Tensor,
     src: torch.Tensor,
     src_valid: torch.Tensor | None,
@@ -289,11 +305,11 @@ def _sweep_coop(
     return out, valid
 
 
+_sweep_coop = torch.library.custom_op("fova_warp::sweep_coop", _sweep_coop_impl, mutates_args=())
 _sweep_coop.register_fake(_fake_sweep)
 
 
-@torch.library.custom_op("fova_warp::sweep_coop_backward", mutates_args=())
-def _sweep_coop_backward(
+def _sweep_coop_backward_impl(
     grad_out: torch.Tensor,
     ref: torch.Tensor,
     src: torch.Tensor,
@@ -328,6 +344,11 @@ def _sweep_coop_backward(
     return grad_ref.to(ref.dtype), grad_src.to(ref.dtype)
 
 
+_sweep_coop_backward = torch.library.custom_op(
+    "fova_warp::sweep_coop_backward", _sweep_coop_backward_impl, mutates_args=()
+)
+
+
 @_sweep_coop_backward.register_fake
 def _(grad_out, ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view):
     return ref.new_empty(ref.shape), src.new_empty(src.shape)
@@ -335,13 +356,40 @@ def _(grad_out, ref, src, src_valid, rot, trans, distances, cube, width, height,
 
 def _sweep_coop_grad(ctx, grad_out, grad_valid):
     ref, src, src_valid, rot, trans, distances = ctx.saved_tensors
-    grad_ref, grad_src = _sweep_coop_backward(
-        grad_out.contiguous(), ref, src, src_valid, rot, trans, distances, *ctx.flags
-    )
+    backward = _sweep_coop_backward_impl if getattr(ctx, "eager", False) else _sweep_coop_backward
+    grad_ref, grad_src = backward(grad_out.contiguous(), ref, src, src_valid, rot, trans, distances, *ctx.flags)
     return grad_ref, grad_src, None, None, None, None, None, None, None, None, None, None
 
 
 _sweep_coop.register_autograd(_sweep_coop_grad, setup_context=_sweep_setup)
+
+
+class _Eager(torch.autograd.Function):
+    """Eager autograd around a sweep op's implementation with the setup and gradient functions its
+    custom op registers: the custom-op dispatch costs about 0.2 ms a call on the dev VM, more than
+    the rest of the host path; `torch.compile` still sees the custom ops (`_dispatch`)."""
+
+    @staticmethod
+    def forward(ctx, impl, setup, grad, *inputs):
+        output = impl(*inputs)
+        setup(ctx, inputs, output)
+        ctx.eager = True
+        ctx.grad = grad
+        ctx.mark_non_differentiable(output[1])
+        return output
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_out, grad_valid):
+        return None, None, None, *ctx.grad(ctx, grad_out, grad_valid)
+
+
+def _dispatch(op, impl, setup, grad, *inputs) -> tuple[torch.Tensor, torch.Tensor]:
+    if torch.compiler.is_compiling():
+        return op(*inputs)
+    if not (torch.is_grad_enabled() and (inputs[0].requires_grad or inputs[1].requires_grad)):
+        return impl(*inputs)
+    return _Eager.apply(impl, setup, grad, *inputs)
 
 
 # ------------------------------------------------------------------------------- public API
@@ -393,6 +441,32 @@ def _check_float(name: str, t: object, device: torch.device) -> torch.Tensor:
 # How the CUDA op reads the verdict of its value checks: "deferred" (after queuing the kernels) or
 # "sync" (before); bench/op_overhead.py compares the two.
 _VALUE_CHECK = "deferred"
+
+
+def _prepare_geometry(
+    src_from_ref: torch.Tensor, distances: torch.Tensor, comp: torch.dtype
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """-> rotations (B*V, 3, 3) and translations (B*V, 3) in the compute dtype, and the value
+    checks' verdict (2,) int32 (see kernels.sweep.geometry_kernel), from one launch."""
+    b, v = src_from_ref.shape[:2]
+    pose = src_from_ref.detach().reshape(b * v, 4, 4)
+    if pose.dtype not in _WP_REAL:
+        pose = pose.float()
+    pose = pose.contiguous()
+    flat = distances.detach().to(comp).reshape(-1)
+    device = pose.device
+    rot = torch.empty((b * v, 3, 3), dtype=comp, device=device)
+    trans = torch.empty((b * v, 3), dtype=comp, device=device)
+    bad = torch.zeros(2, dtype=torch.int32, device=device)
+    with torch_stream(pose):
+        wp.launch(
+            _k.geometry_kernel(_WP_REAL[pose.dtype], _WP_REAL[comp]),
+            dim=max(b * v, flat.numel()),
+            inputs=[_wp_arg(pose), _wp_arg(flat), _wp_arg(rot, _MAT33[comp]), _wp_arg(trans, _VEC3[comp])],
+            outputs=[_wp_arg(bad)],
+            device=wp_device(pose),
+        )
+    return rot, trans, bad
 
 
 def _raise_on_bad_values(bad: list[bool]) -> None:
@@ -515,21 +589,17 @@ def sweep_with(
         raise ValueError(f"distances must hold at least one hypothesis, got {tuple(distances.shape)}")
     comp = _compute_dtype(ref_feat.dtype)
     dist = _distance_view(distances, cube, b, h, w, comp)
-    pose = src_from_ref.detach()
+    rot, trans, bad = _prepare_geometry(src_from_ref, distances, comp)
     pending = None
-    check = _VALUE_CHECK
-    # The value checks need the host to see a verdict, which CUDA-graph capture forbids: a captured
+    # Reading the verdict needs the host to see it, which CUDA-graph capture forbids: a captured
     # call (fova_warp.graphs) checks its inputs on the host before every replay instead.
     if not (ref_feat.is_cuda and torch.cuda.is_current_stream_capturing()):
-        bad = torch.stack([~torch.isfinite(pose).all(), ~(torch.isfinite(distances) & (distances > 0)).all()])
-        if check == "sync":
-            _raise_on_bad_values(bad.tolist())
-        elif ref_feat.is_cuda:
+        if ref_feat.is_cuda and _VALUE_CHECK == "deferred":
             # The verdict travels to pinned memory behind the inputs and is read once the sweep is
             # queued, so the host waits for the inputs, not for the sweep, and the GPU does not idle
             # through the rest of this call. Queuing first is safe: the kernels clamp non-finite
             # projections to valid texels and count them unseen; a bad call's volume is dropped.
-            verdict = torch.empty(2, dtype=torch.bool, pin_memory=True)
+            verdict = torch.empty(2, dtype=torch.int32, pin_memory=True)
             verdict.copy_(bad, non_blocking=True)
             ready = torch.cuda.Event()
             ready.record(torch.cuda.current_stream(device))
@@ -560,8 +630,6 @@ def sweep_with(
             raise ValueError(f"ref_faces must have shape ({b}, 6), got {tuple(ref_faces.shape)}")
         if ref_faces.device != device:
             raise ValueError(f"ref_faces must be on ref_feat's device {device}, got {ref_faces.device}")
-    rot = pose[:, :, :3, :3].to(comp).reshape(b * v, 3, 3).contiguous()
-    trans = pose[:, :, :3, 3].to(comp).reshape(b * v, 3).contiguous()
     npix = dist.shape[-1]
     coop_ok = (
         ref_feat.is_cuda
@@ -579,13 +647,13 @@ def sweep_with(
         # 16-byte vector loads need aligned rows (a view into a larger tensor may not be).
         ref_in, src_in = (t if t.data_ptr() % 16 == 0 else t.clone() for t in (ref_in, src_in))
         args = (ref_in, src_in, valid_rows, rot, trans, dist, cube, w, h, groups, _FUSIONS[fusion], per_view)
-        out, valid = _sweep_coop(*args)
+        out, valid = _dispatch(_sweep_coop, _sweep_coop_impl, _sweep_setup, _sweep_coop_grad, *args)
     else:
         ref_in = ref_feat.contiguous().reshape(b * f, c, npix)
         src_in = src_feats.contiguous().reshape(b * v * f, c, npix)
         faces = None if ref_faces is None else ref_faces.contiguous().view(torch.uint8).reshape(-1)
         args = (ref_in, src_in, valid_rows, rot, trans, dist, cube, w, h, groups, _FUSIONS[fusion], per_view, faces)
-        out, valid = _sweep(*args)
+        out, valid = _dispatch(_sweep, _sweep_impl, _sweep_generic_setup, _sweep_grad, *args)
     if pending is not None:
         verdict, ready = pending
         ready.synchronize()
