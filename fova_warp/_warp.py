@@ -38,29 +38,13 @@ def to_wp(t: torch.Tensor, dtype=None) -> wp.array:
     return wp.from_torch(t.detach(), dtype=dtype, requires_grad=False)
 
 
-_STREAMS: dict[tuple[int, int], wp.Stream] = {}
-
-
-def _warp_stream(device: torch.device) -> wp.Stream:
-    # Warp's wrapper of torch's current stream, made once per CUDA stream: building it costs tens
-    # of microseconds, a sizeable part of a sweep call's host path (bench/op_overhead.py).
-    current = torch.cuda.current_stream(device)
-    key = (current.device_index, current.cuda_stream)
-    stream = _STREAMS.get(key)
-    if stream is None:
-        if len(_STREAMS) > 64:  # streams made and dropped by the caller: forget the old ones
-            _STREAMS.clear()
-        stream = _STREAMS[key] = wp.stream_from_torch(current)
-    return stream
-
-
 @contextlib.contextmanager
 def torch_stream(t: torch.Tensor) -> Iterator[None]:
     """Run Warp launches on torch's current stream for `t`'s device (no-op on CPU)."""
     if t.is_cuda:
         # No sync with Warp's own stream: every buffer is torch-owned and ordered on torch's
         # stream, and an event wait on Warp's (uncaptured) stream would break CUDA-graph capture.
-        with wp.ScopedStream(_warp_stream(t.device), sync_enter=False):
+        with wp.ScopedStream(wp.stream_from_torch(t.device), sync_enter=False):
             yield
     else:
         yield

@@ -220,8 +220,7 @@ _sweep.register_autograd(_sweep_grad, setup_context=_sweep_generic_setup)
 # Options of the cooperative kernels (kernels.sweep.coop_kernels) used by the ops: the `quad`
 # forward where it applies (C=128 in groups of 16, the model's features; 19 % faster than the
 # shuffle kernel on an H100), else the shuffle kernels, or the tap table with `table`; `reuse`:
-# the backward that scatters a run of equal taps once (22 % faster on an H100; 13 % more capped at
-# 168 registers, launch_bounds(128, 3), on an H200). bench/RESULTS.md
+# the backward that scatters a run of equal taps once (22 % faster on an H100). bench/RESULTS.md
 # has the figures; bench/gpu_sweep.py --coop picks another for a whole run, so that its checks
 # and timings cover it.
 COOP_VARIANT: dict[str, bool] = {"table": False, "quad": True, "reuse": True}
@@ -231,9 +230,7 @@ def _coop_kernels(dtype: torch.dtype, c: int, groups: int):
     cpl, lpg = _coop_config(c, groups, dtype)
     reuse = COOP_VARIANT["reuse"]
     if COOP_VARIANT["quad"] and (cpl, lpg) == (4, 4):  # its fastest setting in bench/RESULTS.md
-        return _k.coop_kernels(
-            _TO_WP_FLOAT[dtype], cpl, lpg, unroll=1, min_blocks=4, quad=True, reuse=reuse, bwd_min_blocks=3
-        )
+        return _k.coop_kernels(_TO_WP_FLOAT[dtype], cpl, lpg, unroll=1, min_blocks=4, quad=True, reuse=reuse)
     return _k.coop_kernels(_TO_WP_FLOAT[dtype], cpl, lpg, table=COOP_VARIANT["table"], reuse=reuse)
 
 
