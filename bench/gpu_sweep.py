@@ -83,7 +83,7 @@ def features(cube: bool, b: int, v: int, c: int, h: int, w: int, dtype, gen, cha
 
 
 def rel(a: torch.Tensor, b: torch.Tensor) -> float:
-    a, b = a.double(), b.double()
+    a, b = a.detach().double(), b.detach().double()
     if not torch.isfinite(a).all():
         return float("nan")
     return float((a - b).norm() / b.norm().clamp(min=1e-300))
