@@ -32,6 +32,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from naive_sweep import cube_pad_index, naive_cost_volume, sampling_grid  # noqa: E402
 
+from fova_warp._warp import WP_DTYPE  # noqa: E402
 from fova_warp.kernels import sweep as sweep_kernels  # noqa: E402
 from fova_warp.ops import sweep as sweep_ops  # noqa: E402
 from fova_warp.ops.sweep import reciprocal_tangent_distances, sweep_with  # noqa: E402
@@ -224,7 +225,7 @@ def variant_study(failures: list[str]) -> list[str]:
         want_gs = want_gs.permute(0, 1, 3, 4, 2).reshape(1, h * w, c)
         tol = 1e-4 if dtype == torch.float32 else 2e-3
         for opts in VARIANTS[dtype]:
-            fwd, bwd = sweep_kernels.coop_kernels(sweep_ops._TO_WP_FLOAT[dtype], 4, 4, *opts)
+            fwd, bwd = sweep_kernels.coop_kernels(WP_DTYPE[dtype], 4, 4, *opts)
 
             def run_fwd(i, fwd=fwd, sets=sets, out=out, valid=valid):
                 r, s_ = sets[i]

@@ -1,9 +1,9 @@
 """Where the op's time goes beyond its kernels, on a CUDA machine: `python bench/op_overhead.py`.
 
 ERP 96x256, C=128, G=8, D=48, B=1, V=1, float32, channels-last features. Times the op's forward and
-forward+backward (CUDA events around loops of calls, as bench/gpu_sweep.py does) with the value
-checks' verdict read before the kernels are queued ("sync") and after ("deferred"), next to the
-kernels alone (CUPTI), then profiles the host side of the calls (cProfile, cumulative)."""
+forward+backward (CUDA events around loops of calls, as bench/gpu_sweep.py does) next to the
+kernels alone (CUPTI), the host time of one call, the round trip of the value checks' pinned
+verdict, then profiles the host side of the calls (cProfile)."""
 
 from __future__ import annotations
 
@@ -53,8 +53,7 @@ def main() -> None:
         print(f"pinned verdict round trip {1e6 * (time.perf_counter() - t0) / 100:.1f} us", flush=True)
     k = kernel_ms(fb, ("coop_fwd", "coop_bwd"))
     print(f"kernels: fwd {k['coop_fwd'] * 1e3:.1f} us  bwd {k['coop_bwd'] * 1e3:.1f} us", flush=True)
-    for mode in ("sync", "deferred", "sync", "deferred"):
-        sweep_ops._VALUE_CHECK = mode
+    for _ in range(2):
         tf = median_ms(fwd, 3)
         tfb = median_ms(fb, 3)
         # host time of one call while the GPU is idle
@@ -63,27 +62,23 @@ def main() -> None:
         fwd(0)
         t1 = time.perf_counter()
         torch.cuda.synchronize()
-        print(
-            f"{mode:9s} op fwd {tf:.3f} ms  fwd+bwd {tfb:.3f} ms  host of one fwd {1e3 * (t1 - t0):.3f} ms", flush=True
-        )
-    for mode in ("sync", "deferred"):
-        sweep_ops._VALUE_CHECK = mode
-        for i in range(5):
-            fb(i % 3)
-        torch.cuda.synchronize()
-        prof = cProfile.Profile()
-        prof.enable()
-        for i in range(50):
-            fb(i % 3)
-        torch.cuda.synchronize()
-        prof.disable()
-        buf = io.StringIO()
-        pstats.Stats(prof, stream=buf).sort_stats("cumulative").print_stats(30)
-        print(f"--- cProfile, 50 forward+backward calls, {mode}")
-        print(buf.getvalue()[-6000:])
-        buf = io.StringIO()
-        pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(15)
-        print(buf.getvalue()[-3500:])
+        print(f"op fwd {tf:.3f} ms  fwd+bwd {tfb:.3f} ms  host of one fwd {1e3 * (t1 - t0):.3f} ms", flush=True)
+    for i in range(5):
+        fb(i % 3)
+    torch.cuda.synchronize()
+    prof = cProfile.Profile()
+    prof.enable()
+    for i in range(50):
+        fb(i % 3)
+    torch.cuda.synchronize()
+    prof.disable()
+    buf = io.StringIO()
+    pstats.Stats(prof, stream=buf).sort_stats("cumulative").print_stats(30)
+    print("--- cProfile, 50 forward+backward calls")
+    print(buf.getvalue()[-6000:])
+    buf = io.StringIO()
+    pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(15)
+    print(buf.getvalue()[-3500:])
 
 
 if __name__ == "__main__":

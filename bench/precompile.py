@@ -67,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     import fova_warp.kernels.render  # noqa: F401
     import fova_warp.kernels.sampling  # noqa: F401
     import fova_warp.kernels.warping  # noqa: F401
+    from fova_warp._warp import WP_DTYPE
     from fova_warp.kernels import sweep as sweep_kernels
     from fova_warp.ops import sweep as sweep_ops
 
@@ -75,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     for dtype, variants in VARIANTS.items():
         sweep_ops._coop_kernels(dtype, 128, 8)
         for opts in variants:
-            for kernel in sweep_kernels.coop_kernels(sweep_ops._TO_WP_FLOAT[dtype], 4, 4, *opts):
+            for kernel in sweep_kernels.coop_kernels(WP_DTYPE[dtype], 4, 4, *opts):
                 labels[kernel.module.name] = f"{kernel.key} {str(dtype)[6:]} {opts}"
         default = dict(sweep_ops.COOP_VARIANT)
         for reuse in (False, True):  # the op's kernels with and without the reuse backward

@@ -15,7 +15,8 @@ import warp as wp
 wp.config.log_level = wp.LOG_WARNING
 wp.init()
 
-_TORCH_TO_WP = {
+# Warp's scalar type for each torch dtype the kernels take
+WP_DTYPE = {
     torch.float16: wp.float16,
     torch.float32: wp.float32,
     torch.float64: wp.float64,

@@ -808,23 +808,23 @@ _LANE_VEC = {4: wp.vec4f, 2: wp.vec2f, 1: wp.float32}
 
 
 @wp.func
-def tap_mix4(src: wp.array(dtype=wp.float32), t: wp.vec4i, w: wp.vec4f, off: int) -> wp.vec4f:
-    """The quad kernel's bilinear mix of 4 channels at offset `off` of the 4 taps' texels t."""
-    return (
-        w[0] * load_f32x4(src, t[0] + off)
-        + w[1] * load_f32x4(src, t[1] + off)
-        + w[2] * load_f32x4(src, t[2] + off)
-        + w[3] * load_f32x4(src, t[3] + off)
-    )
+def load_x4(a: wp.array(dtype=wp.float32), i: int) -> wp.vec4f:
+    return load_f32x4(a, i)
 
 
 @wp.func
-def tap_mix4(src: wp.array(dtype=wp.float16), t: wp.vec4i, w: wp.vec4f, off: int) -> wp.vec4f:  # noqa: F811
+def load_x4(a: wp.array(dtype=wp.float16), i: int) -> wp.vec4f:  # noqa: F811 (Warp overload)
+    return load_f16x4(a, i)
+
+
+@wp.func
+def tap_mix4(src: wp.array(dtype=Any), t: wp.vec4i, w: wp.vec4f, off: int) -> wp.vec4f:
+    """The quad kernel's bilinear mix of 4 channels at offset `off` of the 4 taps' texels t."""
     return (
-        w[0] * load_f16x4(src, t[0] + off)
-        + w[1] * load_f16x4(src, t[1] + off)
-        + w[2] * load_f16x4(src, t[2] + off)
-        + w[3] * load_f16x4(src, t[3] + off)
+        w[0] * load_x4(src, t[0] + off)
+        + w[1] * load_x4(src, t[1] + off)
+        + w[2] * load_x4(src, t[2] + off)
+        + w[3] * load_x4(src, t[3] + off)
     )
 
 
@@ -858,7 +858,7 @@ def geometry_kernel(pose_dtype: type, comp_dtype: type) -> wp.Kernel:
         pose_unit = pose_dtype(1.0)  # (names pose_dtype in the body, so the annotations can see it)
         i = wp.tid()
         if i < pose.shape[0]:
-            finite = pose_unit > pose_dtype(0.0)  # True, and dynamic (mutated in the loop)  # noqa: UP018 (Warp: mutated in a loop, so declared dynamic)
+            finite = pose_unit > pose_dtype(0.0)  # True, and dynamic (mutated in the loop)
             for r in range(4):
                 for c in range(4):
                     if not wp.isfinite(pose[i, r, c]):

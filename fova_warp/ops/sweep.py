@@ -13,7 +13,7 @@ import math
 import torch
 import warp as wp
 
-from fova_warp._warp import to_wp, torch_stream, wp_device
+from fova_warp._warp import WP_DTYPE, to_wp, torch_stream, wp_device
 from fova_warp.kernels import sweep as _k
 
 __all__ = ["build_cost_volume", "reciprocal_tangent_distances", "inverse_distances", "normalise_baseline"]
@@ -23,8 +23,6 @@ _FUSIONS = {"gwc": 0, "variance": 1}
 _MAT33 = {torch.float32: wp.mat33f, torch.float64: wp.mat33d}
 _VEC3 = {torch.float32: wp.vec3f, torch.float64: wp.vec3d}
 _FWD = (_k.sweep_gwc_fwd, _k.sweep_variance_fwd)
-_TO_WP_FLOAT = {torch.float16: wp.float16, torch.float32: wp.float32}
-_WP_REAL = {torch.float32: wp.float32, torch.float64: wp.float64}
 _IMPLS = ("auto", "generic", "coop")
 _BWD = (_k.sweep_gwc_bwd, _k.sweep_variance_bwd)
 
@@ -230,8 +228,8 @@ def _coop_kernels(dtype: torch.dtype, c: int, groups: int):
     cpl, lpg = _coop_config(c, groups, dtype)
     reuse = COOP_VARIANT["reuse"]
     if COOP_VARIANT["quad"] and (cpl, lpg) == (4, 4):  # its fastest setting in bench/RESULTS.md
-        return _k.coop_kernels(_TO_WP_FLOAT[dtype], cpl, lpg, unroll=1, min_blocks=4, quad=True, reuse=reuse)
-    return _k.coop_kernels(_TO_WP_FLOAT[dtype], cpl, lpg, table=COOP_VARIANT["table"], reuse=reuse)
+        return _k.coop_kernels(WP_DTYPE[dtype], cpl, lpg, unroll=1, min_blocks=4, quad=True, reuse=reuse)
+    return _k.coop_kernels(WP_DTYPE[dtype], cpl, lpg, table=COOP_VARIANT["table"], reuse=reuse)
 
 
 def _coop_config(c: int, groups: int, dtype: torch.dtype) -> tuple[int, int] | None:
@@ -438,29 +436,25 @@ def _check_float(name: str, t: object, device: torch.device) -> torch.Tensor:
     return t
 
 
-# How the CUDA op reads the verdict of its value checks: "deferred" (after queuing the kernels) or
-# "sync" (before); bench/op_overhead.py compares the two.
-_VALUE_CHECK = "deferred"
-
-
 def _prepare_geometry(
     src_from_ref: torch.Tensor, distances: torch.Tensor, comp: torch.dtype
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """-> rotations (B*V, 3, 3) and translations (B*V, 3) in the compute dtype, and the value
-    checks' verdict (2,) int32 (see kernels.sweep.geometry_kernel), from one launch."""
+    """distances in the compute dtype -> rotations (B*V, 3, 3) and translations (B*V, 3) in the
+    compute dtype, and the value checks' verdict (2,) int32 (see kernels.sweep.geometry_kernel),
+    from one launch."""
     b, v = src_from_ref.shape[:2]
     pose = src_from_ref.detach().reshape(b * v, 4, 4)
-    if pose.dtype not in _WP_REAL:
+    if pose.dtype not in (torch.float32, torch.float64):
         pose = pose.float()
     pose = pose.contiguous()
-    flat = distances.detach().to(comp).reshape(-1)
+    flat = distances.reshape(-1)
     device = pose.device
     rot = torch.empty((b * v, 3, 3), dtype=comp, device=device)
     trans = torch.empty((b * v, 3), dtype=comp, device=device)
     bad = torch.zeros(2, dtype=torch.int32, device=device)
     with torch_stream(pose):
         wp.launch(
-            _k.geometry_kernel(_WP_REAL[pose.dtype], _WP_REAL[comp]),
+            _k.geometry_kernel(WP_DTYPE[pose.dtype], WP_DTYPE[comp]),
             dim=max(b * v, flat.numel()),
             inputs=[_wp_arg(pose), _wp_arg(flat), _wp_arg(rot, _MAT33[comp]), _wp_arg(trans, _VEC3[comp])],
             outputs=[_wp_arg(bad)],
@@ -477,10 +471,9 @@ def _raise_on_bad_values(bad: list[bool]) -> None:
         raise ValueError("distances must be finite and > 0")
 
 
-def _distance_view(distances: torch.Tensor, cube: bool, b: int, h: int, w: int, comp: torch.dtype):
-    """(D,), (B, D) or per pixel -> (B, F, D, Pf) in the compute dtype (broadcast, not copied)."""
+def _distance_view(dist: torch.Tensor, cube: bool, b: int, h: int, w: int):
+    """(D,), (B, D) or per pixel -> (B, F, D, Pf) (broadcast, not copied)."""
     f, npix = (6, w * w) if cube else (1, h * w)
-    dist = distances.detach().to(comp)
     per_pixel = (b, 6, None, w, w) if cube else (b, None, h, w)
     if dist.ndim == 1:
         return dist.view(1, 1, -1, 1).expand(b, f, dist.shape[0], npix)
@@ -491,7 +484,7 @@ def _distance_view(distances: torch.Tensor, cube: bool, b: int, h: int, w: int, 
             return dist.reshape(b, 6, dist.shape[2], npix)
         return dist.reshape(b, 1, dist.shape[1], npix)
     want = "(B, 6, D, W, W)" if cube else "(B, D, H, W)"
-    raise ValueError(f"distances must be (D,), (B, D) or {want} with B={b}, got {tuple(distances.shape)}")
+    raise ValueError(f"distances must be (D,), (B, D) or {want} with B={b}, got {tuple(dist.shape)}")
 
 
 def build_cost_volume(
@@ -588,13 +581,14 @@ def sweep_with(
     if distances.numel() == 0:
         raise ValueError(f"distances must hold at least one hypothesis, got {tuple(distances.shape)}")
     comp = _compute_dtype(ref_feat.dtype)
-    dist = _distance_view(distances, cube, b, h, w, comp)
-    rot, trans, bad = _prepare_geometry(src_from_ref, distances, comp)
+    dist_comp = distances.detach().to(comp)  # converted once, for the views and the checks
+    dist = _distance_view(dist_comp, cube, b, h, w)
+    rot, trans, bad = _prepare_geometry(src_from_ref, dist_comp, comp)
     pending = None
     # Reading the verdict needs the host to see it, which CUDA-graph capture forbids: a captured
     # call (fova_warp.graphs) checks its inputs on the host before every replay instead.
     if not (ref_feat.is_cuda and torch.cuda.is_current_stream_capturing()):
-        if ref_feat.is_cuda and _VALUE_CHECK == "deferred":
+        if ref_feat.is_cuda:
             # The verdict travels to pinned memory behind the inputs and is read once the sweep is
             # queued, so the host waits for the inputs, not for the sweep, and the GPU does not idle
             # through the rest of this call. Queuing first is safe: the kernels clamp non-finite
