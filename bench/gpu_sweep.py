@@ -56,6 +56,9 @@ VARIANTS = {
         (1, 0, False, True, True, 0),
     ),
 }
+# The texel-correlation kernels (kernels.sweep.texel_kernels, ERP) at these register caps
+# (min_blocks; 0: uncapped), timed and checked like the cooperative variants.
+TEXEL_VARIANTS = (0, 5, 6, 8)
 
 
 def random_pose(b: int, v: int, gen: torch.Generator, rotate: bool = True, shift: float = 0.3) -> torch.Tensor:
@@ -224,8 +227,12 @@ def variant_study(failures: list[str]) -> list[str]:
         want_gr = want_gr.permute(0, 2, 3, 1).reshape(1, h * w, c)
         want_gs = want_gs.permute(0, 1, 3, 4, 2).reshape(1, h * w, c)
         tol = 1e-4 if dtype == torch.float32 else 2e-3
-        for opts in VARIANTS[dtype]:
-            fwd, bwd = sweep_kernels.coop_kernels(WP_DTYPE[dtype], 4, 4, *opts)
+        kinds = [("coop", o) for o in VARIANTS[dtype]] + [("texel", m) for m in TEXEL_VARIANTS]
+        for kind, opts in kinds:
+            if kind == "coop":
+                fwd, bwd = sweep_kernels.coop_kernels(WP_DTYPE[dtype], 4, 4, *opts)
+            else:
+                fwd, bwd = sweep_kernels.texel_kernels(WP_DTYPE[dtype], 4, False, opts)
 
             def run_fwd(i, fwd=fwd, sets=sets, out=out, valid=valid):
                 r, s_ = sets[i]
@@ -264,14 +271,14 @@ def variant_study(failures: list[str]) -> list[str]:
             err = rel(out, want)
             gr64, gs64 = (x.to(torch.float64) for x in run_bwd(0))
             berr = max(rel(gr64, want_gr), rel(gs64, want_gs))
-            tf = kernel_ms(run_fwd, ("coop_fwd",))["coop_fwd"]
-            tb = kernel_ms(run_bwd, ("coop_bwd",))["coop_bwd"]
+            tf = kernel_ms(run_fwd, (f"{kind}_fwd",))[f"{kind}_fwd"]
+            tb = kernel_ms(run_bwd, (f"{kind}_bwd",))[f"{kind}_bwd"]
             lines.append(
-                f"variant {str(dtype)[6:]} {opts}: fwd kernel {tf * 1e3:7.1f} us bwd kernel {tb * 1e3:7.1f} us  "
+                f"variant {kind} {str(dtype)[6:]} {opts}: fwd kernel {tf * 1e3:7.1f} us bwd kernel {tb * 1e3:7.1f} us  "
                 f"rel err fwd {err:.1e} bwd {berr:.1e}"
             )
             if not (err < tol and berr < tol):
-                failures.append(f"variant {dtype} {opts}")
+                failures.append(f"variant {kind} {dtype} {opts}")
             print(lines[-1], flush=True)
     return lines
 
@@ -357,11 +364,12 @@ def bench_row(cube: bool, v: int, b: int, dtype, rotate: bool = True, generic: b
     row["naive_fb_ms"] = median_ms(naive_fb, 3)
     row["fused_fb_ms"] = median_ms(fused_fb, 3)
     try:
-        kern = kernel_ms(fused_fb, ("coop_fwd", "coop_bwd"))
+        kern = kernel_ms(fused_fb, ("coop_fwd", "coop_bwd", "texel_fwd", "texel_bwd"))
     except Exception as exc:  # the profiler is optional
         print("profiler failed:", repr(exc))
-        kern = {"coop_fwd": float("nan"), "coop_bwd": float("nan")}
-    row["fused_fwd_kernel_ms"], row["fused_bwd_kernel_ms"] = kern["coop_fwd"], kern["coop_bwd"]
+        kern = dict.fromkeys(("coop_fwd", "coop_bwd", "texel_fwd", "texel_bwd"), float("nan"))
+    row["fused_fwd_kernel_ms"] = kern["coop_fwd"] + kern["texel_fwd"]
+    row["fused_bwd_kernel_ms"] = kern["coop_bwd"] + kern["texel_bwd"]
     return row
 
 
@@ -372,15 +380,20 @@ def main() -> int:
     ap.add_argument("--variants", action="store_true", help="also time cooperative-kernel variants")
     ap.add_argument(
         "--coop",
-        choices=["default", "shuffle", "table", "quad", "table+reuse", "quad+reuse"],
+        choices=["default", "shuffle", "table", "quad", "table+reuse", "quad+reuse", "quad+reuse+texel"],
         default="default",
         help="cooperative kernels the op uses for the checks and the table (quad: table backward; "
-        "+reuse: the backward keeping repeated taps)",
+        "+reuse: the backward keeping repeated taps; +texel: texel-correlation kernels for gwc, G=8)",
     )
+    ap.add_argument("--texel-min-blocks", type=int, default=None, help="register cap of the op's texel kernels")
     args = ap.parse_args()
+    if args.texel_min_blocks is not None:
+        sweep_ops.TEXEL_MIN_BLOCKS = args.texel_min_blocks
     if args.coop != "default":
-        sweep_ops.COOP_VARIANT.update(table=args.coop == "table", quad="quad" in args.coop, reuse="reuse" in args.coop)
-    print(f"cooperative kernels: {sweep_ops.COOP_VARIANT}")
+        sweep_ops.COOP_VARIANT.update(
+            table=args.coop == "table", quad="quad" in args.coop, reuse="reuse" in args.coop, texel="texel" in args.coop
+        )
+    print(f"cooperative kernels: {sweep_ops.COOP_VARIANT}, texel min_blocks {sweep_ops.TEXEL_MIN_BLOCKS}")
     import warp as wp
 
     props = torch.cuda.get_device_properties(0)

@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     wp.config.quiet = True
     wp.init()
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    from gpu_sweep import VARIANTS
+    from gpu_sweep import TEXEL_VARIANTS, VARIANTS
 
     import fova_warp.kernels.cameras  # noqa: F401  (their modules register on import)
     import fova_warp.kernels.render  # noqa: F401
@@ -85,6 +85,11 @@ def main(argv: list[str] | None = None) -> int:
                 name = kernel.module.name
                 labels[name] = labels.get(name, f"{kernel.key} {str(dtype)[6:]}") + f" (op, reuse={reuse})"
         sweep_ops.COOP_VARIANT.update(default)
+        for cube in (False, True):  # the texel-correlation kernels at the study's register caps
+            for min_blocks in TEXEL_VARIANTS:
+                for kernel in sweep_kernels.texel_kernels(WP_DTYPE[dtype], 4, cube, min_blocks):
+                    rep = "cube" if cube else "erp"
+                    labels[kernel.module.name] = f"{kernel.key} {str(dtype)[6:]} {rep} min_blocks={min_blocks}"
 
     for pose_dtype in (wp.float32, wp.float64):  # the op's per-call geometry preparation
         for comp_dtype in (wp.float32, wp.float64):

@@ -218,14 +218,30 @@ _sweep.register_autograd(_sweep_grad, setup_context=_sweep_generic_setup)
 # Options of the cooperative kernels (kernels.sweep.coop_kernels) used by the ops: the `quad`
 # forward where it applies (C=128 in groups of 16, the model's features; 19 % faster than the
 # shuffle kernel on an H100), else the shuffle kernels, or the tap table with `table`; `reuse`:
-# the backward that scatters a run of equal taps once (22 % faster on an H100). bench/RESULTS.md
+# the backward that scatters a run of equal taps once (22 % faster on an H100); `texel`: the
+# texel-correlation kernels (kernels.sweep.texel_kernels) for gwc with G = 8. bench/RESULTS.md
 # has the figures; bench/gpu_sweep.py --coop picks another for a whole run, so that its checks
 # and timings cover it.
-COOP_VARIANT: dict[str, bool] = {"table": False, "quad": True, "reuse": True}
+COOP_VARIANT: dict[str, bool] = {"table": False, "quad": True, "reuse": True, "texel": False}
+TEXEL_MIN_BLOCKS = 0  # the texel kernels' register cap (blocks per multiprocessor; 0: none)
 
 
-def _coop_kernels(dtype: torch.dtype, c: int, groups: int):
+def _texel_applies(c: int, groups: int, fusion: int, faces: int, npix: int) -> bool:
+    return (
+        COOP_VARIANT["texel"]
+        and fusion == 0
+        and groups == _k.TEX_GROUPS
+        and c // 32 in (1, 2, 4)
+        and c % 32 == 0
+        and faces * npix < _k.TEX_MAX_KEYS
+    )
+
+
+def _coop_kernels(dtype: torch.dtype, c: int, groups: int, fusion: int = 0, cube: bool = False, npix: int = 0):
+    """(forward, backward) kernels the op launches for these features; `npix` = pixels per face."""
     cpl, lpg = _coop_config(c, groups, dtype)
+    if _texel_applies(c, groups, fusion, 6 if cube else 1, npix):
+        return _k.texel_kernels(WP_DTYPE[dtype], cpl, cube, TEXEL_MIN_BLOCKS)
     reuse = COOP_VARIANT["reuse"]
     if COOP_VARIANT["quad"] and (cpl, lpg) == (4, 4):  # its fastest setting in bench/RESULTS.md
         return _k.coop_kernels(WP_DTYPE[dtype], cpl, lpg, unroll=1, min_blocks=4, quad=True, reuse=reuse)
@@ -297,7 +313,7 @@ def _sweep_coop_impl(
     out, valid = _new_outputs(ref, rot, distances, groups, per_view)
     if out.numel() == 0:
         return out, valid
-    fwd, _ = _coop_kernels(ref.dtype, ref.shape[2], groups)
+    fwd, _ = _coop_kernels(ref.dtype, ref.shape[2], groups, fusion, cube, ref.shape[1])
     flags = (cube, width, height, groups, fusion, per_view)
     _coop_launch(fwd, ref, src, src_valid, rot, trans, distances, flags, [_wp_arg(out.reshape(-1)), _wp_arg(valid)])
     return out, valid
@@ -325,7 +341,7 @@ def _sweep_coop_backward_impl(
     grad_ref = torch.zeros(ref.shape, dtype=torch.float32, device=ref.device)
     grad_src = torch.zeros(src.shape, dtype=torch.float32, device=ref.device)
     if grad_out.numel() > 0:
-        _, bwd = _coop_kernels(ref.dtype, ref.shape[2], groups)
+        _, bwd = _coop_kernels(ref.dtype, ref.shape[2], groups, fusion, cube, ref.shape[1])
         flags = (cube, width, height, groups, fusion, per_view)
         _coop_launch(
             bwd,
