@@ -56,9 +56,9 @@ VARIANTS = {
         (1, 0, False, True, True, 0),
     ),
 }
-# The texel-correlation kernels (kernels.sweep.texel_kernels, ERP) at these register caps
-# (min_blocks; 0: uncapped), timed and checked like the cooperative variants.
-TEXEL_VARIANTS = (0, 5, 6, 8)
+# The texel-correlation kernels (kernels.sweep.texel_kernels, ERP): (min_blocks, batch), the
+# register cap (0: none) and the distinct texels loaded per step; timed and checked like the others.
+TEXEL_VARIANTS = ((0, 4), (5, 4), (0, 8), (5, 8))
 
 
 def random_pose(b: int, v: int, gen: torch.Generator, rotate: bool = True, shift: float = 0.3) -> torch.Tensor:
@@ -232,7 +232,7 @@ def variant_study(failures: list[str]) -> list[str]:
             if kind == "coop":
                 fwd, bwd = sweep_kernels.coop_kernels(WP_DTYPE[dtype], 4, 4, *opts)
             else:
-                fwd, bwd = sweep_kernels.texel_kernels(WP_DTYPE[dtype], 4, False, opts)
+                fwd, bwd = sweep_kernels.texel_kernels(WP_DTYPE[dtype], 4, False, *opts)
 
             def run_fwd(i, fwd=fwd, sets=sets, out=out, valid=valid):
                 r, s_ = sets[i]
@@ -385,15 +385,21 @@ def main() -> int:
         help="cooperative kernels the op uses for the checks and the table (quad: table backward; "
         "+reuse: the backward keeping repeated taps; +texel: texel-correlation kernels for gwc, G=8)",
     )
-    ap.add_argument("--texel-min-blocks", type=int, default=None, help="register cap of the op's texel kernels")
+    ap.add_argument("--texel-min-blocks", type=int, default=None, help="register cap of the op's texel forward")
+    ap.add_argument("--texel-batch", type=int, default=None, help="texels per step of the op's texel forward")
     args = ap.parse_args()
     if args.texel_min_blocks is not None:
         sweep_ops.TEXEL_MIN_BLOCKS = args.texel_min_blocks
+    if args.texel_batch is not None:
+        sweep_ops.TEXEL_BATCH = args.texel_batch
     if args.coop != "default":
         sweep_ops.COOP_VARIANT.update(
             table=args.coop == "table", quad="quad" in args.coop, reuse="reuse" in args.coop, texel="texel" in args.coop
         )
-    print(f"cooperative kernels: {sweep_ops.COOP_VARIANT}, texel min_blocks {sweep_ops.TEXEL_MIN_BLOCKS}")
+    print(
+        f"cooperative kernels: {sweep_ops.COOP_VARIANT}, texel forward min_blocks {sweep_ops.TEXEL_MIN_BLOCKS}, "
+        f"batch {sweep_ops.TEXEL_BATCH}"
+    )
     import warp as wp
 
     props = torch.cuda.get_device_properties(0)

@@ -51,8 +51,8 @@ def main() -> None:
             ev.record()
             ev.synchronize()
         print(f"pinned verdict round trip {1e6 * (time.perf_counter() - t0) / 100:.1f} us", flush=True)
-    k = kernel_ms(fb, ("coop_fwd", "coop_bwd"))
-    print(f"kernels: fwd {k['coop_fwd'] * 1e3:.1f} us  bwd {k['coop_bwd'] * 1e3:.1f} us", flush=True)
+    k = kernel_ms(fb, ("coop_fwd", "coop_bwd", "texel_fwd"))
+    print(f"kernels: fwd {(k['coop_fwd'] + k['texel_fwd']) * 1e3:.1f} us  bwd {k['coop_bwd'] * 1e3:.1f} us", flush=True)
     for _ in range(2):
         tf = median_ms(fwd, 3)
         tfb = median_ms(fb, 3)

@@ -1602,10 +1602,16 @@ def texel_keys(live: bool, corner: bool, faces: vec8i, texels: vec8i, w: wp.vec4
 
 
 @functools.cache
-def texel_kernels(feat_dtype: type, cpl: int, cube_map: bool, min_blocks: int = 0) -> tuple[wp.Kernel, wp.Kernel]:
+def texel_kernels(
+    feat_dtype: type, cpl: int, cube_map: bool, min_blocks: int = 0, batch: int = 4
+) -> tuple[wp.Kernel, wp.Kernel]:
     """(forward, backward) texel-correlation kernels, gwc with G = 8, C = 32 * cpl (cpl in 1, 2, 4),
     float16 or float32 channels-last features; arguments, layouts and launch as `coop_kernels`'
-    (`fusion` must be 0; launch with d_chunk <= TEX_MAX_D and faces * pixels < TEX_MAX_KEYS)."""
+    (`fusion` must be 0; launch with d_chunk <= TEX_MAX_D and faces * pixels < TEX_MAX_KEYS).
+    `batch`: distinct texels the forward loads per step (4 or 8: more loads in flight, more registers);
+    `min_blocks` as `coop_kernels`'."""
+    if batch not in (4, 8):
+        raise ValueError(f"batch must be 4 or 8, got {batch}")
     load = _LOADS[(feat_dtype, cpl)]
     red = _REDS[cpl]
     lane_vec = _LANE_VEC[cpl]
@@ -1714,7 +1720,7 @@ def texel_kernels(feat_dtype: type, cpl: int, cube_map: bool, min_blocks: int = 
                         acc_hi = wp.vec4f(0.0)
                         for base in range(0, n_u, TEX_ROUND):
                             top = wp.min(n_u, base + TEX_ROUND)
-                            for u0 in range(base, top, 4):
+                            for u0 in range(base, top, wp.static(batch)):
                                 k0 = texel_table(4, warp_id, u0)
                                 k1 = texel_table(4, warp_id, wp.min(u0 + 1, top - 1))
                                 k2 = texel_table(4, warp_id, wp.min(u0 + 2, top - 1))
@@ -1723,6 +1729,20 @@ def texel_kernels(feat_dtype: type, cpl: int, cube_map: bool, min_blocks: int = 
                                 c1 = lane_dot(r, wp.static(load)(src, (row0 + k1) * wp.static(chans) + e))
                                 c2 = lane_dot(r, wp.static(load)(src, (row0 + k2) * wp.static(chans) + e))
                                 c3 = lane_dot(r, wp.static(load)(src, (row0 + k3) * wp.static(chans) + e))
+                                if wp.static(batch == 8):
+                                    k4 = texel_table(4, warp_id, wp.min(u0 + 4, top - 1))
+                                    k5 = texel_table(4, warp_id, wp.min(u0 + 5, top - 1))
+                                    k6 = texel_table(4, warp_id, wp.min(u0 + 6, top - 1))
+                                    k7 = texel_table(4, warp_id, wp.min(u0 + 7, top - 1))
+                                    c4 = lane_dot(r, wp.static(load)(src, (row0 + k4) * wp.static(chans) + e))
+                                    c5 = lane_dot(r, wp.static(load)(src, (row0 + k5) * wp.static(chans) + e))
+                                    c6 = lane_dot(r, wp.static(load)(src, (row0 + k6) * wp.static(chans) + e))
+                                    c7 = lane_dot(r, wp.static(load)(src, (row0 + k7) * wp.static(chans) + e))
+                                    h4 = wp.where(lo, c4, c6) + shfl_xor_float(wp.where(lo, c6, c4), 2)
+                                    h5 = wp.where(lo, c5, c7) + shfl_xor_float(wp.where(lo, c7, c5), 2)
+                                    val = wp.where(even, h4, h5) + shfl_xor_float(wp.where(even, h5, h4), 1)
+                                    if u0 + 4 + q < top:
+                                        texel_values(1, warp_id, (u0 + 4 + q - base) * TEX_GROUPS + grp, val, vlo, vhi)
                                 # transposed butterfly over the group's 4 lanes: lane q ends with texel q's sum
                                 h0 = wp.where(lo, c0, c2) + shfl_xor_float(wp.where(lo, c2, c0), 2)
                                 h1 = wp.where(lo, c1, c3) + shfl_xor_float(wp.where(lo, c3, c1), 2)

@@ -9,11 +9,13 @@ same implementations through a plain autograd Function (`_dispatch`), which cost
 from __future__ import annotations
 
 import math
+import weakref
 
 import torch
 import warp as wp
+from warp._src.types import array_t as _ArrayDesc  # what wp.from_torch(return_ctype=True) builds
 
-from fova_warp._warp import WP_DTYPE, to_wp, torch_stream, wp_device
+from fova_warp._warp import WP_DTYPE, launch_stream, to_wp, torch_stream, wp_device
 from fova_warp.kernels import sweep as _k
 
 __all__ = ["build_cost_volume", "reciprocal_tangent_distances", "inverse_distances", "normalise_baseline"]
@@ -47,11 +49,18 @@ def _dummy_valid(device: torch.device) -> torch.Tensor:
 
 
 def _wp_arg(t: torch.Tensor, dtype=None, ctype: bool = True):
-    # Zero-copy launch argument; the ctype form skips building a wp.array (cheaper on hot
-    # paths) but only suits kernels that need no overload resolution.
-    if dtype is None:
-        return wp.from_torch(t.detach(), requires_grad=False, return_ctype=ctype)
-    return wp.from_torch(t.detach(), dtype=dtype, requires_grad=False, return_ctype=ctype)
+    """Zero-copy launch argument. The ctype form is a bare array descriptor built from the tensor's
+    pointer, shape and strides: no wp.array, none of `wp.from_torch`'s checks (about 22 per forward
+    and backward, a large share of the op's host time); it suits kernels that need no overload
+    resolution, with `t`'s dtype the kernel's (`dtype`: a Warp vector or matrix type whose trailing
+    dimensions fold into the element). The caller keeps `t` alive until the launch is queued."""
+    if not ctype:
+        if dtype is None:
+            return wp.from_torch(t.detach(), requires_grad=False)
+        return wp.from_torch(t.detach(), dtype=dtype, requires_grad=False)
+    ndim = t.ndim - (len(dtype._shape_) if dtype is not None else 0)
+    size = t.element_size()
+    return _ArrayDesc(t.data_ptr(), 0, ndim, t.shape[:ndim], tuple(s * size for s in t.stride()[:ndim]))
 
 
 def _geometry_args(
@@ -218,12 +227,14 @@ _sweep.register_autograd(_sweep_grad, setup_context=_sweep_generic_setup)
 # Options of the cooperative kernels (kernels.sweep.coop_kernels) used by the ops: the `quad`
 # forward where it applies (C=128 in groups of 16, the model's features; 19 % faster than the
 # shuffle kernel on an H100), else the shuffle kernels, or the tap table with `table`; `reuse`:
-# the backward that scatters a run of equal taps once (22 % faster on an H100); `texel`: the
-# texel-correlation kernels (kernels.sweep.texel_kernels) for gwc with G = 8. bench/RESULTS.md
-# has the figures; bench/gpu_sweep.py --coop picks another for a whole run, so that its checks
-# and timings cover it.
-COOP_VARIANT: dict[str, bool] = {"table": False, "quad": True, "reuse": True, "texel": False}
-TEXEL_MIN_BLOCKS = 0  # the texel kernels' register cap (blocks per multiprocessor; 0: none)
+# the backward that scatters a run of equal taps once (22 % faster on an H100), capped at 168
+# registers in the quad setting (another 10 %); `texel`: the texel-correlation forward
+# (kernels.sweep.texel_kernels) for gwc with G = 8 (12 % faster than quad on an H100; its backward
+# is slower than the reuse backward, which the op keeps). bench/RESULTS.md has the figures;
+# bench/gpu_sweep.py --coop picks another for a whole run, so that its checks and timings cover it.
+COOP_VARIANT: dict[str, bool] = {"table": False, "quad": True, "reuse": True, "texel": True}
+TEXEL_MIN_BLOCKS = 0  # the texel forward's register cap (blocks per multiprocessor; 0: none)
+TEXEL_BATCH = 4  # distinct texels it loads per step
 
 
 def _texel_applies(c: int, groups: int, fusion: int, faces: int, npix: int) -> bool:
@@ -231,8 +242,8 @@ def _texel_applies(c: int, groups: int, fusion: int, faces: int, npix: int) -> b
         COOP_VARIANT["texel"]
         and fusion == 0
         and groups == _k.TEX_GROUPS
-        and c // 32 in (1, 2, 4)
         and c % 32 == 0
+        and c // 32 in (1, 2, 4)
         and faces * npix < _k.TEX_MAX_KEYS
     )
 
@@ -240,12 +251,15 @@ def _texel_applies(c: int, groups: int, fusion: int, faces: int, npix: int) -> b
 def _coop_kernels(dtype: torch.dtype, c: int, groups: int, fusion: int = 0, cube: bool = False, npix: int = 0):
     """(forward, backward) kernels the op launches for these features; `npix` = pixels per face."""
     cpl, lpg = _coop_config(c, groups, dtype)
-    if _texel_applies(c, groups, fusion, 6 if cube else 1, npix):
-        return _k.texel_kernels(WP_DTYPE[dtype], cpl, cube, TEXEL_MIN_BLOCKS)
     reuse = COOP_VARIANT["reuse"]
+    wp_dtype = WP_DTYPE[dtype]
     if COOP_VARIANT["quad"] and (cpl, lpg) == (4, 4):  # its fastest setting in bench/RESULTS.md
-        return _k.coop_kernels(WP_DTYPE[dtype], cpl, lpg, unroll=1, min_blocks=4, quad=True, reuse=reuse)
-    return _k.coop_kernels(WP_DTYPE[dtype], cpl, lpg, table=COOP_VARIANT["table"], reuse=reuse)
+        fwd, bwd = _k.coop_kernels(wp_dtype, cpl, lpg, unroll=1, min_blocks=4, quad=True, reuse=reuse, bwd_min_blocks=3)
+    else:
+        fwd, bwd = _k.coop_kernels(wp_dtype, cpl, lpg, table=COOP_VARIANT["table"], reuse=reuse)
+    if _texel_applies(c, groups, fusion, 6 if cube else 1, npix):
+        fwd = _k.texel_kernels(wp_dtype, cpl, cube, TEXEL_MIN_BLOCKS, TEXEL_BATCH)[0]
+    return fwd, bwd
 
 
 def _coop_config(c: int, groups: int, dtype: torch.dtype) -> tuple[int, int] | None:
@@ -268,31 +282,31 @@ def _coop_launch(kernel, ref, src, src_valid, rot, trans, distances, flags, outp
     chunks = -(-d // chunk_max)
     d_chunk = -(-d // chunks)
     tiles = -(-npix // _k.COOP_TILE)
-    with torch_stream(ref):
-        wp.launch(
-            kernel,
-            dim=_k.COOP_BLOCK * b * f * chunks * tiles,
-            inputs=[
-                _wp_arg(ref.reshape(-1)),
-                _wp_arg(src.reshape(-1)),
-                *_geometry_args(src_valid, rot, trans, distances, ctype=True),
-                int(cube),
-                width,
-                height,
-                rot.shape[0] // b,
-                groups,
-                int(per_view),
-                int(src_valid is not None),
-                fusion,
-                tiles,
-                chunks,
-                d_chunk,
-                *extra,
-            ],
-            outputs=outputs,
-            block_dim=_k.COOP_BLOCK,
-            device=wp_device(ref),
-        )
+    wp.launch(
+        kernel,
+        dim=_k.COOP_BLOCK * b * f * chunks * tiles,
+        inputs=[
+            _wp_arg(ref.reshape(-1)),
+            _wp_arg(src.reshape(-1)),
+            *_geometry_args(src_valid, rot, trans, distances, ctype=True),
+            int(cube),
+            width,
+            height,
+            rot.shape[0] // b,
+            groups,
+            int(per_view),
+            int(src_valid is not None),
+            fusion,
+            tiles,
+            chunks,
+            d_chunk,
+            *extra,
+        ],
+        outputs=outputs,
+        block_dim=_k.COOP_BLOCK,
+        device=wp_device(ref),
+        stream=launch_stream(ref),
+    )
 
 
 def _sweep_coop_impl(
@@ -468,15 +482,41 @@ def _prepare_geometry(
     rot = torch.empty((b * v, 3, 3), dtype=comp, device=device)
     trans = torch.empty((b * v, 3), dtype=comp, device=device)
     bad = torch.zeros(2, dtype=torch.int32, device=device)
-    with torch_stream(pose):
-        wp.launch(
-            _k.geometry_kernel(WP_DTYPE[pose.dtype], WP_DTYPE[comp]),
-            dim=max(b * v, flat.numel()),
-            inputs=[_wp_arg(pose), _wp_arg(flat), _wp_arg(rot, _MAT33[comp]), _wp_arg(trans, _VEC3[comp])],
-            outputs=[_wp_arg(bad)],
-            device=wp_device(pose),
-        )
+    wp.launch(
+        _k.geometry_kernel(WP_DTYPE[pose.dtype], WP_DTYPE[comp]),
+        dim=max(b * v, flat.numel()),
+        inputs=[_wp_arg(pose), _wp_arg(flat), _wp_arg(rot, _MAT33[comp]), _wp_arg(trans, _VEC3[comp])],
+        outputs=[_wp_arg(bad)],
+        device=wp_device(pose),
+        stream=launch_stream(pose),
+    )
     return rot, trans, bad
+
+
+# The CUDA inputs whose values the last call checked: (pose, pose version, distances, distances
+# version), the tensors held weakly. Reading a verdict back waits for everything queued before it
+# on the stream (the previous step's backward, say), so a caller looping over the same poses and
+# hypotheses would wait every call; a tensor's version counter moves with every in-place change
+# torch makes to it, so while both are the same objects at the same versions their check stands.
+_CHECKED: list[tuple] = []
+
+
+def _already_checked(src_from_ref: torch.Tensor, distances: torch.Tensor) -> bool:
+    if not _CHECKED or src_from_ref.is_inference() or distances.is_inference():
+        return False
+    pose_ref, pose_version, dist_ref, dist_version = _CHECKED[0]
+    return (
+        pose_ref() is src_from_ref
+        and dist_ref() is distances
+        and src_from_ref._version == pose_version
+        and distances._version == dist_version
+    )
+
+
+def _remember_checked(src_from_ref: torch.Tensor, distances: torch.Tensor) -> None:
+    _CHECKED.clear()
+    if src_from_ref.is_cuda and not (src_from_ref.is_inference() or distances.is_inference()):
+        _CHECKED.append((weakref.ref(src_from_ref), src_from_ref._version, weakref.ref(distances), distances._version))
 
 
 def _raise_on_bad_values(bad: list[bool]) -> None:
@@ -603,7 +643,8 @@ def sweep_with(
     pending = None
     # Reading the verdict needs the host to see it, which CUDA-graph capture forbids: a captured
     # call (fova_warp.graphs) checks its inputs on the host before every replay instead.
-    if not (ref_feat.is_cuda and torch.cuda.is_current_stream_capturing()):
+    capturing = ref_feat.is_cuda and torch.cuda.is_current_stream_capturing()
+    if not capturing and not (ref_feat.is_cuda and _already_checked(src_from_ref, distances)):
         if ref_feat.is_cuda:
             # The verdict travels to pinned memory behind the inputs and is read once the sweep is
             # queued, so the host waits for the inputs, not for the sweep, and the GPU does not idle
@@ -668,6 +709,7 @@ def sweep_with(
         verdict, ready = pending
         ready.synchronize()
         _raise_on_bad_values(verdict.tolist())
+        _remember_checked(src_from_ref, distances)
     d = dist.shape[2]
     lead = (b, v) if per_view else (b,)
     spatial = (6, groups, d, w, w) if cube else (groups, d, h, w)
