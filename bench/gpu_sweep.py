@@ -56,9 +56,10 @@ VARIANTS = {
         (1, 0, False, True, True, 0),
     ),
 }
-# The texel-correlation kernels (kernels.sweep.texel_kernels, ERP): (min_blocks, batch), the
-# register cap (0: none) and the distinct texels loaded per step; timed and checked like the others.
-TEXEL_VARIANTS = ((0, 4), (5, 4), (0, 8), (5, 8))
+# The texel-correlation kernels (kernels.sweep.texel_kernels, ERP): (min_blocks, batch, fast_math),
+# the register cap (0: none), the distinct texels loaded per step and the forward's approximate
+# trigonometry; timed and checked like the others.
+TEXEL_VARIANTS = ((0, 4, False), (5, 4, False), (0, 8, False), (5, 8, False), (0, 4, True), (0, 8, True))
 
 
 def random_pose(b: int, v: int, gen: torch.Generator, rotate: bool = True, shift: float = 0.3) -> torch.Tensor:
@@ -387,18 +388,21 @@ def main() -> int:
     )
     ap.add_argument("--texel-min-blocks", type=int, default=None, help="register cap of the op's texel forward")
     ap.add_argument("--texel-batch", type=int, default=None, help="texels per step of the op's texel forward")
+    ap.add_argument("--texel-fast-math", type=int, choices=[0, 1], default=None, help="its approximate trigonometry")
     args = ap.parse_args()
     if args.texel_min_blocks is not None:
         sweep_ops.TEXEL_MIN_BLOCKS = args.texel_min_blocks
     if args.texel_batch is not None:
         sweep_ops.TEXEL_BATCH = args.texel_batch
+    if args.texel_fast_math is not None:
+        sweep_ops.TEXEL_FAST_MATH = bool(args.texel_fast_math)
     if args.coop != "default":
         sweep_ops.COOP_VARIANT.update(
             table=args.coop == "table", quad="quad" in args.coop, reuse="reuse" in args.coop, texel="texel" in args.coop
         )
     print(
         f"cooperative kernels: {sweep_ops.COOP_VARIANT}, texel forward min_blocks {sweep_ops.TEXEL_MIN_BLOCKS}, "
-        f"batch {sweep_ops.TEXEL_BATCH}"
+        f"batch {sweep_ops.TEXEL_BATCH}, fast_math {sweep_ops.TEXEL_FAST_MATH}"
     )
     import warp as wp
 

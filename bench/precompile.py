@@ -86,10 +86,10 @@ def main(argv: list[str] | None = None) -> int:
                 labels[name] = labels.get(name, f"{kernel.key} {str(dtype)[6:]}") + f" (op, reuse={reuse})"
         sweep_ops.COOP_VARIANT.update(default)
         for cube in (False, True):  # the texel-correlation kernels of the study and of the op
-            for min_blocks, batch in TEXEL_VARIANTS:
-                for kernel in sweep_kernels.texel_kernels(WP_DTYPE[dtype], 4, cube, min_blocks, batch):
+            for opts in TEXEL_VARIANTS:
+                for kernel in sweep_kernels.texel_kernels(WP_DTYPE[dtype], 4, cube, *opts):
                     rep = "cube" if cube else "erp"
-                    labels[kernel.module.name] = f"{kernel.key} {str(dtype)[6:]} {rep} {(min_blocks, batch)}"
+                    labels[kernel.module.name] = f"{kernel.key} {str(dtype)[6:]} {rep} {opts}"
             for kernel in sweep_ops._coop_kernels(dtype, 128, 8, 0, cube, 4096):
                 labels.setdefault(kernel.module.name, f"{kernel.key} {str(dtype)[6:]} (op)")
 

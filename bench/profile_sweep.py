@@ -2,7 +2,7 @@
 (float32, rotated pose), forward and backward, each launched twice (the first loads the module): a target for Nsight
 Compute, e.g. `ncu --clock-control none -k regex:coop --section SpeedOfLight --section Occupancy
 --section WarpStateStats --section MemoryWorkloadAnalysis python3 bench/profile_sweep.py` (every
-second report is the warm launch)."""
+second report is the warm launch). Name variants to run only those: `... profile_sweep.py texel`."""
 
 from __future__ import annotations
 
@@ -25,13 +25,15 @@ def main() -> None:
     src.requires_grad_()
     pose = random_pose(1, 1, gen).cuda()
     dist = reciprocal_tangent_distances(0.5, 100.0, 48).cuda()
-    variants = (
-        {"table": False, "quad": False, "reuse": False},
-        {"table": True, "quad": False, "reuse": False},
-        {"table": True, "quad": True, "reuse": False},
-        {"table": False, "quad": True, "reuse": True},
-    )
-    for variant in variants:
+    variants = {
+        "shuffle": {"table": False, "quad": False, "reuse": False, "texel": False},
+        "table": {"table": True, "quad": False, "reuse": False, "texel": False},
+        "quad": {"table": True, "quad": True, "reuse": False, "texel": False},
+        "quad+reuse": {"table": False, "quad": True, "reuse": True, "texel": False},
+        "texel": {"table": False, "quad": True, "reuse": True, "texel": True},
+    }
+    for name in sys.argv[1:] or list(variants):
+        variant = variants[name]
         sweep_ops.COOP_VARIANT.update(variant)
         for _ in range(2):
             vol, _ = sweep_with(ref, src, pose, dist, groups=8, impl="coop")

@@ -1603,13 +1603,14 @@ def texel_keys(live: bool, corner: bool, faces: vec8i, texels: vec8i, w: wp.vec4
 
 @functools.cache
 def texel_kernels(
-    feat_dtype: type, cpl: int, cube_map: bool, min_blocks: int = 0, batch: int = 4
+    feat_dtype: type, cpl: int, cube_map: bool, min_blocks: int = 0, batch: int = 4, fast_math: bool = False
 ) -> tuple[wp.Kernel, wp.Kernel]:
     """(forward, backward) texel-correlation kernels, gwc with G = 8, C = 32 * cpl (cpl in 1, 2, 4),
     float16 or float32 channels-last features; arguments, layouts and launch as `coop_kernels`'
     (`fusion` must be 0; launch with d_chunk <= TEX_MAX_D and faces * pixels < TEX_MAX_KEYS).
     `batch`: distinct texels the forward loads per step (4 or 8: more loads in flight, more registers);
-    `min_blocks` as `coop_kernels`'."""
+    `min_blocks` as `coop_kernels`'; `fast_math`: the forward's projection with the GPU's approximate
+    trigonometry and division (errors of a few float32 ulps on the directions, far below a texel)."""
     if batch not in (4, 8):
         raise ValueError(f"batch must be 4 or 8, got {batch}")
     load = _LOADS[(feat_dtype, cpl)]
@@ -1675,10 +1676,11 @@ def texel_kernels(
         vlo = wp.vec4f(0.0)
         vhi = wp.vec4f(0.0)
         for vp in range(passes):
-            for i in range(in_block, ntile, COOP_BLOCK):
-                smem_float(1, i, 0.0)
-            for i in range(in_block, nd * COOP_TILE, COOP_BLOCK):
-                smem_int(1, i, 0)
+            if views_per_pass > 1:  # sources add into the tile; one source writes all of it
+                for i in range(in_block, ntile, COOP_BLOCK):
+                    smem_float(1, i, 0.0)
+                for i in range(in_block, nd * COOP_TILE, COOP_BLOCK):
+                    smem_int(1, i, 0)
             block_sync()
             for jj in range(COOP_TILE / COOP_WARPS):
                 j = warp_id + jj * COOP_WARPS
@@ -1695,8 +1697,8 @@ def texel_kernels(
                             rep, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
                         )
                         live = seen and lane < nd
-                        if live:
-                            smem_int(acc_mode, lane * COOP_TILE + j, 1)
+                        if lane < nd:
+                            smem_int(acc_mode, lane * COOP_TILE + j, wp.where(live, 1, 0))
                         texel_table(0, warp_id, lane)
                         so, sc = texel_keys(live, corner, faces, texels, w, npix, warp_id)
                         warp_sync()
@@ -1768,20 +1770,18 @@ def texel_kernels(
             orow = rrow
             if per_view != 0:
                 orow = (b * num_views + vp) * num_faces + f
-            for i in range(in_block, ntile, COOP_BLOCK):
-                j = i % COOP_TILE
-                qq = i / COOP_TILE
-                dd = qq % nd
-                g = qq / nd
-                p = p0 + j
-                if p < npix:
-                    n = smem_int(0, dd * COOP_TILE + j, 0)
-                    acc = smem_float(0, i, 0.0)
-                    if n > 1:
-                        acc = acc / float(n)
-                    out[((orow * TEX_GROUPS + g) * num_d + d0 + dd) * npix + p] = feat_dtype(acc)
-                    if g == 0:
-                        valid[orow, d0 + dd, p] = wp.where(n > 0, wp.uint8(1), wp.uint8(0))
+            # the tile out, pixel-contiguous: warp w writes the hypotheses w, w + 4, ... of every
+            # group, lane = pixel (no index division per element)
+            p = p0 + lane
+            if p < npix:
+                for dd in range(warp_id, nd, COOP_WARPS):
+                    n = smem_int(0, dd * COOP_TILE + lane, 0)
+                    inv = wp.where(n > 1, 1.0 / float(n), 1.0)
+                    at = (orow * TEX_GROUPS * num_d + d0 + dd) * npix + p
+                    for g in range(TEX_GROUPS):
+                        acc = smem_float(0, (g * nd + dd) * COOP_TILE + lane, 0.0) * inv
+                        out[at + g * num_d * npix] = feat_dtype(acc)
+                    valid[orow, d0 + dd, p] = wp.where(n > 0, wp.uint8(1), wp.uint8(0))
             block_sync()
 
     @wp.kernel(module="unique", enable_backward=False, grid_stride=False, launch_bounds=bounds)
@@ -1964,4 +1964,5 @@ def texel_kernels(
 
     for kernel in (texel_fwd, texel_bwd):
         kernel.module.options["block_dim"] = COOP_BLOCK
+    texel_fwd.module.options["fast_math"] = fast_math
     return texel_fwd, texel_bwd
