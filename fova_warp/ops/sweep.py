@@ -229,13 +229,13 @@ _sweep.register_autograd(_sweep_grad, setup_context=_sweep_generic_setup)
 # shuffle kernel on an H100), else the shuffle kernels, or the tap table with `table`; `reuse`:
 # the backward that scatters a run of equal taps once (22 % faster on an H100), capped at 168
 # registers in the quad setting (another 10 %); `texel`: the texel-correlation forward
-# (kernels.sweep.texel_kernels) for gwc with G = 8 (12 % faster than quad on an H100; its backward
+# (kernels.sweep.texel_kernels) for gwc with G = 8 (27 % faster than quad on an H100; its backward
 # is slower than the reuse backward, which the op keeps). bench/RESULTS.md has the figures;
 # bench/gpu_sweep.py --coop picks another for a whole run, so that its checks and timings cover it.
 COOP_VARIANT: dict[str, bool] = {"table": False, "quad": True, "reuse": True, "texel": True}
 TEXEL_MIN_BLOCKS = 0  # the texel forward's register cap (blocks per multiprocessor; 0: none)
 TEXEL_BATCH = 4  # distinct texels it loads per step
-TEXEL_FAST_MATH = True  # its projection with approximate trigonometry (8 % faster on an H100)
+TEXEL_FAST_MATH = False  # approximate trigonometry: within 0-4 % of exact on an H100, so exact
 
 
 def _texel_applies(c: int, groups: int, fusion: int, faces: int, npix: int) -> bool:
