@@ -1496,8 +1496,8 @@ def coop_kernels(
 # ------------------------------------------------------------------- texel-correlation sweep
 # Group-wise correlation is linear in the sampled feature, so a hypothesis' bilinear sample
 # need never be formed: <r_g, sum_k w_k s_k> = sum_k w_k <r_g, s_k>. A pixel's hypotheses tap
-# far fewer distinct texels than taps (measured at the benchmark's pose: 57 of 192 per pixel over
-# 48 hypotheses; far hypotheses move less than a texel, neighbours share a column or a row), so
+# far fewer distinct texels than taps (at a pose like the benchmark's: 57 of 192 a pixel over 48
+# hypotheses; far hypotheses move less than a texel, neighbours share a column or a row), so
 # the texel kernels gather the distinct texels of a warp's hypotheses in a shared-memory hash
 # table, correlate each once with the reference (one coalesced 512-byte load per texel at C=128,
 # a transposed butterfly leaving lane 4g + q with group g of texel q of a batch of four), and
