@@ -7,12 +7,15 @@ import math
 import pytest
 import torch
 
+from fova_warp.ops import sweep as sweep_ops
 from fova_warp.ops.sweep import (
     build_cost_volume,
     inverse_distances,
     normalise_baseline,
     reciprocal_tangent_distances,
 )
+
+cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 
 
 def _erp_inputs(b=1, v=2, c=8, h=4, w=8):
@@ -76,6 +79,44 @@ def test_non_finite_poses_and_bad_distances_raise_value_error():
     for d in (torch.tensor([1.0, float("inf")]), torch.tensor([1.0, float("nan")]), torch.tensor([0.0, 1.0])):
         with pytest.raises(ValueError, match="distances"):
             build_cost_volume(ref, src, pose, d)
+
+
+def test_a_checked_input_pair_stands_only_while_both_tensors_are_unchanged():
+    # (the CUDA op skips reading its verdict back for the pair it checked last)
+    _, _, pose, dist = _erp_inputs()
+    other = dist.clone()
+    sweep_ops._remember_checked(pose, dist)
+    assert sweep_ops._already_checked(pose, dist)
+    assert not sweep_ops._already_checked(pose, other)  # another tensor with the same values
+    assert not sweep_ops._already_checked(pose.clone(), dist)
+    pose[0, 0, 0, 3] = 0.5  # an in-place change moves the version counter
+    assert not sweep_ops._already_checked(pose, dist)
+    sweep_ops._remember_checked(pose, dist)
+    dist.mul_(2.0)
+    assert not sweep_ops._already_checked(pose, dist)
+    sweep_ops._remember_checked(pose, other)
+    del pose  # held weakly: a freed tensor's address may come back as another tensor
+    assert not sweep_ops._CHECKED[0][0]() and not sweep_ops._already_checked(torch.eye(4).repeat(1, 2, 1, 1), other)
+    with torch.inference_mode():
+        frozen = torch.ones(2)
+    sweep_ops._remember_checked(frozen, frozen)  # no version counter: never remembered
+    assert not sweep_ops._CHECKED and not sweep_ops._already_checked(frozen, frozen)
+
+
+@cuda
+def test_cuda_poses_made_non_finite_in_place_after_a_good_call_still_raise():
+    ref, src, pose, dist = (t.cuda() for t in _erp_inputs())
+    build_cost_volume(ref, src, pose, dist)
+    build_cost_volume(ref, src, pose, dist)  # the pair is remembered as checked
+    pose[0, 1, 0, 3] = float("nan")
+    with pytest.raises(ValueError, match="src_from_ref"):
+        build_cost_volume(ref, src, pose, dist)
+    good = pose.clone()
+    good[0, 1, 0, 3] = 0.2
+    build_cost_volume(ref, src, good, dist)
+    dist[1] = -1.0
+    with pytest.raises(ValueError, match="distances"):
+        build_cost_volume(ref, src, good, dist)
 
 
 def test_dtype_and_device_mix_are_rejected_naming_the_argument():

@@ -516,7 +516,7 @@ def _already_checked(src_from_ref: torch.Tensor, distances: torch.Tensor) -> boo
 
 def _remember_checked(src_from_ref: torch.Tensor, distances: torch.Tensor) -> None:
     _CHECKED.clear()
-    if src_from_ref.is_cuda and not (src_from_ref.is_inference() or distances.is_inference()):
+    if not (src_from_ref.is_inference() or distances.is_inference()):
         _CHECKED.append((weakref.ref(src_from_ref), src_from_ref._version, weakref.ref(distances), distances._version))
 
 
