@@ -115,7 +115,10 @@ def view_taps(
 ):
     """Project `point` into one source; -> (seen, faces, texels, weights, corner)."""
     q = rot * point + trans
-    seen = wp.length(q) > type(point[0])(MIN_SOURCE_RANGE)
+    r = wp.length(q)
+    # A non-finite point (a bad pose or distance, which the op rejects after queuing the CUDA
+    # kernels) is unseen too: its taps must stay on the grid whatever a compiler makes of NaN.
+    seen = r > type(point[0])(MIN_SOURCE_RANGE) and wp.isfinite(r)
     if not seen:
         # Any direction keeps the tap arithmetic finite; the taps are never read.
         q = sph.vec3_like(point[0], 0.0, 0.0, 1.0)
