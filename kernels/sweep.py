@@ -13,6 +13,10 @@ Pf = pixels per face, row-major (y, x)):
   valid (B*Vout*F, D, Pf) uint8, with Vout = V when per_view else 1.
 Features may be float16, float32 or float64; geometry and accumulation run in float32 (float64
 for float64 features, so the tests can gradcheck the real kernels).
+
+Those are the generic kernels (CPU and CUDA, any shape). CUDA also has, further down, the
+cooperative kernels (a warp per pixel, channels-last, `coop_kernels`) and the texel-correlation
+kernels (gwc with G = 8, `texel_kernels`); fova_warp/ops/sweep.py picks among them.
 """
 
 from __future__ import annotations
