@@ -13,10 +13,14 @@ import weakref
 
 import torch
 import warp as wp
-from warp._src.types import array_t as _ArrayDesc  # what wp.from_torch(return_ctype=True) builds
 
 from fova_warp._warp import WP_DTYPE, launch_stream, to_wp, torch_stream, wp_device
 from fova_warp.kernels import sweep as _k
+
+try:  # the descriptor wp.from_torch(return_ctype=True) builds (Warp 1.19's layout)
+    from warp._src.types import array_t as _ArrayDesc
+except ImportError:  # another Warp: its own from_torch builds the descriptors
+    _ArrayDesc = None
 
 __all__ = ["build_cost_volume", "reciprocal_tangent_distances", "inverse_distances", "normalise_baseline"]
 
@@ -58,6 +62,9 @@ def _wp_arg(t: torch.Tensor, dtype=None, ctype: bool = True):
         if dtype is None:
             return wp.from_torch(t.detach(), requires_grad=False)
         return wp.from_torch(t.detach(), dtype=dtype, requires_grad=False)
+    if _ArrayDesc is None:
+        kwargs = {} if dtype is None else {"dtype": dtype}
+        return wp.from_torch(t.detach(), requires_grad=False, return_ctype=True, **kwargs)
     ndim = t.ndim - (len(dtype._shape_) if dtype is not None else 0)
     size = t.element_size()
     return _ArrayDesc(t.data_ptr(), 0, ndim, t.shape[:ndim], tuple(s * size for s in t.stride()[:ndim]))
