@@ -81,6 +81,14 @@ def test_non_finite_poses_and_bad_distances_raise_value_error():
             build_cost_volume(ref, src, pose, d)
 
 
+def test_a_volume_past_32_bit_indices_is_refused_before_any_work():
+    ref, src = torch.randn(1, 8, 64, 128), torch.randn(1, 1, 8, 64, 128)
+    pose = torch.eye(4).repeat(1, 1, 1, 1)
+    dist = torch.linspace(1.0, 2.0, 2**31 // (8 * 64 * 128) + 1)  # 8 groups x 8192 pixels x D > 2**31 - 1
+    with pytest.raises(ValueError, match="32-bit"):
+        build_cost_volume(ref, src, pose, dist)
+
+
 def test_a_checked_input_pair_stands_only_while_both_tensors_are_unchanged():
     # (the CUDA op skips reading its verdict back for the pair it checked last)
     _, _, pose, dist = _erp_inputs()

@@ -25,6 +25,7 @@ except ImportError:  # another Warp: its own from_torch builds the descriptors
 __all__ = ["build_cost_volume", "reciprocal_tangent_distances", "inverse_distances", "normalise_baseline"]
 
 _FLOATS = (torch.float16, torch.float32, torch.float64)
+_MAX_ELEMENTS = 2**31 - 1  # Warp's array shapes and strides are int32
 _FUSIONS = {"gwc": 0, "variance": 1}
 _MAT33 = {torch.float32: wp.mat33f, torch.float64: wp.mat33d}
 _VEC3 = {torch.float32: wp.vec3f, torch.float64: wp.vec3d}
@@ -647,6 +648,14 @@ def sweep_with(
     comp = _compute_dtype(ref_feat.dtype)
     dist_comp = distances.detach().to(comp)  # converted once, for the views and the checks
     dist = _distance_view(dist_comp, cube, b, h, w)
+    # Warp arrays and the kernels' flat offsets are 32-bit: a larger tensor would wrap silently.
+    volume = b * (v if per_view else 1) * dist.shape[1] * groups * dist.shape[2] * dist.shape[3]
+    largest = max(volume, src_feats.numel(), distances.numel())
+    if largest > _MAX_ELEMENTS:
+        raise ValueError(
+            f"build_cost_volume: this call's volume or inputs hold {largest} elements, more than the "
+            f"kernels' 32-bit indices reach ({_MAX_ELEMENTS}); sweep fewer hypotheses, views or samples at a time"
+        )
     rot, trans, bad = _prepare_geometry(src_from_ref, dist_comp, comp)
     pending = None
     # Reading the verdict needs the host to see it, which CUDA-graph capture forbids: a captured
