@@ -1510,8 +1510,9 @@ def coop_kernels(
 # a transposed butterfly leaving lane 4g + q with group g of texel q of a batch of four), and
 # blend the per-texel correlations with each hypothesis' weights. The backward runs the same
 # table the other way: each distinct texel gets its weighted sum of output gradients, then one
-# load and one vector atomic per lane. gwc only (variance is quadratic in the sample) and G = 8
-# (four lanes a group); the cooperative kernels cover everything else.
+# load and one vector atomic per lane (slower than the cooperative reuse backward on an H100, so
+# the op keeps that one; bench/RESULTS.md). gwc only (variance is quadratic in the sample) and
+# G = 8 (four lanes a group); the cooperative kernels cover everything else.
 
 TEX_GROUPS = 8
 TEX_MAX_D = COOP_SMEM_FLOATS // (TEX_GROUPS * COOP_TILE)  # hypotheses a pass sweeps: 24
