@@ -56,7 +56,7 @@ VARIANTS = {
         (1, 0, False, True, True, 0),
     ),
 }
-# The texel-correlation kernels (kernels.sweep.texel_kernels, ERP): (min_blocks, batch, fast_math),
+# The texel-correlation forward (kernels.sweep.texel_forward, ERP): (min_blocks, batch, fast_math),
 # the register cap (0: none), the distinct texels loaded per step and the forward's approximate
 # trigonometry; timed and checked like the others.
 TEXEL_VARIANTS = ((0, 4, False), (5, 4, False), (0, 8, False), (5, 8, False), (0, 4, True), (0, 8, True))
@@ -191,6 +191,13 @@ def kernel_ms(fn, keys: tuple[str, ...], iters: int = 6) -> dict[str, float]:
     return out
 
 
+def launch_forward(kernel, ref, src, rot, trans, dview, flags, out, valid) -> None:
+    """One cooperative-layout forward launch (kernels.sweep's coop or texel forward) on flat
+    channels-last rows ref (B*F, P, C), src (B*V*F, P, C), outside the op."""
+    outputs = [sweep_ops._wp_arg(out.reshape(-1)), sweep_ops._wp_arg(valid)]
+    sweep_ops._coop_launch(kernel, ref, src, None, rot, trans, dview, flags, outputs)
+
+
 def variant_study(failures: list[str]) -> list[str]:
     """Kernel-only times of cooperative-kernel variants at ERP 96x256, C=128, G=8, D=48, B=1, V=1,
     each checked first against the float64 generic kernel (forward and both gradients)."""
@@ -232,22 +239,11 @@ def variant_study(failures: list[str]) -> list[str]:
         for kind, opts in kinds:
             if kind == "coop":
                 fwd, bwd = sweep_kernels.coop_kernels(WP_DTYPE[dtype], 4, 4, *opts)
-            else:
-                fwd, bwd = sweep_kernels.texel_kernels(WP_DTYPE[dtype], 4, False, *opts)
+            else:  # a forward only
+                fwd, bwd = sweep_kernels.texel_forward(WP_DTYPE[dtype], 4, False, *opts), None
 
             def run_fwd(i, fwd=fwd, sets=sets, out=out, valid=valid):
-                r, s_ = sets[i]
-                sweep_ops._coop_launch(
-                    fwd,
-                    r,
-                    s_,
-                    None,
-                    rot,
-                    trans,
-                    dview,
-                    flags,
-                    [sweep_ops._wp_arg(out.reshape(-1)), sweep_ops._wp_arg(valid)],
-                )
+                launch_forward(fwd, *sets[i], rot, trans, dview, flags, out, valid)
 
             def run_bwd(i, bwd=bwd, sets=sets, gout=gout):
                 r, s_ = sets[i]
@@ -270,15 +266,19 @@ def variant_study(failures: list[str]) -> list[str]:
             run_fwd(0)
             torch.cuda.synchronize()
             err = rel(out, want)
-            gr64, gs64 = (x.to(torch.float64) for x in run_bwd(0))
-            berr = max(rel(gr64, want_gr), rel(gs64, want_gs))
             tf = kernel_ms(run_fwd, (f"{kind}_fwd",))[f"{kind}_fwd"]
-            tb = kernel_ms(run_bwd, (f"{kind}_bwd",))[f"{kind}_bwd"]
-            lines.append(
-                f"variant {kind} {str(dtype)[6:]} {opts}: fwd kernel {tf * 1e3:7.1f} us bwd kernel {tb * 1e3:7.1f} us  "
-                f"rel err fwd {err:.1e} bwd {berr:.1e}"
-            )
-            if not (err < tol and berr < tol):
+            line = f"variant {kind} {str(dtype)[6:]} {opts}: fwd kernel {tf * 1e3:7.1f} us"
+            ok = err < tol
+            if bwd is not None:
+                gr64, gs64 = (x.to(torch.float64) for x in run_bwd(0))
+                berr = max(rel(gr64, want_gr), rel(gs64, want_gs))
+                tb = kernel_ms(run_bwd, (f"{kind}_bwd",))[f"{kind}_bwd"]
+                line += f" bwd kernel {tb * 1e3:7.1f} us  rel err fwd {err:.1e} bwd {berr:.1e}"
+                ok = ok and berr < tol
+            else:
+                line += f"  rel err fwd {err:.1e}"
+            lines.append(line)
+            if not ok:
                 failures.append(f"variant {kind} {dtype} {opts}")
             print(lines[-1], flush=True)
     return lines
@@ -365,12 +365,12 @@ def bench_row(cube: bool, v: int, b: int, dtype, rotate: bool = True, generic: b
     row["naive_fb_ms"] = median_ms(naive_fb, 3)
     row["fused_fb_ms"] = median_ms(fused_fb, 3)
     try:
-        kern = kernel_ms(fused_fb, ("coop_fwd", "coop_bwd", "texel_fwd", "texel_bwd"))
+        kern = kernel_ms(fused_fb, ("coop_fwd", "coop_bwd", "texel_fwd"))
     except Exception as exc:  # the profiler is optional
         print("profiler failed:", repr(exc))
-        kern = dict.fromkeys(("coop_fwd", "coop_bwd", "texel_fwd", "texel_bwd"), float("nan"))
+        kern = dict.fromkeys(("coop_fwd", "coop_bwd", "texel_fwd"), float("nan"))
     row["fused_fwd_kernel_ms"] = kern["coop_fwd"] + kern["texel_fwd"]
-    row["fused_bwd_kernel_ms"] = kern["coop_bwd"] + kern["texel_bwd"]
+    row["fused_bwd_kernel_ms"] = kern["coop_bwd"]
     return row
 
 

@@ -85,11 +85,11 @@ def main(argv: list[str] | None = None) -> int:
                 name = kernel.module.name
                 labels[name] = labels.get(name, f"{kernel.key} {str(dtype)[6:]}") + f" (op, reuse={reuse})"
         sweep_ops.COOP_VARIANT.update(default)
-        for cube in (False, True):  # the texel-correlation kernels of the study and of the op
+        for cube in (False, True):  # the texel-correlation forwards of the study and of the op
             for opts in TEXEL_VARIANTS:
-                for kernel in sweep_kernels.texel_kernels(WP_DTYPE[dtype], 4, cube, *opts):
-                    rep = "cube" if cube else "erp"
-                    labels[kernel.module.name] = f"{kernel.key} {str(dtype)[6:]} {rep} {opts}"
+                kernel = sweep_kernels.texel_forward(WP_DTYPE[dtype], 4, cube, *opts)
+                rep = "cube" if cube else "erp"
+                labels[kernel.module.name] = f"{kernel.key} {str(dtype)[6:]} {rep} {opts}"
             for kernel in sweep_ops._coop_kernels(dtype, 128, 8, 0, cube, 4096):
                 labels.setdefault(kernel.module.name, f"{kernel.key} {str(dtype)[6:]} (op)")
 

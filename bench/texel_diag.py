@@ -19,17 +19,16 @@ import torch
 import warp as wp
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from gpu_sweep import features, kernel_ms, random_pose  # noqa: E402
+from gpu_sweep import features, kernel_ms, launch_forward, random_pose  # noqa: E402
 
-from fova_warp.ops import sweep as sweep_ops  # noqa: E402
 from fova_warp.ops.sweep import reciprocal_tangent_distances  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 base = open(os.path.join(HERE, "..", "kernels", "sweep.py")).read()
 base = base.replace("from . import spherical as sph", "from fova_warp.kernels import spherical as sph")
-i = base.index("def texel_kernels(")
+i = base.index("def texel_forward(")
 fwd_start = base.index("    def texel_fwd(", i)
-fwd_end = base.index("    @wp.kernel", fwd_start)
+fwd_end = base.index("    texel_fwd.module.options", fwd_start)
 exps = {
     "base": [],
     "const_taps": [
@@ -70,7 +69,7 @@ def variants():
             spec = importlib.util.spec_from_file_location(f"texel_diag_{name}_{int(fm)}", path)
             mod = importlib.util.module_from_spec(spec)
             spec.loader.exec_module(mod)
-            f, _ = mod.texel_kernels(wp.float32, 4, False, 0, 4)
+            f = mod.texel_forward(wp.float32, 4, False, 0, 4)
             f.module.options["fast_math"] = fm
             yield name, fm, f
 
@@ -101,16 +100,7 @@ def main() -> None:
     for name, fm, f in variants():
 
         def run(i, f=f):
-            sweep_ops._coop_launch(
-                f,
-                *sets[i],
-                None,
-                rot,
-                trans,
-                dview,
-                flags,
-                [sweep_ops._wp_arg(out.reshape(-1)), sweep_ops._wp_arg(valid)],
-            )
+            launch_forward(f, *sets[i], rot, trans, dview, flags, out, valid)
 
         t = kernel_ms(run, ("texel_fwd",))["texel_fwd"]
         print(f"diag {name:12s} fast_math={fm}: {t * 1e3:7.1f} us", flush=True)

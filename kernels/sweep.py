@@ -16,7 +16,7 @@ for float64 features, so the tests can gradcheck the real kernels).
 
 Those are the generic kernels (CPU and CUDA, any shape). CUDA also has, further down, the
 cooperative kernels (a warp per pixel, channels-last, `coop_kernels`) and the texel-correlation
-kernels (gwc with G = 8, `texel_kernels`); fova_warp/ops/sweep.py picks among them.
+forward (gwc with G = 8, `texel_forward`); fova_warp/ops/sweep.py picks among them.
 """
 
 from __future__ import annotations
@@ -1508,11 +1508,10 @@ def coop_kernels(
 # the texel kernels gather the distinct texels of a warp's hypotheses in a shared-memory hash
 # table, correlate each once with the reference (one coalesced 512-byte load per texel at C=128,
 # a transposed butterfly leaving lane 4g + q with group g of texel q of a batch of four), and
-# blend the per-texel correlations with each hypothesis' weights. The backward runs the same
-# table the other way: each distinct texel gets its weighted sum of output gradients, then one
-# load and one vector atomic per lane (slower than the cooperative reuse backward on an H100, so
-# the op keeps that one; bench/RESULTS.md). gwc only (variance is quadratic in the sample) and
-# G = 8 (four lanes a group); the cooperative kernels cover everything else.
+# blend the per-texel correlations with each hypothesis' weights. Forward only: a backward on the
+# same table (one load and one vector atomic per distinct texel) measured slower than the
+# cooperative reuse backward (bench/RESULTS.md). gwc only (variance is quadratic in the sample)
+# and G = 8 (four lanes a group); the cooperative kernels cover everything else.
 
 TEX_GROUPS = 8
 TEX_MAX_D = COOP_SMEM_FLOATS // (TEX_GROUPS * COOP_TILE)  # hypotheses a pass sweeps: 24
@@ -1568,10 +1567,7 @@ def texel_table(mode: int, warp: int, a: int) -> int:
 @wp.func_native(
     _ON_CUDA.format(
         cuda=f"""__shared__ float4 ctab[{COOP_WARPS}][{TEX_ROUND * TEX_GROUPS // 4}];
-float* c = reinterpret_cast<float*>(ctab[warp]);
-if (mode == 1) {{ c[i] = x; return x; }}
-if (mode == 2) {{ atomicAdd(c + i, x); return x; }}
-if (mode == 3) return c[i];
+if (mode == 1) {{ reinterpret_cast<float*>(ctab[warp])[i] = x; return x; }}
 const float4 a = ctab[warp][2 * i];
 const float4 b = ctab[warp][2 * i + 1];
 lo = wp::vec_t<4, wp::float32>(a.x, a.y, a.z, a.w);
@@ -1581,8 +1577,8 @@ return x;""",
     )
 )
 def texel_values(mode: int, warp: int, i: int, x: wp.float32, lo: wp.ref[wp.vec4f], hi: wp.ref[wp.vec4f]) -> wp.float32:
-    """A warp's (TEX_ROUND, 8) per-texel, per-group values: mode 0 reads row i into lo (groups
-    0-3) and hi (4-7), 1 writes element i = x, 2 adds x to it atomically, 3 returns it."""
+    """A warp's (TEX_ROUND, 8) per-texel, per-group correlations: mode 0 reads row i into lo
+    (groups 0-3) and hi (4-7), 1 writes element i = x."""
     ...
 
 
@@ -1610,11 +1606,11 @@ def texel_keys(live: bool, corner: bool, faces: vec8i, texels: vec8i, w: wp.vec4
 
 
 @functools.cache
-def texel_kernels(
+def texel_forward(
     feat_dtype: type, cpl: int, cube_map: bool, min_blocks: int = 0, batch: int = 4, fast_math: bool = False
-) -> tuple[wp.Kernel, wp.Kernel]:
-    """(forward, backward) texel-correlation kernels, gwc with G = 8, C = 32 * cpl (cpl in 1, 2, 4),
-    float16 or float32 channels-last features; arguments, layouts and launch as `coop_kernels`'
+) -> wp.Kernel:
+    """The texel-correlation forward, gwc with G = 8, C = 32 * cpl (cpl in 1, 2, 4), float16 or
+    float32 channels-last features; arguments, layouts and launch as `coop_kernels`' forward
     (`fusion` must be 0; launch with d_chunk <= TEX_MAX_D and faces * pixels < TEX_MAX_KEYS).
     `batch`: distinct texels the forward loads per step (4 or 8: more loads in flight, more registers);
     `min_blocks` as `coop_kernels`'; `fast_math`: the forward's projection with the GPU's approximate
@@ -1622,8 +1618,6 @@ def texel_kernels(
     if batch not in (4, 8):
         raise ValueError(f"batch must be 4 or 8, got {batch}")
     load = _LOADS[(feat_dtype, cpl)]
-    red = _REDS[cpl]
-    lane_vec = _LANE_VEC[cpl]
     chans = 32 * cpl
     bounds = (COOP_BLOCK, min_blocks) if min_blocks > 0 else COOP_BLOCK
 
@@ -1792,185 +1786,6 @@ def texel_kernels(
                     valid[orow, d0 + dd, p] = wp.where(n > 0, wp.uint8(1), wp.uint8(0))
             block_sync()
 
-    @wp.kernel(module="unique", enable_backward=False, grid_stride=False, launch_bounds=bounds)
-    def texel_bwd(
-        ref: wp.array(dtype=feat_dtype),
-        src: wp.array(dtype=feat_dtype),
-        src_valid: wp.array2d(dtype=wp.uint8),
-        rot: wp.array(dtype=wp.mat33f),
-        trans: wp.array(dtype=wp.vec3f),
-        distances: wp.array4d(dtype=wp.float32),
-        cube: int,
-        width: int,
-        height: int,
-        num_views: int,
-        groups: int,
-        per_view: int,
-        has_valid: int,
-        fusion: int,
-        tiles: int,
-        chunks: int,
-        d_chunk: int,
-        grad_out: wp.array(dtype=feat_dtype),
-        # outputs (accumulated into: zero them first)
-        grad_ref: wp.array(dtype=wp.float32),
-        grad_src: wp.array(dtype=wp.float32),
-    ):
-        grad_unit = feat_dtype(1.0)  # (names feat_dtype in the body, so the annotations can see it)
-        tid = wp.tid()
-        lane = tid % 32
-        in_block = tid % COOP_BLOCK
-        warp_id = in_block / 32
-        t = tid / COOP_BLOCK
-        tile = t % tiles
-        t = t / tiles
-        chunk = t % chunks
-        t = t / chunks
-        rep = wp.static(1 if cube_map else 0)
-        num_faces = wp.static(6 if cube_map else 1)
-        f = t % num_faces
-        b = t / num_faces
-        npix = distances.shape[3]
-        num_d = distances.shape[2]
-        p0 = tile * COOP_TILE
-        d0 = chunk * d_chunk
-        nd = wp.min(d_chunk, num_d - d0)
-        rrow = b * num_faces + f
-        ntile = TEX_GROUPS * nd * COOP_TILE
-        passes = wp.where(per_view != 0, num_views, 1)
-        views_per_pass = wp.where(per_view != 0, 1, num_views)
-        mean_views = per_view == 0 and num_views > 1
-        scale = float(TEX_GROUPS) / float(wp.static(chans))
-        e = lane * wp.static(cpl)
-        grp = lane / 4
-        vlo = wp.vec4f(0.0)
-        vhi = wp.vec4f(0.0)
-        for vp in range(passes):
-            if mean_views:  # the gradient of a mean over the sources that see the point
-                for jj in range(COOP_TILE / COOP_WARPS):
-                    j = warp_id + jj * COOP_WARPS
-                    p = p0 + j
-                    if p < npix:
-                        ray = ref_ray(rep, f, p % width, p / width, width, height, wp.float32(0.0))
-                        dist = distances[b, f, d0 + wp.min(lane, nd - 1), p]
-                        n = count_seen(
-                            rep, rot, trans, ray * dist, width, height, src_valid, b, num_views, num_faces, has_valid
-                        )
-                        if lane < nd:
-                            smem_int(1, lane * COOP_TILE + j, n)
-                block_sync()
-            orow = rrow
-            if per_view != 0:
-                orow = (b * num_views + vp) * num_faces + f
-            for i in range(in_block, ntile, COOP_BLOCK):
-                j = i % COOP_TILE
-                qq = i / COOP_TILE
-                dd = qq % nd
-                g = qq / nd
-                p = p0 + j
-                gv = wp.float32(0.0)
-                if p < npix:
-                    gv = float(grad_out[((orow * TEX_GROUPS + g) * num_d + d0 + dd) * npix + p] * grad_unit) * scale
-                    if mean_views:
-                        n = smem_int(0, dd * COOP_TILE + j, 0)
-                        if n > 1:
-                            gv = gv / float(n)
-                smem_float(1, i, gv)
-            block_sync()
-            for jj in range(COOP_TILE / COOP_WARPS):
-                j = warp_id + jj * COOP_WARPS
-                p = p0 + j
-                if p < npix:
-                    r = wp.static(load)(ref, (rrow * npix + p) * wp.static(chans) + e)
-                    ray = ref_ray(rep, f, p % width, p / width, width, height, wp.float32(0.0))
-                    dd = wp.min(lane, nd - 1)
-                    dist = distances[b, f, d0 + dd, p]
-                    point = ray * dist
-                    # this lane's hypothesis' output gradients, groups 0-3 and 4-7
-                    g_lo = wp.vec4f(0.0)
-                    g_hi = wp.vec4f(0.0)
-                    for g4 in range(4):
-                        g_lo[g4] = smem_float(0, (g4 * nd + dd) * COOP_TILE + j, 0.0)
-                        g_hi[g4] = smem_float(0, ((g4 + 4) * nd + dd) * COOP_TILE + j, 0.0)
-                    grad_r = lane_vec(0.0)
-                    for vv in range(views_per_pass):
-                        bv = b * num_views + vp + vv
-                        srow = bv * num_faces
-                        seen, faces, texels, w, corner = view_taps(
-                            rep, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
-                        )
-                        live = seen and lane < nd
-                        texel_table(0, warp_id, lane)
-                        so, sc = texel_keys(live, corner, faces, texels, w, npix, warp_id)
-                        warp_sync()
-                        io = wp.vec4i(
-                            texel_table(2, warp_id, so[0]),
-                            texel_table(2, warp_id, so[1]),
-                            texel_table(2, warp_id, so[2]),
-                            texel_table(2, warp_id, so[3]),
-                        )
-                        ic = wp.vec4i(
-                            texel_table(2, warp_id, sc[0]),
-                            texel_table(2, warp_id, sc[1]),
-                            texel_table(2, warp_id, sc[2]),
-                            texel_table(2, warp_id, sc[3]),
-                        )
-                        n_u = texel_table(3, warp_id, 0)
-                        wo = w * wp.where(corner, 0.5, 1.0)
-                        wc = w * 0.5
-                        row0 = srow * npix
-                        for base in range(0, n_u, TEX_ROUND):
-                            top = wp.min(n_u, base + TEX_ROUND)
-                            for i in range(lane, (top - base) * TEX_GROUPS, 32):
-                                texel_values(1, warp_id, i, 0.0, vlo, vhi)
-                            warp_sync()
-                            # each distinct texel's output gradient: its taps' weights times their
-                            # hypotheses' gradients, summed (shared-memory atomics)
-                            for k in range(4):
-                                if io[k] >= base and io[k] < top:
-                                    for g4 in range(4):
-                                        row = (io[k] - base) * TEX_GROUPS
-                                        texel_values(2, warp_id, row + g4, wo[k] * g_lo[g4], vlo, vhi)
-                                        texel_values(2, warp_id, row + g4 + 4, wo[k] * g_hi[g4], vlo, vhi)
-                                if ic[k] >= base and ic[k] < top:
-                                    for g4 in range(4):
-                                        row = (ic[k] - base) * TEX_GROUPS
-                                        texel_values(2, warp_id, row + g4, wc[k] * g_lo[g4], vlo, vhi)
-                                        texel_values(2, warp_id, row + g4 + 4, wc[k] * g_hi[g4], vlo, vhi)
-                            warp_sync()
-                            for u0 in range(base, top, 4):
-                                # four texels' loads issued before their atomics (each an ordering point)
-                                u1 = wp.min(u0 + 1, top - 1)
-                                u2 = wp.min(u0 + 2, top - 1)
-                                u3 = wp.min(u0 + 3, top - 1)
-                                at0 = (row0 + texel_table(4, warp_id, u0)) * wp.static(chans) + e
-                                at1 = (row0 + texel_table(4, warp_id, u1)) * wp.static(chans) + e
-                                at2 = (row0 + texel_table(4, warp_id, u2)) * wp.static(chans) + e
-                                at3 = (row0 + texel_table(4, warp_id, u3)) * wp.static(chans) + e
-                                a0 = texel_values(3, warp_id, (u0 - base) * TEX_GROUPS + grp, 0.0, vlo, vhi)
-                                a1 = texel_values(3, warp_id, (u1 - base) * TEX_GROUPS + grp, 0.0, vlo, vhi)
-                                a2 = texel_values(3, warp_id, (u2 - base) * TEX_GROUPS + grp, 0.0, vlo, vhi)
-                                a3 = texel_values(3, warp_id, (u3 - base) * TEX_GROUPS + grp, 0.0, vlo, vhi)
-                                a1 = wp.where(u0 + 1 < top, a1, 0.0)
-                                a2 = wp.where(u0 + 2 < top, a2, 0.0)
-                                a3 = wp.where(u0 + 3 < top, a3, 0.0)
-                                s0 = wp.static(load)(src, at0)
-                                s1 = wp.static(load)(src, at1)
-                                s2 = wp.static(load)(src, at2)
-                                s3 = wp.static(load)(src, at3)
-                                grad_r += s0 * a0 + s1 * a1 + s2 * a2 + s3 * a3
-                                wp.static(red)(grad_src, at0, r * a0)
-                                if u0 + 1 < top:
-                                    wp.static(red)(grad_src, at1, r * a1)
-                                if u0 + 2 < top:
-                                    wp.static(red)(grad_src, at2, r * a2)
-                                if u0 + 3 < top:
-                                    wp.static(red)(grad_src, at3, r * a3)
-                            warp_sync()
-                    wp.static(red)(grad_ref, (rrow * npix + p) * wp.static(chans) + e, grad_r)
-            block_sync()
-
-    for kernel in (texel_fwd, texel_bwd):
-        kernel.module.options["block_dim"] = COOP_BLOCK
+    texel_fwd.module.options["block_dim"] = COOP_BLOCK
     texel_fwd.module.options["fast_math"] = fast_math
-    return texel_fwd, texel_bwd
+    return texel_fwd

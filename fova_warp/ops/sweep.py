@@ -237,24 +237,13 @@ _sweep.register_autograd(_sweep_grad, setup_context=_sweep_generic_setup)
 # shuffle kernel on an H100), else the shuffle kernels, or the tap table with `table`; `reuse`:
 # the backward that scatters a run of equal taps once (22 % faster on an H100), capped at 168
 # registers in the quad setting (another 10 %); `texel`: the texel-correlation forward
-# (kernels.sweep.texel_kernels) for gwc with G = 8 (27 % faster than quad on an H100; its backward
-# is slower than the reuse backward, which the op keeps). bench/RESULTS.md has the figures;
+# (kernels.sweep.texel_forward) for gwc with G = 8 (27 % faster than quad on an H100; the backward
+# stays the reuse kernel). bench/RESULTS.md has the figures;
 # bench/gpu_sweep.py --coop picks another for a whole run, so that its checks and timings cover it.
 COOP_VARIANT: dict[str, bool] = {"table": False, "quad": True, "reuse": True, "texel": True}
 TEXEL_MIN_BLOCKS = 0  # the texel forward's register cap (blocks per multiprocessor; 0: none)
 TEXEL_BATCH = 4  # distinct texels it loads per step
 TEXEL_FAST_MATH = False  # approximate trigonometry: within 0-4 % of exact on an H100, so exact
-
-
-def _texel_applies(c: int, groups: int, fusion: int, faces: int, npix: int) -> bool:
-    return (
-        COOP_VARIANT["texel"]
-        and fusion == 0
-        and groups == _k.TEX_GROUPS
-        and c % 32 == 0
-        and c // 32 in (1, 2, 4)
-        and faces * npix < _k.TEX_MAX_KEYS
-    )
 
 
 def _coop_kernels(dtype: torch.dtype, c: int, groups: int, fusion: int = 0, cube: bool = False, npix: int = 0):
@@ -266,8 +255,10 @@ def _coop_kernels(dtype: torch.dtype, c: int, groups: int, fusion: int = 0, cube
         fwd, bwd = _k.coop_kernels(wp_dtype, cpl, lpg, unroll=1, min_blocks=4, quad=True, reuse=reuse, bwd_min_blocks=3)
     else:
         fwd, bwd = _k.coop_kernels(wp_dtype, cpl, lpg, table=COOP_VARIANT["table"], reuse=reuse)
-    if _texel_applies(c, groups, fusion, 6 if cube else 1, npix):
-        fwd = _k.texel_kernels(wp_dtype, cpl, cube, TEXEL_MIN_BLOCKS, TEXEL_BATCH, TEXEL_FAST_MATH)[0]
+    # the texel forward: gwc in groups of 8 (any cooperative C then has 4 lanes a group), texel keys in range
+    faces = 6 if cube else 1
+    if COOP_VARIANT["texel"] and fusion == 0 and groups == _k.TEX_GROUPS and faces * npix < _k.TEX_MAX_KEYS:
+        fwd = _k.texel_forward(wp_dtype, cpl, cube, TEXEL_MIN_BLOCKS, TEXEL_BATCH, TEXEL_FAST_MATH)
     return fwd, bwd
 
 
