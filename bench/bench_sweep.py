@@ -1,9 +1,11 @@
-"""CPU benchmark of build_cost_volume (the generic Warp kernel: CPU kernels run serially) against
-the naive torch sweep (bench/naive_sweep.py: grid_sample into the full warped volume, then the
-group mean; its grid precomputed, and in "naive+proj" computed in the timing as the fused op
-does), forward and forward+backward, at a small shape: ERP 32x64 and cube 6x16x16,
-C=32, G=8, D=16, B=1, V=1, float32, a random rotation and translation between the views.
-`pytest bench/bench_sweep.py --benchmark-only` (torch threads in the header)."""
+"""CPU benchmark of build_cost_volume ("fused": on the CPU, gwc runs the pixel kernels, a thread
+per pixel with a channel loop per distinct source texel; "generic": the thread-per-hypothesis
+kernels; Warp's CPU kernels run serially) against the naive torch sweep (bench/naive_sweep.py:
+grid_sample into the full warped volume, then the group mean; its grid precomputed, and in
+"naive+proj" computed in the timing as the fused op does), forward and forward+backward, at a
+small shape: ERP 32x64 and cube 6x16x16, C=32, G=8, D=16, B=1, V=1, float32, a random rotation
+and translation between the views. `pytest bench/bench_sweep.py --benchmark-only` (torch threads
+in the header)."""
 
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from naive_sweep import cube_pad_index, naive_cost_volume, sampling_grid  # noqa: E402
 
-from fova_warp.ops.sweep import build_cost_volume, inverse_distances  # noqa: E402
+from fova_warp.ops.sweep import inverse_distances, sweep_with  # noqa: E402
 
 C, G, D = 32, 8, 16
 
@@ -42,8 +44,8 @@ def shape_name(cube: bool) -> str:
     return f"{'cube 6x16x16' if cube else 'ERP 32x64'} C={C} G={G} D={D} B=1 V=1 float32"
 
 
-def fused(ref, src, pose, dist):
-    return build_cost_volume(ref, src, pose, dist, groups=G)[0]
+def fused(ref, src, pose, dist, impl="auto"):
+    return sweep_with(ref, src, pose, dist, groups=G, impl=impl)[0]
 
 
 def naive(ref, src, grid, index):
@@ -57,14 +59,14 @@ def naive_proj(ref, src, pose, dist, cube, index):
 
 
 @pytest.mark.parametrize("cube", [False, True], ids=["erp", "cube"])
-@pytest.mark.parametrize("impl", ["fused", "naive", "naive+proj"])
+@pytest.mark.parametrize("impl", ["fused", "generic", "naive", "naive+proj"])
 def test_sweep_forward(benchmark, threads, cube, impl):
     ref, src, pose, dist, grid, index = setup(cube)
     # both project in float32: a few 1e-5 apart at the seam
     torch.testing.assert_close(fused(ref, src, pose, dist), naive(ref, src, grid, index), rtol=1e-4, atol=2e-4)
     benchmark.group = f"sweep forward {shape_name(cube)}, torch threads {threads}"
-    if impl == "fused":
-        benchmark(fused, ref, src, pose, dist)
+    if impl in ("fused", "generic"):
+        benchmark(fused, ref, src, pose, dist, "auto" if impl == "fused" else impl)
     elif impl == "naive":
         benchmark(naive, ref, src, grid, index)
     else:
@@ -73,7 +75,7 @@ def test_sweep_forward(benchmark, threads, cube, impl):
 
 
 @pytest.mark.parametrize("cube", [False, True], ids=["erp", "cube"])
-@pytest.mark.parametrize("impl", ["fused", "naive"])
+@pytest.mark.parametrize("impl", ["fused", "generic", "naive"])
 def test_sweep_forward_backward(benchmark, threads, cube, impl):
     ref, src, pose, dist, grid, index = setup(cube)
     ref.requires_grad_(True)
@@ -81,7 +83,10 @@ def test_sweep_forward_backward(benchmark, threads, cube, impl):
     seed = torch.randn_like(fused(ref, src, pose, dist))
 
     def step():
-        out = fused(ref, src, pose, dist) if impl == "fused" else naive(ref, src, grid, index)
+        if impl == "naive":
+            out = naive(ref, src, grid, index)
+        else:
+            out = fused(ref, src, pose, dist, "auto" if impl == "fused" else impl)
         return torch.autograd.grad(out, (ref, src), seed)
 
     benchmark.group = f"sweep forward+backward {shape_name(cube)}, torch threads {threads}"

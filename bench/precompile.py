@@ -4,8 +4,8 @@
     python bench/precompile.py --arch 90 --cache .warp-cache      # then, on the GPU machine:
     WARP_CACHE_PATH=.warp-cache python bench/gpu_sweep.py          # loads instead of compiling
 
-Covers the modules of kernels/ (every declared overload) and the cooperative sweep kernels the
-ops and `bench/gpu_sweep.py --variants` build. Prints each module's registers per thread and
+Covers the modules of kernels/ (every declared overload), the cooperative sweep kernels the
+ops and `bench/gpu_sweep.py --variants` build, and the gwc pixel kernels. Prints each module's registers per thread and
 stack frame (bytes; spills show as frames larger than the 32-64 bytes of the kernels' small
 local arrays), read from the cubin: the resource report that decides occupancy.
 """
@@ -93,6 +93,9 @@ def main(argv: list[str] | None = None) -> int:
             for kernel in sweep_ops._coop_kernels(dtype, 128, 8, 0, cube, 4096):
                 labels.setdefault(kernel.module.name, f"{kernel.key} {str(dtype)[6:]} (op)")
 
+    for width in sweep_kernels.PIX_WIDTHS:  # the gwc pixel kernels (impl="pixel"; the CPU's default)
+        for kernel in sweep_kernels.pixel_kernels(width):
+            labels[kernel.module.name] = f"{kernel.key} width {width}"
     for pose_dtype in (wp.float32, wp.float64):  # the op's per-call geometry preparation
         for comp_dtype in (wp.float32, wp.float64):
             sweep_kernels.geometry_kernel(pose_dtype, comp_dtype)

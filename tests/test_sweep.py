@@ -13,7 +13,8 @@ import math
 import pytest
 import torch
 
-from fova_warp.ops.sweep import build_cost_volume
+from fova_warp.kernels import sweep as sweep_kernels
+from fova_warp.ops.sweep import build_cost_volume, sweep_with
 
 FACE_AXES = torch.tensor(
     [  # rows: image x, image y, optical axis of faces +X, -X, +Y, -Y, +Z, -Z (DESIGN.md)
@@ -228,17 +229,24 @@ CASES = [  # (cube, B, V, C, H, W, G, D)
 ]
 
 
-@pytest.mark.parametrize("fusion", ["gwc", "variance"])
+# On the CPU, "auto" sweeps gwc with the pixel kernels and variance with the generic ones; the
+# generic gwc kernels (CUDA's fallback) are pinned here so that they stay checked too.
+FUSION_IMPLS = [("gwc", "auto"), ("gwc", "generic"), ("variance", "auto")]
+
+
+@pytest.mark.parametrize(("fusion", "impl"), FUSION_IMPLS, ids=lambda x: x)
 @pytest.mark.parametrize("per_view", [False, True])
 @pytest.mark.parametrize("case", CASES, ids=lambda c: f"{'cube' if c[0] else 'erp'}-B{c[1]}V{c[2]}")
-def test_sweep_matches_float64_twin_with_random_poses_and_masks(case, fusion, per_view):
+def test_sweep_matches_float64_twin_with_random_poses_and_masks(case, fusion, impl, per_view):
     cube, b, v, c, h, w, g, d = case
     gen = torch.Generator().manual_seed(7 + b * 10 + v)
     ref, src, pose = random_inputs(cube, b, v, c, h, w, gen)
     src_valid = random_src_valid(cube, b, v, h, w, gen)
     dist = 0.5 + 2.5 * torch.rand(b, d, dtype=torch.float64, generator=gen)
     for mask in (None, src_valid):
-        vol, valid = build_cost_volume(ref, src, pose, dist, fusion=fusion, groups=g, src_valid=mask, per_view=per_view)
+        vol, valid = sweep_with(
+            ref, src, pose, dist, fusion=fusion, groups=g, src_valid=mask, per_view=per_view, impl=impl
+        )
         want, want_valid = twin_cost_volume(ref, src, pose, dist, fusion, g, mask, per_view)
         assert vol.shape == want.shape and valid.shape == want_valid.shape
         torch.testing.assert_close(valid, want_valid)
@@ -321,10 +329,10 @@ def test_sweep_low_precision_features_match_twin(cube, dtype):
         torch.testing.assert_close(valid, want_valid)
 
 
-@pytest.mark.parametrize("fusion", ["gwc", "variance"])
+@pytest.mark.parametrize(("fusion", "impl"), FUSION_IMPLS, ids=lambda x: x)
 @pytest.mark.parametrize("per_view", [False, True])
 @pytest.mark.parametrize("cube", [False, True], ids=["erp", "cube"])
-def test_sweep_gradients_match_twin(cube, fusion, per_view):
+def test_sweep_gradients_match_twin(cube, fusion, impl, per_view):
     gen = torch.Generator().manual_seed(17)
     b, v, c, h, w, d = 2, 3, 4, 4, 8, 3
     hh, ww = (3, 3) if cube else (h, w)
@@ -333,7 +341,8 @@ def test_sweep_gradients_match_twin(cube, fusion, per_view):
     dist = 0.5 + 2.5 * torch.rand(d, dtype=torch.float64, generator=gen)
     ref.requires_grad_(True)
     src.requires_grad_(True)
-    vol, _ = build_cost_volume(ref, src, pose, dist, fusion=fusion, groups=2, src_valid=src_valid, per_view=per_view)
+    kw = {"fusion": fusion, "groups": 2, "src_valid": src_valid, "per_view": per_view, "impl": impl}
+    vol, _ = sweep_with(ref, src, pose, dist, **kw)
     want, _ = twin_cost_volume(ref, src, pose, dist, fusion, 2, src_valid, per_view)
     seed = torch.randn(vol.shape, dtype=torch.float64, generator=gen)
     g_ref, g_src = torch.autograd.grad((vol * seed).sum(), (ref, src))
@@ -342,9 +351,9 @@ def test_sweep_gradients_match_twin(cube, fusion, per_view):
     torch.testing.assert_close(g_src, w_src, rtol=1e-9, atol=1e-10)
 
 
-@pytest.mark.parametrize("fusion", ["gwc", "variance"])
+@pytest.mark.parametrize(("fusion", "impl"), FUSION_IMPLS, ids=lambda x: x)
 @pytest.mark.parametrize("cube", [False, True], ids=["erp", "cube"])
-def test_sweep_passes_gradcheck_in_float64(cube, fusion):
+def test_sweep_passes_gradcheck_in_float64(cube, fusion, impl):
     gen = torch.Generator().manual_seed(19)
     b, v, c, h, w = 1, 2, 4, 2, 4
     hh, ww = (2, 2) if cube else (h, w)
@@ -355,12 +364,13 @@ def test_sweep_passes_gradcheck_in_float64(cube, fusion):
     for per_view in (False, True):
 
         def fn(r, s, per_view=per_view):
-            return build_cost_volume(r, s, pose, dist, fusion=fusion, groups=2, per_view=per_view)[0]
+            return sweep_with(r, s, pose, dist, fusion=fusion, groups=2, per_view=per_view, impl=impl)[0]
 
         assert torch.autograd.gradcheck(fn, (ref, src), eps=1e-6, atol=1e-7, rtol=1e-5)
 
 
-def test_sweep_float16_gradients_match_float64():
+@pytest.mark.parametrize("fusion", ["gwc", "variance"])
+def test_sweep_float16_gradients_match_float64(fusion):
     gen = torch.Generator().manual_seed(23)
     ref, src, pose = random_inputs(False, 1, 2, 8, 4, 8, gen)
     dist = torch.tensor([0.6, 2.0, 3.0], dtype=torch.float64)
@@ -369,7 +379,7 @@ def test_sweep_float16_gradients_match_float64():
     for dtype in (torch.float64, torch.float16):
         r = ref.to(dtype).requires_grad_(True)
         s = src.to(dtype).requires_grad_(True)
-        vol, _ = build_cost_volume(r, s, pose, dist, fusion="variance", groups=2)
+        vol, _ = build_cost_volume(r, s, pose, dist, fusion=fusion, groups=2)
         grads.append(torch.autograd.grad((vol.double() * seed).sum(), (r, s)))
     for g64, g16 in zip(*grads, strict=True):
         assert g16.dtype == torch.float16
@@ -400,3 +410,50 @@ def test_culled_reference_faces_are_zero_unseen_and_the_rest_match_twin(fusion, 
     expected = torch.autograd.grad((want * keep * seed).sum(), (ref, src))
     for x, y in zip(got, expected, strict=True):
         torch.testing.assert_close(x, y, rtol=1e-9, atol=1e-10)
+
+
+@pytest.mark.parametrize("groups", [2, 8, 16])  # the pixel kernels' three static group widths
+@pytest.mark.parametrize("cube", [False, True], ids=["erp", "cube"])
+def test_pixel_kernels_long_sweeps_evict_and_still_match_twin(cube, groups):
+    """A long sweep under wide baselines taps far more distinct texels than a pixel's cache
+    holds, so the forward recomputes evicted texels and the backward scatters them on eviction;
+    both must still equal the twin, for one source and two, averaged and per view."""
+    gen = torch.Generator().manual_seed(29 + groups)
+    b, v, c, h, w, d = 1, 2, 16, 16, 32, 40
+    hh, ww = (8, 8) if cube else (h, w)
+    ref, src, _ = random_inputs(cube, b, v, c, hh, ww, gen)
+    pose = random_poses(b, v, gen, max_shift=1.0)
+    src_valid = random_src_valid(cube, b, v, hh, ww, gen)
+    # per-pixel hypotheses in random order: successive ones land far apart
+    shape = (b, 6, d, ww, ww) if cube else (b, d, h, w)
+    dist = 0.2 + 3.0 * torch.rand(shape, dtype=torch.float64, generator=gen)
+    assert sweep_kernels.pixel_width(groups) == {2: 4, 8: 8, 16: 16}[groups]
+    # many pixels tap more distinct texels than the cache holds
+    rays = cube_rays(ww) if cube else erp_rays(h, w)
+    flat = dist[0].transpose(0, 1).reshape(d, -1) if cube else dist[0].reshape(d, -1)
+    q = (flat[..., None] * rays) @ pose[0, 0, :3, :3].T + pose[0, 0, :3, 3]
+    if cube:
+        face, px, py = cube_project(q, ww)
+        corners = torch.stack([face, px.floor(), py.floor()], -1)
+    else:
+        lon, theta = torch.atan2(q[..., 0], q[..., 2]), torch.acos(-q[..., 1] / q.norm(dim=-1))
+        corners = torch.stack([(lon / math.pi + 1) * w / 2 - 0.5, theta / math.pi * h - 0.5], -1).floor()
+    quad = torch.tensor([[0, 0], [0, 1], [1, 0], [1, 1]], dtype=corners.dtype)
+    quad = torch.cat([torch.zeros(4, corners.shape[-1] - 2, dtype=quad.dtype), quad], -1)
+    taps = (corners[:, :, None] + quad).transpose(0, 1).reshape(rays.shape[0], -1, corners.shape[-1])
+    distinct = torch.tensor([len(set(map(tuple, t.tolist()))) for t in taps])
+    assert (distinct > sweep_kernels.PIX_SLOTS).float().mean() > 0.3, distinct
+    for views, per_view in ((1, False), (2, False), (2, True)):
+        r = ref.clone().requires_grad_(True)
+        s = src[:, :views].clone().requires_grad_(True)
+        kw = {"groups": groups, "src_valid": src_valid[:, :views], "per_view": per_view}
+        vol, valid = sweep_with(r, s, pose[:, :views], dist, impl="pixel", **kw)
+        want, want_valid = twin_cost_volume(r, s, pose[:, :views], dist, "gwc", groups, kw["src_valid"], per_view)
+        torch.testing.assert_close(valid, want_valid)
+        assert valid.float().mean() > 0.1
+        torch.testing.assert_close(vol, want, rtol=1e-10, atol=1e-10)
+        seed = torch.randn(vol.shape, dtype=torch.float64, generator=gen)
+        got = torch.autograd.grad((vol * seed).sum(), (r, s))
+        expected = torch.autograd.grad((want * seed).sum(), (r, s))
+        for a, e in zip(got, expected, strict=True):
+            torch.testing.assert_close(a, e, rtol=1e-9, atol=1e-10)

@@ -127,6 +127,38 @@ def test_cuda_poses_made_non_finite_in_place_after_a_good_call_still_raise():
         build_cost_volume(ref, src, good, dist)
 
 
+@cuda
+@pytest.mark.parametrize("cube", [False, True], ids=["erp", "cube"])
+def test_cuda_generic_pixel_and_cooperative_kernels_agree_with_the_cpu(cube):
+    """Every CUDA path of gwc (the cooperative default, the generic and the pixel kernels) gives
+    the CPU's volume and gradients: one op, whatever the kernels."""
+    from fova_warp.ops.sweep import sweep_with
+
+    gen = torch.Generator().manual_seed(3)
+    shape = (2, 6, 32, 8, 8) if cube else (2, 32, 8, 16)
+    ref = torch.randn(shape, generator=gen)
+    src = torch.randn((2, 2, *shape[1:]), generator=gen)
+    pose = torch.eye(4).repeat(2, 2, 1, 1)
+    q, _ = torch.linalg.qr(torch.randn(4, 3, 3, generator=gen))
+    pose[:, :, :3, :3] = (q * torch.det(q)[:, None, None]).reshape(2, 2, 3, 3)
+    pose[:, :, :3, 3] = 0.3 * torch.randn(2, 2, 3, generator=gen)
+    dist = torch.linspace(0.5, 4.0, 12)
+    seed = torch.randn((2, 2, 6, 8, 12, 8, 8) if cube else (2, 2, 8, 12, 8, 16), generator=gen)
+    results = {}
+    for device, impl in (("cpu", "auto"), ("cuda", "auto"), ("cuda", "generic"), ("cuda", "pixel")):
+        r = ref.to(device).requires_grad_(True)
+        s = src.to(device).requires_grad_(True)
+        vol, valid = sweep_with(r, s, pose.to(device), dist.to(device), groups=8, per_view=True, impl=impl)
+        grads = torch.autograd.grad((vol * seed.to(device)).sum(), (r, s))
+        results[device, impl] = [t.cpu() for t in (vol, valid, *grads)]
+    want = results["cpu", "auto"]
+    assert want[1].float().mean() > 0.2
+    for key, got in results.items():
+        torch.testing.assert_close(got[1], want[1], msg=str(key))
+        for a, e in zip(got[:1] + got[2:], want[:1] + want[2:], strict=True):
+            torch.testing.assert_close(a, e, rtol=1e-4, atol=1e-4, msg=str(key))
+
+
 def test_dtype_and_device_mix_are_rejected_naming_the_argument():
     ref, src, pose, dist = _erp_inputs()
     with pytest.raises(TypeError, match="src_feats"):
@@ -224,8 +256,17 @@ def test_kernel_choice_is_checked():
         sweep_with(ref, src, pose, dist, impl="fast")
     with pytest.raises(ValueError, match="coop"):  # the cooperative kernels are CUDA-only
         sweep_with(ref, src, pose, dist, groups=4, impl="coop")
-    a, _ = sweep_with(ref, src, pose, dist, groups=4, impl="generic")
+    with pytest.raises(ValueError, match="pixel"):  # the pixel kernels are gwc's only
+        sweep_with(ref, src, pose, dist, groups=4, fusion="variance", impl="pixel")
+    wide_ref, wide_src, _, _ = _erp_inputs(c=32)
+    with pytest.raises(ValueError, match="pixel"):
+        sweep_with(wide_ref, wide_src, pose, dist, groups=32, impl="pixel")
+    # on the CPU, "auto" is the pixel kernels for gwc and the generic ones for variance
+    a, _ = sweep_with(ref, src, pose, dist, groups=4, impl="pixel")
     b, _ = build_cost_volume(ref, src, pose, dist, groups=4)
+    torch.testing.assert_close(a, b, rtol=0, atol=0)
+    a, _ = sweep_with(ref, src, pose, dist, groups=4, fusion="variance", impl="generic")
+    b, _ = build_cost_volume(ref, src, pose, dist, groups=4, fusion="variance")
     torch.testing.assert_close(a, b, rtol=0, atol=0)
 
 

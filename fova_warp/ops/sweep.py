@@ -30,7 +30,7 @@ _FUSIONS = {"gwc": 0, "variance": 1}
 _MAT33 = {torch.float32: wp.mat33f, torch.float64: wp.mat33d}
 _VEC3 = {torch.float32: wp.vec3f, torch.float64: wp.vec3d}
 _FWD = (_k.sweep_gwc_fwd, _k.sweep_variance_fwd)
-_IMPLS = ("auto", "generic", "coop")
+_IMPLS = ("auto", "generic", "pixel", "coop")
 _BWD = (_k.sweep_gwc_bwd, _k.sweep_variance_bwd)
 
 
@@ -120,18 +120,19 @@ def _sweep_impl(
     groups: int,
     fusion: int,
     per_view: bool,
+    by_pixel: bool,
     ref_faces: torch.Tensor | None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    bf, _, npix = ref.shape
-    b, _, d, _ = distances.shape
+    bf = ref.shape[0]  # channels-first (B*F, C, Pf), or channels-last for the pixel kernels
+    b, _, d, npix = distances.shape
     v = rot.shape[0] // b
     out, valid = _new_outputs(ref, rot, distances, groups, per_view)
     if out.numel() == 0:
         return out, valid
     with torch_stream(ref):
         wp.launch(
-            _FWD[fusion],
-            dim=bf * d * npix,
+            _k.pixel_kernels(_k.pixel_width(groups))[0] if by_pixel else _FWD[fusion],
+            dim=bf * npix if by_pixel else bf * d * npix,
             inputs=[
                 to_wp(ref),
                 to_wp(src),
@@ -169,19 +170,20 @@ def _sweep_backward_impl(
     groups: int,
     fusion: int,
     per_view: bool,
+    by_pixel: bool,
     ref_faces: torch.Tensor | None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     comp = _compute_dtype(ref.dtype)
     # Scatter-adds accumulate in the compute dtype (float32 for float16 features).
     grad_ref = torch.zeros(ref.shape, dtype=comp, device=ref.device)
     grad_src = torch.zeros(src.shape, dtype=comp, device=ref.device)
-    bf, _, npix = ref.shape
-    d = distances.shape[2]
+    bf = ref.shape[0]
+    d, npix = distances.shape[2:]
     if grad_out.numel() > 0:
         with torch_stream(ref):
             wp.launch(
-                _BWD[fusion],
-                dim=bf * d * npix,
+                _k.pixel_kernels(_k.pixel_width(groups))[1] if by_pixel else _BWD[fusion],
+                dim=bf * npix if by_pixel else bf * d * npix,
                 inputs=[
                     to_wp(ref),
                     to_wp(src),
@@ -206,7 +208,9 @@ _sweep_backward = torch.library.custom_op("fova_warp::sweep_backward", _sweep_ba
 
 
 @_sweep_backward.register_fake
-def _(grad_out, ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view, faces):
+def _(
+    grad_out, ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view, by_pixel, faces
+):
     return ref.new_empty(ref.shape), src.new_empty(src.shape)
 
 
@@ -226,7 +230,7 @@ def _sweep_grad(ctx, grad_out, grad_valid):
     *saved, ref_faces = ctx.saved_tensors
     backward = _sweep_backward_impl if getattr(ctx, "eager", False) else _sweep_backward
     grads = backward(grad_out.contiguous(), *saved, *ctx.flags, ref_faces)
-    return *grads, None, None, None, None, None, None, None, None, None, None, None
+    return *grads, None, None, None, None, None, None, None, None, None, None, None, None
 
 
 _sweep.register_autograd(_sweep_grad, setup_context=_sweep_generic_setup)
@@ -612,9 +616,11 @@ def sweep_with(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """`build_cost_volume` with a choice of kernels (tests and benchmarks pin one):
     "generic" (thread per hypothesis and pixel, channels-first; CPU and CUDA, any shape and
-    dtype), "coop" (CUDA, float16/32, C/32 in {1, 2, 4} channels per lane, gwc or variance with
-    one source or per view; channels-last features are used in place, others are transposed
-    into a copy) or "auto" (coop where it applies, else generic)."""
+    dtype), "pixel" (gwc with G <= 16: thread per pixel looping over the hypotheses, a channel
+    loop per distinct source texel; CPU and CUDA, fastest on the CPU), "coop" (CUDA,
+    float16/32, C/32 in {1, 2, 4} channels per lane, gwc or variance with one source or per
+    view; channels-last features are used in place, others are transposed into a copy) or
+    "auto" (coop where it applies on CUDA, pixel where it applies on the CPU, else generic)."""
     if impl not in _IMPLS:
         raise ValueError(f"impl must be one of {_IMPLS}, got {impl!r}")
     # the kernels load float16/32/64 only; bfloat16 has float32's range, so it is swept in float32
@@ -697,21 +703,40 @@ def sweep_with(
     )
     if impl == "coop" and not coop_ok:
         raise ValueError(f"impl='coop' does not cover this call (device, dtype, C={c}, groups={groups}, fusion)")
-    use_coop = impl != "generic" and coop_ok
+    pixel_ok = fusion == "gwc" and groups <= _k.PIX_MAX_GROUPS
+    if impl == "pixel" and not pixel_ok:
+        raise ValueError(f"impl='pixel' covers gwc with groups <= {_k.PIX_MAX_GROUPS}, got {fusion!r}, groups={groups}")
+    use_coop = impl in ("auto", "coop") and coop_ok
+    by_pixel = impl == "pixel" or (impl == "auto" and not ref_feat.is_cuda and pixel_ok)
     if use_coop:
-        # Channels-last views: free when the features already are channels-last in memory.
-        last = (0, 2, 3, 1) if not cube else (0, 1, 3, 4, 2)
-        ref_in = ref_feat.permute(*last).contiguous().reshape(b * f, npix, c)
-        src_in = src_feats.permute(0, 1, *[a + 1 for a in last[1:]]).contiguous().reshape(b * v * f, npix, c)
+        ref_in, src_in = _channels_last(ref_feat, src_feats, cube, b, v, c, npix)
         # 16-byte vector loads need aligned rows (a view into a larger tensor may not be).
         ref_in, src_in = (t if t.data_ptr() % 16 == 0 else t.clone() for t in (ref_in, src_in))
         args = (ref_in, src_in, valid_rows, rot, trans, dist, cube, w, h, groups, _FUSIONS[fusion], per_view)
         out, valid = _dispatch(_sweep_coop, _sweep_coop_impl, _sweep_setup, _sweep_coop_grad, *args)
     else:
-        ref_in = ref_feat.contiguous().reshape(b * f, c, npix)
-        src_in = src_feats.contiguous().reshape(b * v * f, c, npix)
+        if by_pixel:
+            ref_in, src_in = _channels_last(ref_feat, src_feats, cube, b, v, c, npix)
+        else:
+            ref_in = ref_feat.contiguous().reshape(b * f, c, npix)
+            src_in = src_feats.contiguous().reshape(b * v * f, c, npix)
         faces = None if ref_faces is None else ref_faces.contiguous().view(torch.uint8).reshape(-1)
-        args = (ref_in, src_in, valid_rows, rot, trans, dist, cube, w, h, groups, _FUSIONS[fusion], per_view, faces)
+        args = (
+            ref_in,
+            src_in,
+            valid_rows,
+            rot,
+            trans,
+            dist,
+            cube,
+            w,
+            h,
+            groups,
+            _FUSIONS[fusion],
+            per_view,
+            by_pixel,
+            faces,
+        )
         out, valid = _dispatch(_sweep, _sweep_impl, _sweep_generic_setup, _sweep_grad, *args)
     if pending is not None:
         verdict, ready = pending
@@ -733,6 +758,15 @@ def sweep_with(
 
 
 # ------------------------------------------------------------------------------ hypotheses
+
+
+def _channels_last(ref_feat, src_feats, cube: bool, b: int, v: int, c: int, npix: int):
+    """(B*F, Pf, C) and (B*V*F, Pf, C) channels-last features: free when they already are in memory."""
+    f = 6 if cube else 1
+    last = (0, 2, 3, 1) if not cube else (0, 1, 3, 4, 2)
+    ref_in = ref_feat.permute(*last).contiguous().reshape(b * f, npix, c)
+    src_in = src_feats.permute(0, 1, *[a + 1 for a in last[1:]]).contiguous().reshape(b * v * f, npix, c)
+    return ref_in, src_in
 
 
 def _check_range(d_min: float, d_max: float, num: int) -> None:
