@@ -14,9 +14,11 @@ Pf = pixels per face, row-major (y, x)):
 Features may be float16, float32 or float64; geometry and accumulation run in float32 (float64
 for float64 features, so the tests can gradcheck the real kernels).
 
-Those are the generic kernels (CPU and CUDA, any shape). CUDA also has, further down, the
-cooperative kernels (a warp per pixel, channels-last, `coop_kernels`) and the texel-correlation
-forward (gwc with G = 8, `texel_forward`); fova_warp/ops/sweep.py picks among them.
+Those are the generic kernels (CPU and CUDA, any shape). Further down: the gwc pixel kernels (a
+thread per pixel looping over the hypotheses, a channel loop per distinct source texel,
+`pixel_kernels`; the CPU's choice), and for CUDA the cooperative kernels (a warp per pixel,
+channels-last, `coop_kernels`) and the texel-correlation forward (gwc with G = 8,
+`texel_forward`); fova_warp/ops/sweep.py picks among them.
 """
 
 from __future__ import annotations
