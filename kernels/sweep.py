@@ -620,11 +620,12 @@ def pixel_kernels(width: int) -> tuple[wp.Kernel, wp.Kernel]:
         cg: int, acc: Any,
     ):  # fmt: skip
         """acc + per group, the sum over its cg channels of reference pixel p times source texel t
-        of face row `row`; a lane past G repeats the last group (never read)."""
+        of face row `row` (lanes past G stay as they are)."""
         for k in range(cg):
             for g in range(wp.static(width)):
-                c = wp.min(g, groups - 1) * cg + k
-                acc[g] += type(acc[0])(ref[rrow, p, c]) * type(acc[0])(src[row, t, c])
+                if g < groups:
+                    c = g * cg + k
+                    acc[g] += type(acc[0])(ref[rrow, p, c]) * type(acc[0])(src[row, t, c])
         return acc
 
     @wp.func
