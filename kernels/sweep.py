@@ -572,11 +572,13 @@ def sweep_variance_bwd(
 # move less than a texel), so the channel loop runs once per texel that a small cache of the
 # latest PIX_SLOTS texels misses, not once per tap. The backward gathers, per cached texel, the
 # coefficient sum_k w_k dL/dout_g of every tap on it and scatters it once, when the texel
-# leaves the cache. Features are channels-last (a texel's channels contiguous), and the groups
-# are a static width (4, 8 or 16 >= G) so that the per-group sums are independent chains held in
-# registers: a channel loop with one accumulator waits on each add. Serial CPU kernels gain the
-# most (the op uses them there); on CUDA a thread per pixel leaves the machine nearly empty, and
-# the cooperative kernels serve it instead.
+# leaves the cache. A tap of zero bilinear weight is skipped (as in the texel forward), so a
+# non-finite texel reaches only the samples that weigh it, where the generic kernels' 0 * inf
+# spreads NaN to its neighbours. Features are channels-last (a texel's channels contiguous), and
+# the groups are a static width (4, 8 or 16 >= G) so that the per-group sums are independent
+# chains held in registers: a channel loop with one accumulator waits on each add. Serial CPU
+# kernels gain the most (the op uses them there); on CUDA a thread per pixel leaves the machine
+# nearly empty, and the cooperative kernels serve it instead.
 
 PIX_SLOTS = 16  # texels a pixel's cache holds: four hypotheses' taps, or two of two sources
 PIX_WIDTHS = (4, 8, 16)  # static group widths; the pixel kernels cover G <= 16
@@ -586,6 +588,8 @@ vec_slots = wp.types.vector(length=PIX_SLOTS, dtype=wp.int32)
 
 def pixel_width(groups: int) -> int:
     """The static group width of the pixel kernels for G groups (G <= PIX_MAX_GROUPS)."""
+    if not 1 <= groups <= PIX_MAX_GROUPS:
+        raise ValueError(f"the pixel kernels cover 1 <= groups <= {PIX_MAX_GROUPS}, got {groups}")
     return next(n for n in PIX_WIDTHS if n >= groups)
 
 

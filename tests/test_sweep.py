@@ -415,23 +415,24 @@ def test_culled_reference_faces_are_zero_unseen_and_the_rest_match_twin(fusion, 
 @pytest.mark.parametrize("groups", [2, 8, 16])  # the pixel kernels' three static group widths
 @pytest.mark.parametrize("cube", [False, True], ids=["erp", "cube"])
 def test_pixel_kernels_long_sweeps_evict_and_still_match_twin(cube, groups):
-    """A long sweep under wide baselines taps far more distinct texels than a pixel's cache
-    holds, so the forward recomputes evicted texels and the backward scatters them on eviction;
-    both must still equal the twin, for one source and two, averaged and per view."""
+    """Sweeps that tap more distinct texels than a pixel's cache holds, so the forward recomputes
+    evicted texels and the backward scatters them on eviction; both must still equal the twin,
+    for one source and two, averaged and per view. "cycle": five far-apart distances repeated, no
+    mask: where their taps cover more than 16 texels, the cycle overruns the 16 round-robin slots,
+    so texels are evicted and come back. "random": per-pixel hypotheses in random
+    order, with a source mask."""
     gen = torch.Generator().manual_seed(29 + groups)
     b, v, c, h, w, d = 1, 2, 16, 16, 32, 40
     hh, ww = (8, 8) if cube else (h, w)
     ref, src, _ = random_inputs(cube, b, v, c, hh, ww, gen)
-    pose = random_poses(b, v, gen, max_shift=1.0)
+    pose = random_poses(b, v, gen)
+    pose[..., :3, 3] /= pose[..., :3, 3].norm(dim=-1, keepdim=True)  # unit baselines
     src_valid = random_src_valid(cube, b, v, hh, ww, gen)
-    # per-pixel hypotheses in random order: successive ones land far apart
-    shape = (b, 6, d, ww, ww) if cube else (b, d, h, w)
-    dist = 0.2 + 3.0 * torch.rand(shape, dtype=torch.float64, generator=gen)
     assert sweep_kernels.pixel_width(groups) == {2: 4, 8: 8, 16: 16}[groups]
-    # many pixels tap more distinct texels than the cache holds
+    base = torch.tensor([0.1, 0.55, 1.2, 3.1, 30.0], dtype=torch.float64)  # ~22 degrees apart off the epipoles
+    # most pixels tap more distinct texels over the five than the cache holds (ERP columns wrapped)
     rays = cube_rays(ww) if cube else erp_rays(h, w)
-    flat = dist[0].transpose(0, 1).reshape(d, -1) if cube else dist[0].reshape(d, -1)
-    q = (flat[..., None] * rays) @ pose[0, 0, :3, :3].T + pose[0, 0, :3, 3]
+    q = (base[:, None, None] * rays) @ pose[0, 0, :3, :3].T + pose[0, 0, :3, 3]
     if cube:
         face, px, py = cube_project(q, ww)
         corners = torch.stack([face, px.floor(), py.floor()], -1)
@@ -441,19 +442,28 @@ def test_pixel_kernels_long_sweeps_evict_and_still_match_twin(cube, groups):
     quad = torch.tensor([[0, 0], [0, 1], [1, 0], [1, 1]], dtype=corners.dtype)
     quad = torch.cat([torch.zeros(4, corners.shape[-1] - 2, dtype=quad.dtype), quad], -1)
     taps = (corners[:, :, None] + quad).transpose(0, 1).reshape(rays.shape[0], -1, corners.shape[-1])
+    if not cube:
+        taps[..., 0] = taps[..., 0] % w
     distinct = torch.tensor([len(set(map(tuple, t.tolist()))) for t in taps])
-    assert (distinct > sweep_kernels.PIX_SLOTS).float().mean() > 0.3, distinct
-    for views, per_view in ((1, False), (2, False), (2, True)):
-        r = ref.clone().requires_grad_(True)
-        s = src[:, :views].clone().requires_grad_(True)
-        kw = {"groups": groups, "src_valid": src_valid[:, :views], "per_view": per_view}
-        vol, valid = sweep_with(r, s, pose[:, :views], dist, impl="pixel", **kw)
-        want, want_valid = twin_cost_volume(r, s, pose[:, :views], dist, "gwc", groups, kw["src_valid"], per_view)
-        torch.testing.assert_close(valid, want_valid)
-        assert valid.float().mean() > 0.1
-        torch.testing.assert_close(vol, want, rtol=1e-10, atol=1e-10)
-        seed = torch.randn(vol.shape, dtype=torch.float64, generator=gen)
-        got = torch.autograd.grad((vol * seed).sum(), (r, s))
-        expected = torch.autograd.grad((want * seed).sum(), (r, s))
-        for a, e in zip(got, expected, strict=True):
-            torch.testing.assert_close(a, e, rtol=1e-9, atol=1e-10)
+    assert (distinct > sweep_kernels.PIX_SLOTS).float().mean() > 0.4, distinct
+    shape = (b, 6, d, ww, ww) if cube else (b, d, h, w)
+    sweeps = {
+        "cycle": (base.repeat(d // len(base)), None),
+        "random": (0.2 + 3.0 * torch.rand(shape, dtype=torch.float64, generator=gen), src_valid),
+    }
+    for dist, mask in sweeps.values():
+        for views, per_view in ((1, False), (2, False), (2, True)):
+            r = ref.clone().requires_grad_(True)
+            s = src[:, :views].clone().requires_grad_(True)
+            m = None if mask is None else mask[:, :views]
+            kw = {"groups": groups, "src_valid": m, "per_view": per_view}
+            vol, valid = sweep_with(r, s, pose[:, :views], dist, impl="pixel", **kw)
+            want, want_valid = twin_cost_volume(r, s, pose[:, :views], dist, "gwc", groups, m, per_view)
+            torch.testing.assert_close(valid, want_valid)
+            assert valid.float().mean() > 0.1
+            torch.testing.assert_close(vol, want, rtol=1e-10, atol=1e-10)
+            seed = torch.randn(vol.shape, dtype=torch.float64, generator=gen)
+            got = torch.autograd.grad((vol * seed).sum(), (r, s))
+            expected = torch.autograd.grad((want * seed).sum(), (r, s))
+            for a, e in zip(got, expected, strict=True):
+                torch.testing.assert_close(a, e, rtol=1e-9, atol=1e-10)

@@ -143,20 +143,22 @@ def test_cuda_generic_pixel_and_cooperative_kernels_agree_with_the_cpu(cube):
     pose[:, :, :3, :3] = (q * torch.det(q)[:, None, None]).reshape(2, 2, 3, 3)
     pose[:, :, :3, 3] = 0.3 * torch.randn(2, 2, 3, generator=gen)
     dist = torch.linspace(0.5, 4.0, 12)
-    seed = torch.randn((2, 2, 6, 8, 12, 8, 8) if cube else (2, 2, 8, 12, 8, 16), generator=gen)
-    results = {}
-    for device, impl in (("cpu", "auto"), ("cuda", "auto"), ("cuda", "generic"), ("cuda", "pixel")):
-        r = ref.to(device).requires_grad_(True)
-        s = src.to(device).requires_grad_(True)
-        vol, valid = sweep_with(r, s, pose.to(device), dist.to(device), groups=8, per_view=True, impl=impl)
-        grads = torch.autograd.grad((vol * seed.to(device)).sum(), (r, s))
-        results[device, impl] = [t.cpu() for t in (vol, valid, *grads)]
-    want = results["cpu", "auto"]
-    assert want[1].float().mean() > 0.2
-    for key, got in results.items():
-        torch.testing.assert_close(got[1], want[1], msg=str(key))
-        for a, e in zip(got[:1] + got[2:], want[:1] + want[2:], strict=True):
-            torch.testing.assert_close(a, e, rtol=1e-4, atol=1e-4, msg=str(key))
+    for per_view in (False, True):
+        shape = (2, 6, 8, 12, 8, 8) if cube else (2, 8, 12, 8, 16)
+        seed = torch.randn((2, *shape) if per_view else shape, generator=gen)
+        results = {}
+        for device, impl in (("cpu", "auto"), ("cuda", "auto"), ("cuda", "generic"), ("cuda", "pixel")):
+            r = ref.to(device).requires_grad_(True)
+            s = src.to(device).requires_grad_(True)
+            vol, valid = sweep_with(r, s, pose.to(device), dist.to(device), groups=8, per_view=per_view, impl=impl)
+            grads = torch.autograd.grad((vol * seed.to(device)).sum(), (r, s))
+            results[device, impl] = [t.cpu() for t in (vol, valid, *grads)]
+        want = results["cpu", "auto"]
+        assert want[1].float().mean() > 0.2
+        for key, got in results.items():
+            torch.testing.assert_close(got[1], want[1], msg=str((per_view, *key)))
+            for a, e in zip(got[:1] + got[2:], want[:1] + want[2:], strict=True):
+                torch.testing.assert_close(a, e, rtol=1e-4, atol=1e-4, msg=str((per_view, *key)))
 
 
 def test_dtype_and_device_mix_are_rejected_naming_the_argument():
@@ -261,6 +263,15 @@ def test_kernel_choice_is_checked():
     wide_ref, wide_src, _, _ = _erp_inputs(c=32)
     with pytest.raises(ValueError, match="pixel"):
         sweep_with(wide_ref, wide_src, pose, dist, groups=32, impl="pixel")
+    from fova_warp.kernels import sweep as sweep_kernels
+    from fova_warp.ops import sweep as sweep_ops
+
+    with pytest.raises(ValueError, match="groups"):
+        sweep_kernels.pixel_width(17)
+    with pytest.raises(ValueError, match="gwc only"):  # the custom op itself refuses variance by pixel
+        sweep_ops._sweep_impl(*[None] * 6, False, 8, 4, 4, 1, False, True, None)
+    with pytest.raises(ValueError, match="gwc only"):
+        sweep_ops._sweep_backward_impl(*[None] * 7, False, 8, 4, 4, 1, False, True, None)
     # on the CPU, "auto" is the pixel kernels for gwc and the generic ones for variance
     a, _ = sweep_with(ref, src, pose, dist, groups=4, impl="pixel")
     b, _ = build_cost_volume(ref, src, pose, dist, groups=4)

@@ -123,6 +123,8 @@ def _sweep_impl(
     by_pixel: bool,
     ref_faces: torch.Tensor | None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
+    if by_pixel and fusion != 0:
+        raise ValueError("the pixel kernels sweep gwc only (fusion 0)")
     bf = ref.shape[0]  # channels-first (B*F, C, Pf), or channels-last for the pixel kernels
     b, _, d, npix = distances.shape
     v = rot.shape[0] // b
@@ -173,6 +175,8 @@ def _sweep_backward_impl(
     by_pixel: bool,
     ref_faces: torch.Tensor | None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
+    if by_pixel and fusion != 0:
+        raise ValueError("the pixel kernels sweep gwc only (fusion 0)")
     comp = _compute_dtype(ref.dtype)
     # Scatter-adds accumulate in the compute dtype (float32 for float16 features).
     grad_ref = torch.zeros(ref.shape, dtype=comp, device=ref.device)
