@@ -604,6 +604,19 @@ def find_slot(keys: vec_slots, key: int) -> int:
 
 
 @wp.func
+def claim_slot(keys: vec_slots, cursor: int, key: int):
+    """The cache slot of texel `key`, taking the round-robin `cursor` slot on a miss ->
+    (slot, hit, the key it held before (-1: none; only on a miss), keys, cursor)."""
+    slot = find_slot(keys, key)
+    if slot >= 0:
+        return slot, True, -1, keys, cursor
+    held = keys
+    leaving = held[cursor]
+    held[cursor] = key
+    return cursor, False, leaving, held, (cursor + 1) % PIX_SLOTS
+
+
+@wp.func
 def unflatten_pixel(i: int, npix: int, num_faces: int):
     """Thread index -> (b, f, p)."""
     r = i / npix
@@ -700,17 +713,13 @@ def pixel_kernels(width: int) -> tuple[wp.Kernel, wp.Kernel]:
                 )
                 if seen:
                     n += 1
-                    half = wp.where(
-                        corner, type(s)(0.5), type(s)(1.0)
-                    )  # past a corner, a tap is the mean of two texels
+                    # past a corner, a tap is the mean of two texels
+                    half = wp.where(corner, type(s)(0.5), type(s)(1.0))
                     for k in range(8):
                         if (k < 4 or corner) and w[k % 4] > zero:
                             key = (srow + faces[k]) * npix + texels[k]
-                            slot = find_slot(keys, key)
-                            if slot < 0:
-                                slot = cursor
-                                cursor = (cursor + 1) % PIX_SLOTS
-                                keys[slot] = key
+                            slot, hit, leaving, keys, cursor = claim_slot(keys, cursor, key)
+                            if not hit:
                                 corr[slot] = texel_corr(
                                     ref, src, rrow, p, srow + faces[k], texels[k], groups, cg, zero_g
                                 )
@@ -796,15 +805,12 @@ def pixel_kernels(width: int) -> tuple[wp.Kernel, wp.Kernel]:
                     for k in range(8):
                         if (k < 4 or corner) and w[k % 4] > zero:
                             key = (srow + faces[k]) * npix + texels[k]
-                            slot = find_slot(keys, key)
-                            if slot < 0:
-                                slot = cursor
-                                cursor = (cursor + 1) % PIX_SLOTS
-                                if keys[slot] >= 0:  # evict: scatter what the leaving texel gathered
+                            slot, hit, leaving, keys, cursor = claim_slot(keys, cursor, key)
+                            if not hit:
+                                if leaving >= 0:  # evict: scatter what the leaving texel gathered
                                     texel_flush(
-                                        ref, src, grad_ref, grad_src, rrow, p, keys[slot], npix, coef[slot], groups, cg
+                                        ref, src, grad_ref, grad_src, rrow, p, leaving, npix, coef[slot], groups, cg
                                     )
-                                keys[slot] = key
                                 coef[slot] = zero_g
                             coef[slot] = coef[slot] + (w[k % 4] * half) * gg
         for j in range(PIX_SLOTS):
