@@ -34,6 +34,16 @@ _IMPLS = ("auto", "generic", "pixel", "coop")
 _BWD = (_k.sweep_gwc_bwd, _k.sweep_variance_bwd)
 
 
+def _generic_kernels(by_pixel: bool, fusion: int, groups: int) -> tuple:
+    """(forward, backward) of the `_sweep` op: gwc's pixel kernels (a thread per pixel) or the
+    generic ones (a thread per hypothesis and pixel)."""
+    if not by_pixel:
+        return _FWD[fusion], _BWD[fusion]
+    if fusion != 0:
+        raise ValueError("the pixel kernels sweep gwc only (fusion 0)")
+    return _k.pixel_kernels(_k.pixel_width(groups))
+
+
 def _compute_dtype(dtype: torch.dtype) -> torch.dtype:
     return torch.float64 if dtype == torch.float64 else torch.float32
 
@@ -123,8 +133,7 @@ def _sweep_impl(
     by_pixel: bool,
     ref_faces: torch.Tensor | None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    if by_pixel and fusion != 0:
-        raise ValueError("the pixel kernels sweep gwc only (fusion 0)")
+    fwd, _ = _generic_kernels(by_pixel, fusion, groups)
     bf = ref.shape[0]  # channels-first (B*F, C, Pf), or channels-last for the pixel kernels
     b, _, d, npix = distances.shape
     v = rot.shape[0] // b
@@ -133,8 +142,8 @@ def _sweep_impl(
         return out, valid
     with torch_stream(ref):
         wp.launch(
-            _k.pixel_kernels(_k.pixel_width(groups))[0] if by_pixel else _FWD[fusion],
-            dim=bf * npix if by_pixel else bf * d * npix,
+            fwd,
+            dim=bf * npix * (1 if by_pixel else d),
             inputs=[
                 to_wp(ref),
                 to_wp(src),
@@ -175,8 +184,7 @@ def _sweep_backward_impl(
     by_pixel: bool,
     ref_faces: torch.Tensor | None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    if by_pixel and fusion != 0:
-        raise ValueError("the pixel kernels sweep gwc only (fusion 0)")
+    _, bwd = _generic_kernels(by_pixel, fusion, groups)
     comp = _compute_dtype(ref.dtype)
     # Scatter-adds accumulate in the compute dtype (float32 for float16 features).
     grad_ref = torch.zeros(ref.shape, dtype=comp, device=ref.device)
@@ -186,8 +194,8 @@ def _sweep_backward_impl(
     if grad_out.numel() > 0:
         with torch_stream(ref):
             wp.launch(
-                _k.pixel_kernels(_k.pixel_width(groups))[1] if by_pixel else _BWD[fusion],
-                dim=bf * npix if by_pixel else bf * d * npix,
+                bwd,
+                dim=bf * npix * (1 if by_pixel else d),
                 inputs=[
                     to_wp(ref),
                     to_wp(src),
