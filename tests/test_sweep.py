@@ -84,11 +84,10 @@ def cube_resolve(face, x, y, w):
     return (fa, xa, ya), (torch.where(corner, fb, fa), torch.where(corner, xb, xa), torch.where(corner, yb, ya))
 
 
-def twin_sample(src: torch.Tensor, valid: torch.Tensor, q: torch.Tensor, cube: bool, h: int, w: int):
-    """Bilinear sample of one source at points q (M, 3).
-
-    src: (F, C, H, W); valid: (F, H, W) bool. Returns (C, M) values, (M,) seen.
-    """
+def twin_taps(q: torch.Tensor, cube: bool, h: int, w: int):
+    """Bilinear taps of points q (M, 3) in an h x w ERP or w x w cube grid -> (taps, in front):
+    four (weight (M,), two (face, x, y) texels), a tap's value being the mean of its two texels
+    (the same one except past a cube corner)."""
     r = q.norm(dim=-1)
     qs = torch.where((r > 1e-6)[:, None], q, torch.tensor([0.0, 0.0, 1.0], dtype=q.dtype))
     if cube:
@@ -104,8 +103,7 @@ def twin_sample(src: torch.Tensor, valid: torch.Tensor, q: torch.Tensor, cube: b
     x0, y0 = torch.floor(px), torch.floor(py)
     ax, ay = px - x0, py - y0
     x0, y0 = x0.long(), y0.long()
-    out = 0
-    seen = r > 1e-6
+    taps = []
     for dx, dy, wt in ((0, 0, (1 - ax) * (1 - ay)), (1, 0, ax * (1 - ay)), (0, 1, (1 - ax) * ay), (1, 1, ax * ay)):
         x, y = x0 + dx, y0 + dy
         if cube:
@@ -115,8 +113,19 @@ def twin_sample(src: torch.Tensor, valid: torch.Tensor, q: torch.Tensor, cube: b
             yy = torch.where(y < 0, -1 - y, torch.where(y >= h, 2 * h - 1 - y, y))
             xx = torch.remainder(torch.where(over, x + w // 2, x), w)
             texels = ((face, xx, yy), (face, xx, yy))
-        val = sum(src[f, :, yy, xx].T for f, xx, yy in texels) / 2  # (C, M)
-        out = out + wt * val
+        taps.append((wt, texels))
+    return taps, r > 1e-6
+
+
+def twin_sample(src: torch.Tensor, valid: torch.Tensor, q: torch.Tensor, cube: bool, h: int, w: int):
+    """Bilinear sample of one source at points q (M, 3).
+
+    src: (F, C, H, W); valid: (F, H, W) bool. Returns (C, M) values, (M,) seen.
+    """
+    taps, seen = twin_taps(q, cube, h, w)
+    out = 0
+    for wt, texels in taps:
+        out = out + wt * sum(src[f, :, yy, xx].T for f, xx, yy in texels) / 2  # (C, M)
         for f, xx, yy in texels:
             seen = seen & valid[f, yy, xx]
     return out, seen
@@ -430,21 +439,14 @@ def test_pixel_kernels_long_sweeps_evict_and_still_match_twin(cube, groups):
     src_valid = random_src_valid(cube, b, v, hh, ww, gen)
     assert sweep_kernels.pixel_width(groups) == {2: 4, 8: 8, 16: 16}[groups]
     base = torch.tensor([0.1, 0.55, 1.2, 3.1, 30.0], dtype=torch.float64)  # ~22 degrees apart off the epipoles
-    # most pixels tap more distinct texels over the five than the cache holds (ERP columns wrapped)
+    # most pixels tap more distinct texels (of non-zero weight) over the five than the cache holds
     rays = cube_rays(ww) if cube else erp_rays(h, w)
     q = (base[:, None, None] * rays) @ pose[0, 0, :3, :3].T + pose[0, 0, :3, 3]
-    if cube:
-        face, px, py = cube_project(q, ww)
-        corners = torch.stack([face, px.floor(), py.floor()], -1)
-    else:
-        lon, theta = torch.atan2(q[..., 0], q[..., 2]), torch.acos(-q[..., 1] / q.norm(dim=-1))
-        corners = torch.stack([(lon / math.pi + 1) * w / 2 - 0.5, theta / math.pi * h - 0.5], -1).floor()
-    quad = torch.tensor([[0, 0], [0, 1], [1, 0], [1, 1]], dtype=corners.dtype)
-    quad = torch.cat([torch.zeros(4, corners.shape[-1] - 2, dtype=quad.dtype), quad], -1)
-    taps = (corners[:, :, None] + quad).transpose(0, 1).reshape(rays.shape[0], -1, corners.shape[-1])
-    if not cube:
-        taps[..., 0] = taps[..., 0] % w
-    distinct = torch.tensor([len(set(map(tuple, t.tolist()))) for t in taps])
+    taps, _ = twin_taps(q.reshape(-1, 3), cube, hh, ww)
+    # (8 texels x 5 distances, pixels, (face, x, y)) and whether each carries weight
+    keys = torch.cat([torch.stack(t, -1).reshape(len(base), -1, 3) for _, texels in taps for t in texels])
+    live = torch.cat([(wt > 0).reshape(len(base), -1) for wt, texels in taps for _ in texels])
+    distinct = torch.tensor([len(set(map(tuple, keys[live[:, i], i].tolist()))) for i in range(rays.shape[0])])
     assert (distinct > sweep_kernels.PIX_SLOTS).float().mean() > 0.4, distinct
     shape = (b, 6, d, ww, ww) if cube else (b, d, h, w)
     sweeps = {
