@@ -259,15 +259,19 @@ def sweep_gwc_fwd(
     has_valid: int,
     ref_faces: wp.array(dtype=wp.uint8),
     has_faces: int,
+    start: int,
     # outputs
     out: wp.array4d(dtype=Any),
     valid: wp.array3d(dtype=wp.uint8),
 ):
-    """Group-wise correlation: mean over each group's channels of ref * sampled source."""
+    """Group-wise correlation: mean over each group's channels of ref * sampled source.
+
+    A launch covers threads start .. start + dim - 1 of the whole sweep (the op splits one
+    sweep into several CPU launches that run in parallel; one launch on CUDA)."""
     num_faces = 1
     if cube != 0:
         num_faces = 6
-    b, f, d, p = unflatten(wp.tid(), ref.shape[2], distances.shape[2], num_faces)
+    b, f, d, p = unflatten(start + wp.tid(), ref.shape[2], distances.shape[2], num_faces)
     if culled(ref_faces, has_faces, b * num_faces + f):
         write_culled(out, valid, b, f, d, p, num_views, num_faces, per_view)
         return
@@ -332,6 +336,7 @@ def sweep_variance_fwd(
     has_valid: int,
     ref_faces: wp.array(dtype=wp.uint8),
     has_faces: int,
+    start: int,
     # outputs
     out: wp.array4d(dtype=Any),
     valid: wp.array3d(dtype=wp.uint8),
@@ -346,7 +351,7 @@ def sweep_variance_fwd(
     num_faces = 1
     if cube != 0:
         num_faces = 6
-    b, f, d, p = unflatten(wp.tid(), ref.shape[2], distances.shape[2], num_faces)
+    b, f, d, p = unflatten(start + wp.tid(), ref.shape[2], distances.shape[2], num_faces)
     if culled(ref_faces, has_faces, b * num_faces + f):
         write_culled(out, valid, b, f, d, p, num_views, num_faces, per_view)
         return
@@ -438,6 +443,7 @@ def sweep_gwc_bwd(
     has_valid: int,
     ref_faces: wp.array(dtype=wp.uint8),
     has_faces: int,
+    start: int,
     grad_out: wp.array4d(dtype=Any),
     # outputs (accumulated into: zero them first)
     grad_ref: wp.array3d(dtype=Any),
@@ -447,7 +453,7 @@ def sweep_gwc_bwd(
     num_faces = 1
     if cube != 0:
         num_faces = 6
-    b, f, d, p = unflatten(wp.tid(), ref.shape[2], distances.shape[2], num_faces)
+    b, f, d, p = unflatten(start + wp.tid(), ref.shape[2], distances.shape[2], num_faces)
     if culled(ref_faces, has_faces, b * num_faces + f):
         return
     dist = distances[b, f, d, p]
@@ -495,6 +501,7 @@ def sweep_variance_bwd(
     has_valid: int,
     ref_faces: wp.array(dtype=wp.uint8),
     has_faces: int,
+    start: int,
     grad_out: wp.array4d(dtype=Any),
     # outputs (accumulated into: zero them first)
     grad_ref: wp.array3d(dtype=Any),
@@ -506,7 +513,7 @@ def sweep_variance_bwd(
     num_faces = 1
     if cube != 0:
         num_faces = 6
-    b, f, d, p = unflatten(wp.tid(), ref.shape[2], distances.shape[2], num_faces)
+    b, f, d, p = unflatten(start + wp.tid(), ref.shape[2], distances.shape[2], num_faces)
     if culled(ref_faces, has_faces, b * num_faces + f):
         return
     dist = distances[b, f, d, p]
@@ -677,6 +684,7 @@ def pixel_kernels(width: int) -> tuple[wp.Kernel, wp.Kernel]:
         has_valid: int,
         ref_faces: wp.array(dtype=wp.uint8),
         has_faces: int,
+        start: int,
         # outputs
         out: wp.array4d(dtype=Any),
         valid: wp.array3d(dtype=wp.uint8),
@@ -686,7 +694,7 @@ def pixel_kernels(width: int) -> tuple[wp.Kernel, wp.Kernel]:
             num_faces = 6
         npix = ref.shape[1]
         num_d = distances.shape[2]
-        b, f, p = unflatten_pixel(wp.tid(), npix, num_faces)
+        b, f, p = unflatten_pixel(start + wp.tid(), npix, num_faces)
         rrow = b * num_faces + f
         if culled(ref_faces, has_faces, rrow):
             for d in range(num_d):
@@ -757,6 +765,7 @@ def pixel_kernels(width: int) -> tuple[wp.Kernel, wp.Kernel]:
         has_valid: int,
         ref_faces: wp.array(dtype=wp.uint8),
         has_faces: int,
+        start: int,
         grad_out: wp.array4d(dtype=Any),
         # outputs (accumulated into: zero them first)
         grad_ref: wp.array3d(dtype=Any),
@@ -767,7 +776,7 @@ def pixel_kernels(width: int) -> tuple[wp.Kernel, wp.Kernel]:
             num_faces = 6
         npix = ref.shape[1]
         num_d = distances.shape[2]
-        b, f, p = unflatten_pixel(wp.tid(), npix, num_faces)
+        b, f, p = unflatten_pixel(start + wp.tid(), npix, num_faces)
         rrow = b * num_faces + f
         if culled(ref_faces, has_faces, rrow):
             return

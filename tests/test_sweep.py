@@ -469,3 +469,44 @@ def test_pixel_kernels_long_sweeps_evict_and_still_match_twin(cube, groups):
             expected = torch.autograd.grad((want * seed).sum(), (r, s))
             for a, e in zip(got, expected, strict=True):
                 torch.testing.assert_close(a, e, rtol=1e-9, atol=1e-10)
+
+
+@pytest.mark.parametrize(("fusion", "impl"), [("gwc", "pixel"), ("gwc", "generic"), ("variance", "generic")])
+@pytest.mark.parametrize("cube", [False, True], ids=["erp", "cube"])
+def test_cpu_sweep_split_over_host_threads_equals_one_launch(monkeypatch, cube, fusion, impl):
+    """On the CPU one sweep runs as contiguous thread ranges on several host threads (3 here,
+    whatever the machine's cores; the ERP's 100 pixels split unevenly). A range left out would
+    leave the forward's buffers (poisoned with NaN and 255 here) unwritten, one run twice would
+    double its gradients: forward, `valid` and both gradients must equal the single launch's,
+    averaged and per view, with and without a source mask."""
+    import fova_warp.ops.sweep as sweep_ops
+
+    new_outputs = sweep_ops._new_outputs
+
+    def poisoned(*args):
+        out, valid = new_outputs(*args)
+        return out.fill_(float("nan")), valid.fill_(255)
+
+    monkeypatch.setattr(sweep_ops, "_new_outputs", poisoned)
+
+    gen = torch.Generator().manual_seed(41)
+    b, v, c, h, w, g, d = 2, 2, 8, 5, 10, 4, 7
+    hh, ww = (4, 4) if cube else (h, w)
+    ref, src, pose = random_inputs(cube, b, v, c, hh, ww, gen)
+    src_valid = random_src_valid(cube, b, v, hh, ww, gen)
+    dist = 0.5 + 2.5 * torch.rand(b, d, dtype=torch.float64, generator=gen)
+    for per_view, mask in ((False, None), (True, None), (False, src_valid), (True, src_valid)):
+        results = []
+        for workers in (1, 3):
+            monkeypatch.setattr(sweep_ops, "_cpu_workers", lambda total, device, n=workers: n)
+            r = ref.clone().requires_grad_(True)
+            s = src.clone().requires_grad_(True)
+            vol, valid = sweep_with(
+                r, s, pose, dist, fusion=fusion, groups=g, src_valid=mask, per_view=per_view, impl=impl
+            )
+            seed = torch.randn(vol.shape, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+            results.append((vol, valid, *torch.autograd.grad((vol * seed).sum(), (r, s))))
+        one, split = results
+        assert one[0].isfinite().all() and one[1].any() and (one[1] <= 1).all()
+        for a, e in zip(split, one, strict=True):
+            torch.testing.assert_close(a, e, rtol=1e-12, atol=1e-12)

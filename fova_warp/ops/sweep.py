@@ -9,7 +9,9 @@ same implementations through a plain autograd Function (`_dispatch`), which cost
 from __future__ import annotations
 
 import math
+import threading
 import weakref
+from concurrent.futures import ThreadPoolExecutor
 
 import torch
 import warp as wp
@@ -42,6 +44,59 @@ def _generic_kernels(by_pixel: bool, fusion: int, groups: int) -> tuple:
     if fusion != 0:
         raise ValueError("the pixel kernels sweep gwc only (fusion 0)")
     return _k.pixel_kernels(_k.pixel_width(groups))
+
+
+# The CPU backend runs a launch's threads one after another on the calling thread, and Warp
+# calls the compiled kernel through ctypes, which releases the GIL; so disjoint ranges of one
+# sweep launched from several host threads run in parallel, on as many threads as torch's
+# intra-op pool (torch.set_num_threads). The forwards write disjoint outputs; the backwards'
+# scatter-adds would race, so each host thread accumulates into its own gradient buffers, summed
+# after. One range per host thread: each extra launch costs ~70 us of GIL-held Python (2-core
+# VM), more than finer ranges gained in balance on a 16-core host (bench/RESULTS.md).
+CPU_MIN_THREADS = 512  # kernel threads per host thread below which one more costs more than it saves
+_POOL: list = [None, 0]  # (executor, its thread count)
+_POOL_LOCK = threading.Lock()
+
+
+def _cpu_workers(total: int, device: torch.device) -> int:
+    """Host threads a sweep of `total` kernel threads runs on (1 on CUDA: one launch)."""
+    if device.type != "cpu":
+        return 1
+    return max(1, min(torch.get_num_threads(), total // CPU_MIN_THREADS))
+
+
+def _executor(workers: int) -> ThreadPoolExecutor:
+    with _POOL_LOCK:
+        if _POOL[1] < workers:
+            if _POOL[0] is not None:
+                _POOL[0].shutdown(wait=False)
+            _POOL[0], _POOL[1] = ThreadPoolExecutor(workers, thread_name_prefix="fova-sweep"), workers
+        return _POOL[0]
+
+
+def _launch_parts(kernel, total: int, inputs: list, outputs: list, device, after: list = ()) -> None:
+    """Launch `kernel` over threads 0 .. total - 1 as len(outputs) contiguous ranges, one per
+    host thread (its `start` argument goes between `inputs` and `after`); outputs[w]: host
+    thread w's output arrays."""
+    workers = len(outputs)
+    bounds = [total * w // workers for w in range(workers + 1)]
+
+    def run(w: int) -> None:
+        wp.launch(
+            kernel,
+            dim=bounds[w + 1] - bounds[w],
+            inputs=[*inputs, bounds[w], *after],
+            outputs=outputs[w],
+            device=device,
+        )
+
+    if workers == 1:
+        run(0)
+        return
+    futures = [_executor(workers - 1).submit(run, w) for w in range(1, workers)]
+    run(0)  # the calling thread takes a range too
+    for f in futures:
+        f.result()
 
 
 def _compute_dtype(dtype: torch.dtype) -> torch.dtype:
@@ -140,11 +195,13 @@ def _sweep_impl(
     out, valid = _new_outputs(ref, rot, distances, groups, per_view)
     if out.numel() == 0:
         return out, valid
+    total = bf * npix * (1 if by_pixel else d)
+    outputs = [to_wp(out), to_wp(valid)]
     with torch_stream(ref):
-        wp.launch(
+        _launch_parts(
             fwd,
-            dim=bf * npix * (1 if by_pixel else d),
-            inputs=[
+            total,
+            [
                 to_wp(ref),
                 to_wp(src),
                 *_geometry_args(src_valid, rot, trans, distances),
@@ -157,8 +214,8 @@ def _sweep_impl(
                 int(src_valid is not None),
                 *_faces_args(ref_faces, ref.device),
             ],
-            outputs=[to_wp(out), to_wp(valid)],
-            device=wp_device(ref),
+            [outputs] * _cpu_workers(total, ref.device),
+            wp_device(ref),
         )
     return out, valid
 
@@ -187,16 +244,19 @@ def _sweep_backward_impl(
     _, bwd = _generic_kernels(by_pixel, fusion, groups)
     comp = _compute_dtype(ref.dtype)
     # Scatter-adds accumulate in the compute dtype (float32 for float16 features).
-    grad_ref = torch.zeros(ref.shape, dtype=comp, device=ref.device)
-    grad_src = torch.zeros(src.shape, dtype=comp, device=ref.device)
     bf = ref.shape[0]
     d, npix = distances.shape[2:]
-    if grad_out.numel() > 0:
+    total = bf * npix * (1 if by_pixel else d) if grad_out.numel() > 0 else 0
+    workers = _cpu_workers(total, ref.device)
+    # one set of gradient buffers per host thread (see _launch_parts), summed after
+    grad_ref = torch.zeros((workers, *ref.shape), dtype=comp, device=ref.device)
+    grad_src = torch.zeros((workers, *src.shape), dtype=comp, device=ref.device)
+    if total > 0:
         with torch_stream(ref):
-            wp.launch(
+            _launch_parts(
                 bwd,
-                dim=bf * npix * (1 if by_pixel else d),
-                inputs=[
+                total,
+                [
                     to_wp(ref),
                     to_wp(src),
                     *_geometry_args(src_valid, rot, trans, distances),
@@ -208,11 +268,13 @@ def _sweep_backward_impl(
                     int(per_view),
                     int(src_valid is not None),
                     *_faces_args(ref_faces, ref.device),
-                    to_wp(grad_out),
                 ],
-                outputs=[to_wp(grad_ref), to_wp(grad_src)],
-                device=wp_device(ref),
+                [[to_wp(grad_ref[w]), to_wp(grad_src[w])] for w in range(workers)],
+                wp_device(ref),
+                after=[to_wp(grad_out)],
             )
+    grad_ref = grad_ref[0] if workers == 1 else grad_ref.sum(0)
+    grad_src = grad_src[0] if workers == 1 else grad_src.sum(0)
     return grad_ref.to(ref.dtype), grad_src.to(ref.dtype)
 
 
