@@ -1,13 +1,18 @@
 """Warp start-up and the torch <-> Warp boundary shared by every op.
 
 Warp is initialised once, quietly, when the package is imported; tensors cross into Warp
-without copies and launches go to torch's current stream.
+without copies, launches go to torch's current stream, and CPU launches can be split over
+torch's intra-op threads (`host_parallel`).
 """
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+import ctypes
+import functools
+import threading
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 
 import torch
 import warp as wp
@@ -69,3 +74,74 @@ def torch_stream(t: torch.Tensor) -> Iterator[None]:
             yield
     else:
         yield
+
+
+# Warp's CPU backend runs a launch's threads one after another on the calling thread, and calls
+# the compiled kernel through ctypes, which releases the GIL: launches of disjoint work from
+# several host threads run in parallel. Torch's intra-op threads are the ones to use: a thread
+# pool of our own would share the cores with them, and OpenMP workers keep spinning for a while
+# after each torch op (with libgomp a forward at the benchmark's shape took 7.1-8.1 ms on a
+# thread pool, 5.0-5.9 on torch's OpenMP team; 2-core VM, bench/RESULTS.md).
+_POOL: list = [None, 0]  # fallback (executor, its thread count)
+_POOL_LOCK = threading.Lock()
+_OMP_BODY = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
+
+
+@functools.cache
+def _openmp() -> tuple | None:
+    """(GOMP_parallel, omp_get_thread_num, omp_get_num_threads) of the libgomp torch runs its
+    intra-op threads on (Linux wheels), or None (another runtime or platform: a thread pool)."""
+    if "parallel backend: OpenMP" not in torch.__config__.parallel_info():
+        return None
+    try:
+        with open("/proc/self/maps") as f:
+            paths = sorted({line.split()[-1] for line in f if "libgomp" in line and "/" in line})
+        lib = ctypes.CDLL(paths[0])
+        parallel, thread_num, num_threads = lib.GOMP_parallel, lib.omp_get_thread_num, lib.omp_get_num_threads
+    except (OSError, IndexError, AttributeError):
+        return None
+    parallel.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_uint, ctypes.c_uint]
+    parallel.restype = None
+    thread_num.restype = num_threads.restype = ctypes.c_int
+    return parallel, thread_num, num_threads
+
+
+def host_parallel(n: int, fn: Callable[[int], None]) -> None:
+    """fn(0), ..., fn(n - 1) on up to n of torch's intra-op threads (the caller's among them);
+    the first exception raised is re-raised here once all have returned."""
+    if n <= 1:
+        for i in range(n):
+            fn(i)
+        return
+    omp = _openmp()
+    errors: list[BaseException] = []
+    if omp is not None:
+        parallel, thread_num, num_threads = omp
+
+        def body(_data) -> None:
+            # the team may be smaller than asked (nested regions get one thread): stride over it
+            for i in range(thread_num(), n, max(1, num_threads())):
+                try:
+                    fn(i)
+                except BaseException as e:  # an exception must not unwind through OpenMP's C frames
+                    errors.append(e)
+
+        callback = _OMP_BODY(body)
+        parallel(ctypes.cast(callback, ctypes.c_void_p), None, n, 0)
+    else:
+        with _POOL_LOCK:
+            if _POOL[1] < n - 1:
+                if _POOL[0] is not None:
+                    _POOL[0].shutdown(wait=False)
+                _POOL[0], _POOL[1] = ThreadPoolExecutor(n - 1, thread_name_prefix="fova-warp"), n - 1
+            pool = _POOL[0]
+        futures = [pool.submit(fn, i) for i in range(1, n)]
+        try:
+            fn(0)
+        except BaseException as e:
+            errors.append(e)
+        for f in futures:
+            if f.exception() is not None:
+                errors.append(f.exception())
+    if errors:
+        raise errors[0]

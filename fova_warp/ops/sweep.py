@@ -9,14 +9,12 @@ same implementations through a plain autograd Function (`_dispatch`), which cost
 from __future__ import annotations
 
 import math
-import threading
 import weakref
-from concurrent.futures import ThreadPoolExecutor
 
 import torch
 import warp as wp
 
-from fova_warp._warp import WP_DTYPE, launch_stream, to_wp, torch_stream, wp_device
+from fova_warp._warp import WP_DTYPE, host_parallel, launch_stream, to_wp, torch_stream, wp_device
 from fova_warp.kernels import sweep as _k
 
 try:  # the descriptor wp.from_torch(return_ctype=True) builds (Warp 1.19's layout)
@@ -46,38 +44,26 @@ def _generic_kernels(by_pixel: bool, fusion: int, groups: int) -> tuple:
     return _k.pixel_kernels(_k.pixel_width(groups))
 
 
-# The CPU backend runs a launch's threads one after another on the calling thread, and Warp
-# calls the compiled kernel through ctypes, which releases the GIL; so disjoint ranges of one
-# sweep launched from several host threads run in parallel, on as many threads as torch's
-# intra-op pool (torch.set_num_threads). The forwards write disjoint outputs; the backwards'
-# scatter-adds would race, so each host thread accumulates into its own gradient buffers, summed
-# after. One range per host thread: each extra launch costs ~70 us of GIL-held Python (2-core
-# VM), more than finer ranges gained in balance on a 16-core host (bench/RESULTS.md).
-CPU_MIN_THREADS = 512  # kernel threads per host thread below which one more costs more than it saves
-_POOL: list = [None, 0]  # (executor, its thread count)
-_POOL_LOCK = threading.Lock()
+# On the CPU one sweep runs as contiguous ranges of its kernel threads on torch's intra-op
+# threads (fova_warp._warp.host_parallel; torch.set_num_threads). The forwards write disjoint
+# outputs; the backwards' scatter-adds would race, so each range accumulates into its own
+# gradient buffers, summed after. One range per host thread: each extra launch costs ~70 us of
+# GIL-held Python (2-core VM), more than finer ranges gained in balance (16-core host).
+CPU_MIN_THREADS = 512  # kernel threads per range below which one more range costs more than it saves
+_LOADED: set = set()  # (kernel, argument types, device) launched once: its module is loaded
 
 
 def _cpu_workers(total: int, device: torch.device) -> int:
-    """Host threads a sweep of `total` kernel threads runs on (1 on CUDA: one launch)."""
+    """Ranges (host threads) a sweep of `total` kernel threads runs as (1 on CUDA: one launch)."""
     if device.type != "cpu":
         return 1
     return max(1, min(torch.get_num_threads(), total // CPU_MIN_THREADS))
 
 
-def _executor(workers: int) -> ThreadPoolExecutor:
-    with _POOL_LOCK:
-        if _POOL[1] < workers:
-            if _POOL[0] is not None:
-                _POOL[0].shutdown(wait=False)
-            _POOL[0], _POOL[1] = ThreadPoolExecutor(workers, thread_name_prefix="fova-sweep"), workers
-        return _POOL[0]
-
-
 def _launch_parts(kernel, total: int, inputs: list, outputs: list, device, after: list = ()) -> None:
-    """Launch `kernel` over threads 0 .. total - 1 as len(outputs) contiguous ranges, one per
-    host thread (its `start` argument goes between `inputs` and `after`); outputs[w]: host
-    thread w's output arrays."""
+    """Launch `kernel` over threads 0 .. total - 1 as len(outputs) contiguous ranges in
+    parallel (its `start` argument goes between `inputs` and `after`); outputs[w]: range w's
+    output arrays."""
     workers = len(outputs)
     bounds = [total * w // workers for w in range(workers + 1)]
 
@@ -90,13 +76,14 @@ def _launch_parts(kernel, total: int, inputs: list, outputs: list, device, after
             device=device,
         )
 
-    if workers == 1:
-        run(0)
-        return
-    futures = [_executor(workers - 1).submit(run, w) for w in range(1, workers)]
-    run(0)  # the calling thread takes a range too
-    for f in futures:
-        f.result()
+    # a kernel's first launch builds or loads its module: on one thread, not several at once
+    key = (kernel, tuple(getattr(a, "dtype", type(a)) for a in (*inputs, *after, *outputs[0])), str(device))
+    if workers == 1 or key not in _LOADED:
+        for w in range(workers):
+            run(w)
+        _LOADED.add(key)
+    else:
+        host_parallel(workers, run)
 
 
 def _compute_dtype(dtype: torch.dtype) -> torch.dtype:
