@@ -84,6 +84,7 @@ def torch_stream(t: torch.Tensor) -> Iterator[None]:
 # thread pool, 5.0-5.9 on torch's OpenMP team; 2-core VM, bench/RESULTS.md).
 _POOL: list = [None, 0]  # fallback (executor, its thread count)
 _POOL_LOCK = threading.Lock()
+_INSIDE = threading.local()  # set while a thread runs a host_parallel body: nested calls run serially
 _OMP_BODY = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
 
 
@@ -108,13 +109,22 @@ def _openmp() -> tuple | None:
 
 def host_parallel(n: int, fn: Callable[[int], None]) -> None:
     """fn(0), ..., fn(n - 1) on up to n of torch's intra-op threads (the caller's among them);
-    the first exception raised is re-raised here once all have returned."""
-    if n <= 1:
+    the first exception raised is re-raised here once all have returned. Called from inside a
+    body, it runs serially (a pool thread waiting on the pool it belongs to could deadlock)."""
+    if n <= 1 or getattr(_INSIDE, "active", False):
         for i in range(n):
             fn(i)
         return
     omp = _openmp()
     errors: list[BaseException] = []
+
+    def guarded(i: int) -> None:
+        _INSIDE.active = True
+        try:
+            fn(i)
+        finally:
+            _INSIDE.active = False
+
     if omp is not None:
         parallel, thread_num, num_threads = omp
 
@@ -122,7 +132,7 @@ def host_parallel(n: int, fn: Callable[[int], None]) -> None:
             # the team may be smaller than asked (nested regions get one thread): stride over it
             for i in range(thread_num(), n, max(1, num_threads())):
                 try:
-                    fn(i)
+                    guarded(i)
                 except BaseException as e:  # an exception must not unwind through OpenMP's C frames
                     errors.append(e)
 
@@ -135,9 +145,9 @@ def host_parallel(n: int, fn: Callable[[int], None]) -> None:
                     _POOL[0].shutdown(wait=False)
                 _POOL[0], _POOL[1] = ThreadPoolExecutor(n - 1, thread_name_prefix="fova-warp"), n - 1
             pool = _POOL[0]
-        futures = [pool.submit(fn, i) for i in range(1, n)]
+        futures = [pool.submit(guarded, i) for i in range(1, n)]
         try:
-            fn(0)
+            guarded(0)
         except BaseException as e:
             errors.append(e)
         for f in futures:

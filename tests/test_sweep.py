@@ -471,9 +471,48 @@ def test_pixel_kernels_long_sweeps_evict_and_still_match_twin(cube, groups):
                 torch.testing.assert_close(a, e, rtol=1e-9, atol=1e-10)
 
 
+def use_host_threads(monkeypatch, runtime: str) -> None:
+    """Run host_parallel on torch's OpenMP team ("torch"; skipped where torch has none) or on
+    the thread pool that stands in for it elsewhere ("pool")."""
+    from fova_warp import _warp
+
+    if runtime == "pool":
+        monkeypatch.setattr(_warp, "_openmp", lambda: None)
+    elif _warp._openmp() is None:
+        pytest.skip("torch runs no libgomp OpenMP team here")
+
+
+@pytest.mark.parametrize("runtime", ["torch", "pool"])
+def test_host_parallel_runs_each_index_once_and_reraises(monkeypatch, runtime):
+    import threading
+
+    from fova_warp._warp import host_parallel
+
+    use_host_threads(monkeypatch, runtime)
+    seen = []
+    lock = threading.Lock()
+
+    def record(i):
+        with lock:
+            seen.append((i, threading.get_ident()))
+        host_parallel(2, lambda j: None)  # nested: must not deadlock
+
+    host_parallel(5, record)
+    assert sorted(i for i, _ in seen) == list(range(5))
+    assert len({t for _, t in seen}) > 1  # more than the calling thread took part
+
+    def fail(i):
+        if i == 3:
+            raise KeyError("range 3")
+
+    with pytest.raises(KeyError, match="range 3"):
+        host_parallel(4, fail)
+
+
+@pytest.mark.parametrize("runtime", ["torch", "pool"])
 @pytest.mark.parametrize(("fusion", "impl"), [("gwc", "pixel"), ("gwc", "generic"), ("variance", "generic")])
 @pytest.mark.parametrize("cube", [False, True], ids=["erp", "cube"])
-def test_cpu_sweep_split_over_host_threads_equals_one_launch(monkeypatch, cube, fusion, impl):
+def test_cpu_sweep_split_over_host_threads_equals_one_launch(monkeypatch, cube, fusion, impl, runtime):
     """On the CPU one sweep runs as contiguous thread ranges on several host threads (3 here,
     whatever the machine's cores; the ERP's 100 pixels split unevenly). A range left out would
     leave the forward's buffers (poisoned with NaN and 255 here) unwritten, one run twice would
@@ -488,6 +527,7 @@ def test_cpu_sweep_split_over_host_threads_equals_one_launch(monkeypatch, cube, 
         return out.fill_(float("nan")), valid.fill_(255)
 
     monkeypatch.setattr(sweep_ops, "_new_outputs", poisoned)
+    use_host_threads(monkeypatch, runtime)
 
     gen = torch.Generator().manual_seed(41)
     b, v, c, h, w, g, d = 2, 2, 8, 5, 10, 4, 7
