@@ -12,7 +12,8 @@ Pf = pixels per face, row-major (y, x)):
   trans (B*V,) vec3, distances (B, F, D, Pf) (any strides), out (B*Vout*F, G, D, Pf),
   valid (B*Vout*F, D, Pf) uint8, with Vout = V when per_view else 1.
 Features may be float16, float32 or float64; geometry and accumulation run in float32 (float64
-for float64 features, so the tests can gradcheck the real kernels).
+for float64 features, so the tests can gradcheck the real kernels). The generic and pixel kernels
+take a `start` thread, so that the op can run one sweep as several CPU launches in parallel.
 
 Those are the generic kernels (CPU and CUDA, any shape). Further down: the gwc pixel kernels (a
 thread per pixel looping over the hypotheses, a channel loop per distinct source texel,
