@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import functools
+import os
 import threading
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -88,18 +89,25 @@ _INSIDE = threading.local()  # set while a thread runs a host_parallel body: nes
 _OMP_BODY = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
 
 
+def _forget_pool() -> None:
+    _POOL[0], _POOL[1] = None, 0  # a forked child has none of the parent's pool threads
+
+
+os.register_at_fork(after_in_child=_forget_pool)
+
+
 @functools.cache
 def _openmp() -> tuple | None:
-    """(GOMP_parallel, omp_get_thread_num, omp_get_num_threads) of the libgomp torch runs its
-    intra-op threads on (Linux wheels), or None (another runtime or platform: a thread pool)."""
+    """(GOMP_parallel, omp_get_thread_num, omp_get_num_threads) of the libgomp that torch's CPU
+    library links (Linux wheels), or None (another runtime or platform: a thread pool). The
+    symbols are looked up through libtorch_cpu, whose dependencies dlsym searches, so another
+    libgomp loaded in the process (a system copy, another wheel's) is not picked by mistake."""
     if "parallel backend: OpenMP" not in torch.__config__.parallel_info():
         return None
     try:
-        with open("/proc/self/maps") as f:
-            paths = sorted({line.split()[-1] for line in f if "libgomp" in line and "/" in line})
-        lib = ctypes.CDLL(paths[0])
+        lib = ctypes.CDLL(os.path.join(os.path.dirname(torch.__file__), "lib", "libtorch_cpu.so"))
         parallel, thread_num, num_threads = lib.GOMP_parallel, lib.omp_get_thread_num, lib.omp_get_num_threads
-    except (OSError, IndexError, AttributeError):
+    except (OSError, AttributeError):
         return None
     parallel.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_uint, ctypes.c_uint]
     parallel.restype = None
@@ -108,50 +116,56 @@ def _openmp() -> tuple | None:
 
 
 def host_parallel(n: int, fn: Callable[[int], None]) -> None:
-    """fn(0), ..., fn(n - 1) on up to n of torch's intra-op threads (the caller's among them);
-    the first exception raised is re-raised here once all have returned. Called from inside a
-    body, it runs serially (a pool thread waiting on the pool it belongs to could deadlock)."""
+    """fn(0), ..., fn(n - 1) in parallel: on torch's OpenMP team (the calling thread among them)
+    where torch runs libgomp, else on a thread pool. Every index runs exactly once; once all have
+    returned, the exception of the lowest failed index is raised here. Called from inside a body,
+    it runs serially (a pool thread waiting on the pool it belongs to could deadlock)."""
     if n <= 1 or getattr(_INSIDE, "active", False):
         for i in range(n):
             fn(i)
         return
-    omp = _openmp()
-    errors: list[BaseException] = []
+    errors: dict[int, BaseException] = {}
+    done = [False] * n
 
     def guarded(i: int) -> None:
         _INSIDE.active = True
         try:
             fn(i)
+        except BaseException as e:
+            errors[i] = e
         finally:
+            done[i] = True
             _INSIDE.active = False
 
+    omp = _openmp()
     if omp is not None:
         parallel, thread_num, num_threads = omp
 
         def body(_data) -> None:
-            # the team may be smaller than asked (nested regions get one thread): stride over it
-            for i in range(thread_num(), n, max(1, num_threads())):
-                try:
+            # Nothing may escape: ctypes would print and drop it (a Ctrl-C included) and the
+            # indices left would never run. The team may be smaller than asked (a nested region
+            # gets one thread), so each thread strides over it; anything missed runs below.
+            try:
+                for i in range(thread_num(), n, max(1, num_threads())):
                     guarded(i)
-                except BaseException as e:  # an exception must not unwind through OpenMP's C frames
-                    errors.append(e)
+            except BaseException as e:
+                errors.setdefault(-1, e)
 
         callback = _OMP_BODY(body)
         parallel(ctypes.cast(callback, ctypes.c_void_p), None, n, 0)
     else:
-        with _POOL_LOCK:
+        with _POOL_LOCK:  # submitted under the lock, so no other call replaces this pool meanwhile
             if _POOL[1] < n - 1:
                 if _POOL[0] is not None:
-                    _POOL[0].shutdown(wait=False)
+                    _POOL[0].shutdown(wait=False)  # its queued work still runs
                 _POOL[0], _POOL[1] = ThreadPoolExecutor(n - 1, thread_name_prefix="fova-warp"), n - 1
-            pool = _POOL[0]
-        futures = [pool.submit(guarded, i) for i in range(1, n)]
-        try:
-            guarded(0)
-        except BaseException as e:
-            errors.append(e)
+            futures = [_POOL[0].submit(guarded, i) for i in range(1, n)]
+        guarded(0)
         for f in futures:
-            if f.exception() is not None:
-                errors.append(f.exception())
+            f.result()
+    if -1 not in errors:
+        for i in range(n):
+            if not done[i]:
+                guarded(i)
     if errors:
-        raise errors[0]
+        raise errors[min(errors)]

@@ -528,6 +528,14 @@ def test_cpu_sweep_split_over_host_threads_equals_one_launch(monkeypatch, cube, 
 
     monkeypatch.setattr(sweep_ops, "_new_outputs", poisoned)
     use_host_threads(monkeypatch, runtime)
+    parallel_calls = []
+    host_parallel = sweep_ops.host_parallel
+
+    def spy(n, fn):
+        parallel_calls.append(n)
+        host_parallel(n, fn)
+
+    monkeypatch.setattr(sweep_ops, "host_parallel", spy)
 
     gen = torch.Generator().manual_seed(41)
     b, v, c, h, w, g, d = 2, 2, 8, 5, 10, 4, 7
@@ -535,10 +543,14 @@ def test_cpu_sweep_split_over_host_threads_equals_one_launch(monkeypatch, cube, 
     ref, src, pose = random_inputs(cube, b, v, c, hh, ww, gen)
     src_valid = random_src_valid(cube, b, v, hh, ww, gen)
     dist = 0.5 + 2.5 * torch.rand(b, d, dtype=torch.float64, generator=gen)
+    # a kernel's first split launch runs its ranges one after another (module load): warm up
+    monkeypatch.setattr(sweep_ops, "_cpu_workers", lambda total, device, private=0: 3)
+    r = ref.clone().requires_grad_(True)
+    sweep_with(r, src, pose, dist, fusion=fusion, groups=g, impl=impl)[0].sum().backward()
     for per_view, mask in ((False, None), (True, None), (False, src_valid), (True, src_valid)):
         results = []
         for workers in (1, 3):
-            monkeypatch.setattr(sweep_ops, "_cpu_workers", lambda total, device, n=workers: n)
+            monkeypatch.setattr(sweep_ops, "_cpu_workers", lambda total, device, private=0, n=workers: n)
             r = ref.clone().requires_grad_(True)
             s = src.clone().requires_grad_(True)
             vol, valid = sweep_with(
@@ -547,6 +559,7 @@ def test_cpu_sweep_split_over_host_threads_equals_one_launch(monkeypatch, cube, 
             seed = torch.randn(vol.shape, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
             results.append((vol, valid, *torch.autograd.grad((vol * seed).sum(), (r, s))))
         one, split = results
+        assert parallel_calls[-2:] == [3, 3]  # the split forward and backward ran in parallel
         assert one[0].isfinite().all() and one[1].any() and (one[1] <= 1).all()
         for a, e in zip(split, one, strict=True):
             torch.testing.assert_close(a, e, rtol=1e-12, atol=1e-12)

@@ -46,18 +46,22 @@ def _generic_kernels(by_pixel: bool, fusion: int, groups: int) -> tuple:
 
 # On the CPU one sweep runs as contiguous ranges of its kernel threads on torch's intra-op
 # threads (fova_warp._warp.host_parallel; torch.set_num_threads). The forwards write disjoint
-# outputs; the backwards' scatter-adds would race, so each range accumulates into its own
-# gradient buffers, summed after. One range per host thread: each extra launch costs ~70 us of
-# GIL-held Python (2-core VM), more than finer ranges gained in balance (16-core host).
+# outputs. The backwards' scatter-adds into the source gradient would race, so each range
+# accumulates into its own copy, summed after (the pixel backward's reference gradient is its
+# own pixel's, so that one is shared). One range per host thread: each extra launch costs ~70 us
+# of GIL-held Python (2-core VM), more than finer ranges gained in balance (16-core host).
 CPU_MIN_THREADS = 512  # kernel threads per range below which one more range costs more than it saves
+CPU_MAX_PRIVATE_BYTES = 1 << 30  # the backward's per-range gradient copies: fewer ranges beyond this
 _LOADED: set = set()  # (kernel, argument types, device) launched once: its module is loaded
 
 
-def _cpu_workers(total: int, device: torch.device) -> int:
-    """Ranges (host threads) a sweep of `total` kernel threads runs as (1 on CUDA: one launch)."""
+def _cpu_workers(total: int, device: torch.device, private_bytes: int = 0) -> int:
+    """Ranges (host threads) a sweep of `total` kernel threads runs as (1 on CUDA: one launch);
+    `private_bytes`: the buffers each range needs to itself."""
     if device.type != "cpu":
         return 1
-    return max(1, min(torch.get_num_threads(), total // CPU_MIN_THREADS))
+    cap = CPU_MAX_PRIVATE_BYTES // private_bytes if private_bytes > 0 else total
+    return max(1, min(torch.get_num_threads(), total // CPU_MIN_THREADS, cap))
 
 
 def _launch_parts(kernel, total: int, inputs: list, outputs: list, device, after: list = ()) -> None:
@@ -76,14 +80,17 @@ def _launch_parts(kernel, total: int, inputs: list, outputs: list, device, after
             device=device,
         )
 
+    if workers == 1:
+        run(0)
+        return
     # a kernel's first launch builds or loads its module: on one thread, not several at once
     key = (kernel, tuple(getattr(a, "dtype", type(a)) for a in (*inputs, *after, *outputs[0])), str(device))
-    if workers == 1 or key not in _LOADED:
-        for w in range(workers):
-            run(w)
-        _LOADED.add(key)
-    else:
+    if key in _LOADED:
         host_parallel(workers, run)
+        return
+    for w in range(workers):
+        run(w)
+    _LOADED.add(key)
 
 
 def _compute_dtype(dtype: torch.dtype) -> torch.dtype:
@@ -234,9 +241,11 @@ def _sweep_backward_impl(
     bf = ref.shape[0]
     d, npix = distances.shape[2:]
     total = bf * npix * (1 if by_pixel else d) if grad_out.numel() > 0 else 0
-    workers = _cpu_workers(total, ref.device)
-    # one set of gradient buffers per host thread (see _launch_parts), summed after
-    grad_ref = torch.zeros((workers, *ref.shape), dtype=comp, device=ref.device)
+    # per range, a source gradient of its own, and a reference gradient unless the pixel
+    # kernels' (each thread adds only into its own pixel's) can be shared; summed after
+    private = src.numel() + (0 if by_pixel else ref.numel())
+    workers = _cpu_workers(total, ref.device, private * torch.finfo(comp).bits // 8)
+    grad_ref = torch.zeros((1 if by_pixel else workers, *ref.shape), dtype=comp, device=ref.device)
     grad_src = torch.zeros((workers, *src.shape), dtype=comp, device=ref.device)
     if total > 0:
         with torch_stream(ref):
@@ -256,11 +265,11 @@ def _sweep_backward_impl(
                     int(src_valid is not None),
                     *_faces_args(ref_faces, ref.device),
                 ],
-                [[to_wp(grad_ref[w]), to_wp(grad_src[w])] for w in range(workers)],
+                [[to_wp(grad_ref[w % grad_ref.shape[0]]), to_wp(grad_src[w])] for w in range(workers)],
                 wp_device(ref),
                 after=[to_wp(grad_out)],
             )
-    grad_ref = grad_ref[0] if workers == 1 else grad_ref.sum(0)
+    grad_ref = grad_ref[0] if grad_ref.shape[0] == 1 else grad_ref.sum(0)
     grad_src = grad_src[0] if workers == 1 else grad_src.sum(0)
     return grad_ref.to(ref.dtype), grad_src.to(ref.dtype)
 
