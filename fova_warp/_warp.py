@@ -90,10 +90,15 @@ _OMP_BODY = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
 
 
 def _forget_pool() -> None:
-    _POOL[0], _POOL[1] = None, 0  # a forked child has none of the parent's pool threads
+    """In a forked child: none of the parent's pool threads exist, and the lock may have been
+    held by one of them."""
+    global _POOL_LOCK
+    _POOL[0], _POOL[1] = None, 0
+    _POOL_LOCK = threading.Lock()
 
 
-os.register_at_fork(after_in_child=_forget_pool)
+if hasattr(os, "register_at_fork"):  # POSIX only
+    os.register_at_fork(after_in_child=_forget_pool)
 
 
 @functools.cache
