@@ -174,3 +174,29 @@ def host_parallel(n: int, fn: Callable[[int], None]) -> None:
                 guarded(i)
     if errors:
         raise errors[min(errors)]
+
+
+_LOADED: set = set()  # (kernel, argument types, device) launched once: its module is loaded
+
+
+def launch_parallel(kernel: wp.Kernel, launches: list[tuple], device) -> None:
+    """wp.launch(kernel, dim, inputs, outputs) for each (dim, inputs, outputs) of `launches`,
+    in parallel through host_parallel (CPU work split into disjoint parts). A kernel's first
+    launch builds or loads its module, so the first call with these argument types runs the
+    parts one after another."""
+
+    def run(w: int) -> None:
+        dim, inputs, outputs = launches[w]
+        wp.launch(kernel, dim=dim, inputs=inputs, outputs=outputs, device=device)
+
+    if len(launches) == 1:
+        run(0)
+        return
+    _, inputs, outputs = launches[0]
+    key = (kernel, tuple(getattr(a, "dtype", type(a)) for a in (*inputs, *outputs)), str(device))
+    if key in _LOADED:
+        host_parallel(len(launches), run)
+        return
+    for w in range(len(launches)):
+        run(w)
+    _LOADED.add(key)

@@ -104,12 +104,16 @@ def warp_image_fwd(
     dst_prm: wp.array2d(dtype=Any),
     dst_to_src: wp.array(dtype=Any),
     nearest: int,
+    row0: int,
     # outputs
     out: wp.array4d(dtype=Any),
     valid: wp.array3d(dtype=wp.bool),
 ):
-    """src (B or B*6, C, H, W), dst_to_src (B,) mat33 -> out (B or B*6, C, H', W'), valid (.., H', W')."""
+    """src (B or B*6, C, H, W), dst_to_src (B,) mat33 -> out (B or B*6, C, H', W'), valid (.., H', W').
+    A launch covers destination rows row0 .. row0 + dim[1] - 1 (the op splits the rows over CPU
+    threads; one launch from row 0 on CUDA)."""
     q, i, j = wp.tid()
+    i = row0 + i
     nf = 1
     if dst_model == MODEL_CUBE:
         nf = 6

@@ -528,14 +528,16 @@ def test_cpu_sweep_split_over_host_threads_equals_one_launch(monkeypatch, cube, 
 
     monkeypatch.setattr(sweep_ops, "_new_outputs", poisoned)
     use_host_threads(monkeypatch, runtime)
+    from fova_warp import _warp
+
     parallel_calls = []
-    host_parallel = sweep_ops.host_parallel
+    host_parallel = _warp.host_parallel
 
     def spy(n, fn):
         parallel_calls.append(n)
         host_parallel(n, fn)
 
-    monkeypatch.setattr(sweep_ops, "host_parallel", spy)
+    monkeypatch.setattr(_warp, "host_parallel", spy)
 
     gen = torch.Generator().manual_seed(41)
     b, v, c, h, w, g, d = 2, 2, 8, 5, 10, 4, 7

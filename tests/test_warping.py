@@ -494,3 +494,43 @@ def test_bad_inputs_raise_errors_naming_the_argument(rng):
         warp_to_canonical(img, dist, erp_cam, pose, erp_cam, rot + 0.01)
     with pytest.raises(ValueError, match="n must"):
         era_rotations(-1)
+
+
+@pytest.mark.parametrize("dst", ["erp", "cube"])
+def test_cpu_warp_split_over_row_bands_equals_one_launch(monkeypatch, rng, dst):
+    """On the CPU warp_image's destination rows run as bands on several threads (3 here,
+    whatever the machine's cores, over uneven bands): the output, poisoned first through a
+    wrapped torch.empty (so a band left out shows), must equal one launch's, NaN outside the
+    field of view included."""
+    from fova_warp import _warp
+
+    k = (40.0, 40.0, 31.5, 23.5, 64, 48)
+    img = torch.from_numpy(rng.standard_normal((2, 3, 48, 64)))
+    rot = torch.from_numpy(random_rotations(rng, 2))
+    camera = Equirect(40, 20) if dst == "erp" else Cube(7)
+    empty = torch.empty
+
+    def poisoned(*args, **kwargs):
+        t = empty(*args, **kwargs)
+        return t.fill_(True) if t.dtype == torch.bool else t.fill_(12345.0)
+
+    calls = []
+    host_parallel = _warp.host_parallel
+    monkeypatch.setattr(_warp, "host_parallel", lambda n, fn: (calls.append(n), host_parallel(n, fn)))
+    threads = torch.get_num_threads()
+    try:
+        monkeypatch.setattr(ops, "CPU_MIN_PIXELS", 10**9)
+        one = warp_image(img, Pinhole(*k), camera, rot)
+        monkeypatch.setattr(ops, "CPU_MIN_PIXELS", 1)
+        torch.set_num_threads(3)
+        warp_image(img, Pinhole(*k), camera, rot)  # a kernel's first split launch runs its bands in turn
+        calls.clear()
+        torch.empty = poisoned
+        split = warp_image(img, Pinhole(*k), camera, rot)
+    finally:
+        torch.empty = empty
+        torch.set_num_threads(threads)
+    assert calls == [3]  # the split ran in parallel
+    assert one[1].any() and not one[1].all()
+    torch.testing.assert_close(split[1], one[1])
+    torch.testing.assert_close(split[0], one[0], equal_nan=True, rtol=0, atol=0)

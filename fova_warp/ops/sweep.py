@@ -14,7 +14,7 @@ import weakref
 import torch
 import warp as wp
 
-from fova_warp._warp import WP_DTYPE, host_parallel, launch_stream, to_wp, torch_stream, wp_device
+from fova_warp._warp import WP_DTYPE, launch_parallel, launch_stream, to_wp, torch_stream, wp_device
 from fova_warp.kernels import sweep as _k
 
 try:  # the descriptor wp.from_torch(return_ctype=True) builds (Warp 1.19's layout)
@@ -52,7 +52,6 @@ def _generic_kernels(by_pixel: bool, fusion: int, groups: int) -> tuple:
 # of GIL-held Python (2-core VM), more than finer ranges gained in balance (16-core host).
 CPU_MIN_THREADS = 512  # kernel threads per range below which one more range costs more than it saves
 CPU_MAX_PRIVATE_BYTES = 1 << 30  # the backward's per-range gradient copies: fewer ranges beyond this
-_LOADED: set = set()  # (kernel, argument types, device) launched once: its module is loaded
 
 
 def _cpu_workers(total: int, device: torch.device, private_bytes: int = 0) -> int:
@@ -70,27 +69,8 @@ def _launch_parts(kernel, total: int, inputs: list, outputs: list, device, after
     output arrays."""
     workers = len(outputs)
     bounds = [total * w // workers for w in range(workers + 1)]
-
-    def run(w: int) -> None:
-        wp.launch(
-            kernel,
-            dim=bounds[w + 1] - bounds[w],
-            inputs=[*inputs, bounds[w], *after],
-            outputs=outputs[w],
-            device=device,
-        )
-
-    if workers == 1:
-        run(0)
-        return
-    # a kernel's first launch builds or loads its module: on one thread, not several at once
-    key = (kernel, tuple(getattr(a, "dtype", type(a)) for a in (*inputs, *after, *outputs[0])), str(device))
-    if key in _LOADED:
-        host_parallel(workers, run)
-        return
-    for w in range(workers):
-        run(w)
-    _LOADED.add(key)
+    launches = [(bounds[w + 1] - bounds[w], [*inputs, bounds[w], *after], outputs[w]) for w in range(workers)]
+    launch_parallel(kernel, launches, device)
 
 
 def _compute_dtype(dtype: torch.dtype) -> torch.dtype:

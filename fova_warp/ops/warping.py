@@ -15,7 +15,7 @@ from typing import Any
 import torch
 import warp as wp
 
-from fova_warp._warp import to_wp, torch_stream, wp_device
+from fova_warp._warp import launch_parallel, to_wp, torch_stream, wp_device
 from fova_warp.cameras import Camera, Cube, Equirect
 from fova_warp.kernels import cameras as _kcam
 from fova_warp.kernels import warping as _k
@@ -26,6 +26,7 @@ __all__ = ["CanonicalView", "era_rotations", "warp_image", "warp_to_canonical", 
 _MAT33 = {torch.float32: wp.mat33f, torch.float64: wp.mat33d}
 _ROTATION_TOL = 1e-4  # float32 poses composed a few times stay well inside this
 _FLOATS = (torch.float32, torch.float64)
+CPU_MIN_PIXELS = 4096  # destination pixels per CPU band below which one more band costs more than it saves
 
 
 # ------------------------------------------------------------------------------ input checks
@@ -115,22 +116,22 @@ def _warp_image(
     valid = torch.empty((planes, dst_height, dst_width), dtype=torch.bool, device=src.device)
     if valid.numel() == 0:
         return out, valid
+    inputs = [
+        to_wp(src),
+        src_model,
+        to_wp(src_prm),
+        dst_model,
+        to_wp(dst_prm),
+        to_wp(dst_to_src, _MAT33[src.dtype]),
+        nearest,
+    ]
+    outputs = [to_wp(out), to_wp(valid)]
+    # on the CPU, bands of destination rows in parallel on torch's threads (each writes its own)
+    bands = 1 if src.is_cuda else max(1, min(torch.get_num_threads(), valid.numel() // CPU_MIN_PIXELS, dst_height))
+    rows = [dst_height * k // bands for k in range(bands + 1)]
+    launches = [((planes, rows[k + 1] - rows[k], dst_width), [*inputs, rows[k]], outputs) for k in range(bands)]
     with torch_stream(src):
-        wp.launch(
-            _k.warp_image_fwd,
-            dim=valid.shape,
-            inputs=[
-                to_wp(src),
-                src_model,
-                to_wp(src_prm),
-                dst_model,
-                to_wp(dst_prm),
-                to_wp(dst_to_src, _MAT33[src.dtype]),
-                nearest,
-            ],
-            outputs=[to_wp(out), to_wp(valid)],
-            device=wp_device(src),
-        )
+        launch_parallel(_k.warp_image_fwd, launches, wp_device(src))
     return out, valid
 
 
