@@ -68,10 +68,21 @@ def timed(fn, iters: int) -> tuple[float, float]:
     return 1e3 * times[0], 1e3 * times[len(times) // 2]
 
 
+def positive(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2, os.cpu_count() or 1])
-    parser.add_argument("--iters", type=int, default=15)
+    parser.add_argument("--threads", type=positive, nargs="+", default=[1, 2, os.cpu_count() or 1])
+    parser.add_argument("--iters", type=positive, default=15)
     args = parser.parse_args()
     print(f"# CPU sweep by host threads: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"torch {torch.__version__}")  # fmt: skip

@@ -176,6 +176,20 @@ def host_parallel(n: int, fn: Callable[[int], None]) -> None:
         raise errors[min(errors)]
 
 
+def cpu_parts(device: torch.device, work: int, min_work: int, most: int | None = None) -> int:
+    """Parts a CPU launch over `work` items splits into: one per torch thread, at least
+    `min_work` items each, at most `most`; 1 on CUDA (one launch)."""
+    if device.type != "cpu":
+        return 1
+    n = min(torch.get_num_threads(), work // min_work)
+    return max(1, n if most is None else min(n, most))
+
+
+def part_bounds(total: int, parts: int) -> list[int]:
+    """Starts of `parts` contiguous ranges that tile 0 .. total - 1, then `total`."""
+    return [total * k // parts for k in range(parts + 1)]
+
+
 _LOADED: set = set()  # (kernel, argument types, device) launched once: its module is loaded
 
 

@@ -14,7 +14,16 @@ import weakref
 import torch
 import warp as wp
 
-from fova_warp._warp import WP_DTYPE, launch_parallel, launch_stream, to_wp, torch_stream, wp_device
+from fova_warp._warp import (
+    WP_DTYPE,
+    cpu_parts,
+    launch_parallel,
+    launch_stream,
+    part_bounds,
+    to_wp,
+    torch_stream,
+    wp_device,
+)
 from fova_warp.kernels import sweep as _k
 
 try:  # the descriptor wp.from_torch(return_ctype=True) builds (Warp 1.19's layout)
@@ -57,10 +66,7 @@ CPU_MAX_PRIVATE_BYTES = 1 << 30  # the backward's per-range gradient copies: few
 def _cpu_workers(total: int, device: torch.device, private_bytes: int = 0) -> int:
     """Ranges (host threads) a sweep of `total` kernel threads runs as (1 on CUDA: one launch);
     `private_bytes`: the buffers each range needs to itself."""
-    if device.type != "cpu":
-        return 1
-    cap = CPU_MAX_PRIVATE_BYTES // private_bytes if private_bytes > 0 else total
-    return max(1, min(torch.get_num_threads(), total // CPU_MIN_THREADS, cap))
+    return cpu_parts(device, total, CPU_MIN_THREADS, CPU_MAX_PRIVATE_BYTES // private_bytes if private_bytes else None)
 
 
 def _launch_parts(kernel, total: int, inputs: list, outputs: list, device, after: list = ()) -> None:
@@ -68,7 +74,7 @@ def _launch_parts(kernel, total: int, inputs: list, outputs: list, device, after
     parallel (its `start` argument goes between `inputs` and `after`); outputs[w]: range w's
     output arrays."""
     workers = len(outputs)
-    bounds = [total * w // workers for w in range(workers + 1)]
+    bounds = part_bounds(total, workers)
     launches = [(bounds[w + 1] - bounds[w], [*inputs, bounds[w], *after], outputs[w]) for w in range(workers)]
     launch_parallel(kernel, launches, device)
 

@@ -15,7 +15,7 @@ from typing import Any
 import torch
 import warp as wp
 
-from fova_warp._warp import launch_parallel, to_wp, torch_stream, wp_device
+from fova_warp._warp import cpu_parts, launch_parallel, part_bounds, to_wp, torch_stream, wp_device
 from fova_warp.cameras import Camera, Cube, Equirect
 from fova_warp.kernels import cameras as _kcam
 from fova_warp.kernels import warping as _k
@@ -127,8 +127,8 @@ def _warp_image(
     ]
     outputs = [to_wp(out), to_wp(valid)]
     # on the CPU, bands of destination rows in parallel on torch's threads (each writes its own)
-    bands = 1 if src.is_cuda else max(1, min(torch.get_num_threads(), valid.numel() // CPU_MIN_PIXELS, dst_height))
-    rows = [dst_height * k // bands for k in range(bands + 1)]
+    bands = cpu_parts(src.device, valid.numel(), CPU_MIN_PIXELS, dst_height)
+    rows = part_bounds(dst_height, bands)
     launches = [((planes, rows[k + 1] - rows[k], dst_width), [*inputs, rows[k]], outputs) for k in range(bands)]
     with torch_stream(src):
         launch_parallel(_k.warp_image_fwd, launches, wp_device(src))
