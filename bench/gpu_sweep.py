@@ -56,10 +56,17 @@ VARIANTS = {
         (1, 0, False, True, True, 0),
     ),
 }
-# The texel-correlation forward (kernels.sweep.texel_forward, ERP): (min_blocks, batch, fast_math),
-# the register cap (0: none), the distinct texels loaded per step and the forward's approximate
-# trigonometry; timed and checked like the others.
-TEXEL_VARIANTS = ((0, 4, False), (5, 4, False), (0, 8, False), (5, 8, False), (0, 4, True), (0, 8, True))
+# The texel-correlation forward (kernels.sweep.texel_forward, ERP): (min_blocks, batch, fast_math,
+# swizzle, lean), the register cap (0: none), the distinct texels loaded per step, the forward's
+# approximate trigonometry, its bank-conflict-free shared layout and its per-warp reference rays;
+# timed and checked like the others.
+TEXEL_VARIANTS = (
+    (0, 4, False, False, False),
+    (0, 4, False, True, False),
+    (0, 4, False, True, True),
+    (0, 8, False, True, True),
+    (5, 4, False, True, True),
+)
 
 
 def random_pose(b: int, v: int, gen: torch.Generator, rotate: bool = True, shift: float = 0.3) -> torch.Tensor:
@@ -198,9 +205,10 @@ def launch_forward(kernel, ref, src, rot, trans, dview, flags, out, valid) -> No
     sweep_ops._coop_launch(kernel, ref, src, None, rot, trans, dview, flags, outputs)
 
 
-def variant_study(failures: list[str]) -> list[str]:
+def variant_study(failures: list[str], texel_only: bool = False) -> list[str]:
     """Kernel-only times of cooperative-kernel variants at ERP 96x256, C=128, G=8, D=48, B=1, V=1,
-    each checked first against the float64 generic kernel (forward and both gradients)."""
+    each checked first against the float64 generic kernel (forward and both gradients);
+    `texel_only`: the texel-correlation forwards alone."""
     lines = []
     gen = torch.Generator().manual_seed(3)
     c, g, d, h, w = 128, 8, 48, 96, 256
@@ -235,7 +243,8 @@ def variant_study(failures: list[str]) -> list[str]:
         want_gr = want_gr.permute(0, 2, 3, 1).reshape(1, h * w, c)
         want_gs = want_gs.permute(0, 1, 3, 4, 2).reshape(1, h * w, c)
         tol = 1e-4 if dtype == torch.float32 else 2e-3
-        kinds = [("coop", o) for o in VARIANTS[dtype]] + [("texel", m) for m in TEXEL_VARIANTS]
+        kinds = [] if texel_only else [("coop", o) for o in VARIANTS[dtype]]
+        kinds += [("texel", m) for m in TEXEL_VARIANTS]
         for kind, opts in kinds:
             if kind == "coop":
                 fwd, bwd = sweep_kernels.coop_kernels(WP_DTYPE[dtype], 4, 4, *opts)
@@ -379,6 +388,8 @@ def main() -> int:
     ap.add_argument("--skip-checks", action="store_true")
     ap.add_argument("--quick", action="store_true", help="only ERP 96x256 B=1 V=1 float32")
     ap.add_argument("--variants", action="store_true", help="also time cooperative-kernel variants")
+    ap.add_argument("--texel-only", action="store_true", help="with --variants: the texel forwards alone")
+    ap.add_argument("--no-table", action="store_true", help="skip the fused-against-naive table")
     ap.add_argument(
         "--coop",
         choices=["default", "shuffle", "table", "quad", "table+reuse", "quad+reuse", "quad+reuse+texel"],
@@ -417,7 +428,7 @@ def main() -> int:
     variants = []
     if args.variants:
         try:
-            variants = variant_study(failures)
+            variants = variant_study(failures, args.texel_only)
         except Exception as exc:  # keep the table even if a variant breaks
             import traceback
 
@@ -433,11 +444,14 @@ def main() -> int:
             for b in (1, 4)
             for dt in (torch.float32, torch.float16)
         ]
+    if args.no_table:
+        configs = []
     for cube, v, b, dt in configs:
         rows.append(bench_row(cube, v, b, dt))
         print("row", json.dumps(rows[-1]), flush=True)
-    rows.append(bench_row(False, 1, 1, torch.float32, rotate=False))
-    print("row", json.dumps(rows[-1]), flush=True)
+    if configs:
+        rows.append(bench_row(False, 1, 1, torch.float32, rotate=False))
+        print("row", json.dumps(rows[-1]), flush=True)
     if os.environ.get("OUT"):
         with open(os.path.join(os.environ["OUT"], "gpu_sweep.json"), "w") as fh:
             json.dump({"card": props.name, "rows": rows, "failures": failures}, fh, indent=1)

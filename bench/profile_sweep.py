@@ -31,10 +31,12 @@ def main() -> None:
         "quad": {"table": True, "quad": True, "reuse": False, "texel": False},
         "quad+reuse": {"table": False, "quad": True, "reuse": True, "texel": False},
         "texel": {"table": False, "quad": True, "reuse": True, "texel": True},
+        "texel-before": {"table": False, "quad": True, "reuse": True, "texel": True},
     }
     for name in sys.argv[1:] or list(variants):
         variant = variants[name]
         sweep_ops.COOP_VARIANT.update(variant)
+        sweep_ops.TEXEL_SWIZZLE = sweep_ops.TEXEL_LEAN = name != "texel-before"
         for _ in range(2):
             vol, _ = sweep_with(ref, src, pose, dist, groups=8, impl="coop")
             vol.sum().backward()

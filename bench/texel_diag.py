@@ -33,9 +33,14 @@ exps = {
     "base": [],
     "const_taps": [
         (
-            """                        seen, faces, texels, w, corner = view_taps(
-                            rep, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
-                        )
+            """                        if wp.static(lean and not cube_map):
+                            seen, faces, texels, w, corner = erp_view_taps_lean(
+                                rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
+                            )
+                        else:
+                            seen, faces, texels, w, corner = view_taps(
+                                rep, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
+                            )
                         live = seen and lane < nd""",
             """                        seen = lane < nd
                         faces = vec8i()

@@ -1872,8 +1872,126 @@ def texel_values(mode: int, warp: int, i: int, x: wp.float32, lo: wp.ref[wp.vec4
     ...
 
 
+# The split table: groups 0-3 and 4-7 of a texel in two arrays of 16-byte rows, the second
+# shifted by 16 banks. A blend's 16-byte read of row i then lands on bank group i % 8 (eight
+# lanes a phase, so distinct rows rarely collide; equal rows broadcast), and a batch's 32 writes
+# (4 texels x 8 groups) cover 32 distinct banks.
+TEX_HI = TEX_ROUND * 4 + 16  # floats from a warp's first half-table to its second
+
+
+@wp.func_native(
+    _ON_CUDA.format(
+        cuda=f"""__shared__ float4 ctab2[{COOP_WARPS}][{(TEX_HI + TEX_ROUND * 4) // 4}];
+float* t = reinterpret_cast<float*>(ctab2[warp]);
+if (mode == 1) {{ t[i] = x; return x; }}
+const float4 a = ctab2[warp][i];
+const float4 b = ctab2[warp][i + {TEX_HI // 4}];
+lo = wp::vec_t<4, wp::float32>(a.x, a.y, a.z, a.w);
+hi = wp::vec_t<4, wp::float32>(b.x, b.y, b.z, b.w);
+return x;""",
+        cpu="return x;",
+    )
+)
+def texel_values_split(
+    mode: int, warp: int, i: int, x: wp.float32, lo: wp.ref[wp.vec4f], hi: wp.ref[wp.vec4f]
+) -> wp.float32:
+    """`texel_values` on the split table: mode 0 reads row i as `texel_values` does, mode 1 writes
+    float i of the table (`texel_slot`) = x."""
+    ...
+
+
+@wp.func
+def texel_slot(row: int, q: int, grp: int, lane_off: int, split: int) -> int:
+    """Where lane (q, grp) of a batch whose first texel is table row `row` writes its correlation:
+    the split table's float index (lane_off = 4 q + grp % 4, plus TEX_HI for groups 4-7), or the
+    element of `texel_values`."""
+    if split != 0:
+        return 4 * row + lane_off
+    return (row + q) * TEX_GROUPS + grp
+
+
+@wp.func
+def tile_slot(row: int, j: int, swizzle: int) -> int:
+    """Index of pixel j (< COOP_TILE = 32) of tile row `row`; with `swizzle` the pixel is XORed
+    with the row, so a warp writing one pixel of 32 consecutive rows hits 32 distinct banks
+    (without it, all in one bank: a 24-way conflict at 24 hypotheses), while a warp reading 32
+    pixels of one row stays conflict-free."""
+    if swizzle != 0:
+        return row * COOP_TILE + (j ^ (row & 31))
+    return row * COOP_TILE + j
+
+
 @wp.func_native(_ON_CUDA.format(cuda="__syncwarp();", cpu=""))
 def warp_sync(): ...
+
+
+@wp.func_native(_ON_CUDA.format(cuda="return rsqrtf(x);", cpu="return 1.0f / sqrtf(x);"))
+def rsqrt_f32(x: wp.float32) -> wp.float32: ...
+
+
+@wp.func
+def erp_view_taps_lean(
+    rot: wp.mat33f,
+    trans: wp.vec3f,
+    point: wp.vec3f,
+    width: int,
+    height: int,
+    src_valid: wp.array2d(dtype=wp.uint8),
+    row: int,
+    has_valid: int,
+):
+    """`view_taps` for an ERP source in float32, in fewer instructions (the texel forward's
+    projection): one reciprocal square root instead of a length and two divisions, the texel
+    coordinates as one multiply-add from each angle, the pole and seam wraps once per row and
+    column. The same taps and weights up to float32 rounding (a few ulps of the coordinates)."""
+    q = rot * point + trans
+    r2 = wp.dot(q, q)
+    seen = r2 > MIN_SOURCE_RANGE * MIN_SOURCE_RANGE and wp.isfinite(r2)
+    if not seen:  # any direction keeps the arithmetic finite; the taps are never read
+        q = wp.vec3f(0.0, 0.0, 1.0)
+        r2 = 1.0
+    fw = float(width)
+    fh = float(height)
+    lon = wp.atan2(q[0], q[2])
+    theta = wp.acos(wp.clamp(-q[1] * rsqrt_f32(r2), -1.0, 1.0))
+    px = lon * (fw / (2.0 * wp.pi)) + (0.5 * fw - 0.5)
+    if px >= fw - 0.5:  # atan2 may return +pi; the meridian belongs to u = -1
+        px = px - fw
+    px = wp.clamp(px, -0.5, fw - 0.5)
+    py = wp.clamp(theta * (fh / wp.pi) - 0.5, -0.5, fh - 0.5)
+    fx = wp.floor(px)
+    fy = wp.floor(py)
+    x0 = int(fx)
+    y0 = int(fy)
+    ax = px - fx
+    ay = py - fy
+    weights = wp.vec4f((1.0 - ax) * (1.0 - ay), ax * (1.0 - ay), (1.0 - ax) * ay, ax * ay)
+    # rows y0 and y0 + 1; one past the top or bottom continues across the pole, half a turn on
+    ya = y0
+    sa = int(0)  # noqa: UP018 (Warp: assigned in a branch, so declared dynamic)
+    if ya < 0:
+        ya = -1 - ya
+        sa = width / 2
+    yb = y0 + 1
+    sb = int(0)  # noqa: UP018
+    if yb >= height:
+        yb = 2 * height - 1 - yb
+        sb = width / 2
+    texels = vec8i()
+    for k in range(4):
+        yy = wp.where(k < 2, ya, yb)
+        xx = x0 + k % 2 + wp.where(k < 2, sa, sb)  # in [-1, 3 width / 2)
+        if xx < 0:
+            xx = xx + width
+        elif xx >= width:
+            xx = xx - width
+        texels[k] = yy * width + xx
+        texels[k + 4] = texels[k]
+    if has_valid != 0 and seen:
+        for k in range(4):
+            if src_valid[row, texels[k]] == wp.uint8(0):
+                seen = False
+    return seen, vec8i(), texels, weights, False
 
 
 @wp.func
@@ -1897,19 +2015,32 @@ def texel_keys(live: bool, corner: bool, faces: vec8i, texels: vec8i, w: wp.vec4
 
 @functools.cache
 def texel_forward(
-    feat_dtype: type, cpl: int, cube_map: bool, min_blocks: int = 0, batch: int = 4, fast_math: bool = False
+    feat_dtype: type,
+    cpl: int,
+    cube_map: bool,
+    min_blocks: int = 0,
+    batch: int = 4,
+    fast_math: bool = False,
+    swizzle: bool = True,
+    lean: bool = True,
 ) -> wp.Kernel:
     """The texel-correlation forward, gwc with G = 8, C = 32 * cpl (cpl in 1, 2, 4), float16 or
     float32 channels-last features; arguments, layouts and launch as `coop_kernels`' forward
     (`fusion` must be 0; launch with d_chunk <= TEX_MAX_D and faces * pixels < TEX_MAX_KEYS).
     `batch`: distinct texels the forward loads per step (4 or 8: more loads in flight, more registers);
     `min_blocks` as `coop_kernels`'; `fast_math`: the forward's projection with the GPU's approximate
-    trigonometry and division (errors of a few float32 ulps on the directions, far below a texel)."""
+    trigonometry and division (errors of a few float32 ulps on the directions, far below a texel);
+    `swizzle`: the output tile and the per-texel table laid out free of shared-memory bank
+    conflicts (`tile_slot`, `texel_values_split`); off, the layout measured before; `lean`: each
+    warp computes its 8 pixels' reference rays once, in 8 lanes, instead of once per pixel, and
+    an ERP source projects through `erp_view_taps_lean`."""
     if batch not in (4, 8):
         raise ValueError(f"batch must be 4 or 8, got {batch}")
     load = _LOADS[(feat_dtype, cpl)]
     chans = 32 * cpl
     bounds = (COOP_BLOCK, min_blocks) if min_blocks > 0 else COOP_BLOCK
+    swz = 1 if swizzle else 0
+    values = texel_values_split if swizzle else texel_values
 
     @wp.kernel(module="unique", enable_backward=False, grid_stride=False, launch_bounds=bounds)
     def texel_fwd(
@@ -1964,6 +2095,14 @@ def texel_forward(
         lo = q < 2
         even = q % 2 == 0
         acc_mode = wp.where(views_per_pass == 1, 1, 2)  # shared-tile writes, or adds over sources
+        lane_off = 4 * q + grp % 4 + wp.where(grp >= 4, TEX_HI, 0)
+        # the reference rays of the warp's pixels, lane i holding pixel warp_id + 4 i's
+        # (COOP_TILE / COOP_WARPS = 8 a warp), handed out by shuffles: one ray computation for
+        # eight pixels, where every lane would otherwise compute the same ray for each
+        ray_lane = wp.vec3f(0.0)
+        if wp.static(lean):
+            pr = wp.min(p0 + warp_id + (lane % 8) * COOP_WARPS, npix - 1)
+            ray_lane = ref_ray(rep, f, pr % width, pr / width, width, height, wp.float32(0.0))
         val = wp.float32(0.0)
         vlo = wp.vec4f(0.0)
         vhi = wp.vec4f(0.0)
@@ -1979,18 +2118,27 @@ def texel_forward(
                 p = p0 + j
                 if p < npix:
                     r = wp.static(load)(ref, (rrow * npix + p) * wp.static(chans) + e)
-                    ray = ref_ray(rep, f, p % width, p / width, width, height, wp.float32(0.0))
+                    ray = ray_lane
+                    if wp.static(lean):
+                        ray = wp.vec3f(shfl_float(ray[0], jj), shfl_float(ray[1], jj), shfl_float(ray[2], jj))
+                    else:
+                        ray = ref_ray(rep, f, p % width, p / width, width, height, wp.float32(0.0))
                     dist = distances[b, f, d0 + wp.min(lane, nd - 1), p]
                     point = ray * dist
                     for vv in range(views_per_pass):
                         bv = b * num_views + vp + vv
                         srow = bv * num_faces
-                        seen, faces, texels, w, corner = view_taps(
-                            rep, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
-                        )
+                        if wp.static(lean and not cube_map):
+                            seen, faces, texels, w, corner = erp_view_taps_lean(
+                                rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
+                            )
+                        else:
+                            seen, faces, texels, w, corner = view_taps(
+                                rep, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
+                            )
                         live = seen and lane < nd
                         if lane < nd:
-                            smem_int(acc_mode, lane * COOP_TILE + j, wp.where(live, 1, 0))
+                            smem_int(acc_mode, tile_slot(lane, j, wp.static(swz)), wp.where(live, 1, 0))
                         texel_table(0, warp_id, lane)
                         so, sc = texel_keys(live, corner, faces, texels, w, npix, warp_id)
                         warp_sync()
@@ -2036,28 +2184,32 @@ def texel_forward(
                                     h5 = wp.where(lo, c5, c7) + shfl_xor_float(wp.where(lo, c7, c5), 2)
                                     val = wp.where(even, h4, h5) + shfl_xor_float(wp.where(even, h5, h4), 1)
                                     if u0 + 4 + q < top:
-                                        texel_values(1, warp_id, (u0 + 4 + q - base) * TEX_GROUPS + grp, val, vlo, vhi)
+                                        at = texel_slot(u0 + 4 - base, q, grp, lane_off, wp.static(swz))
+                                        wp.static(values)(1, warp_id, at, val, vlo, vhi)
                                 # transposed butterfly over the group's 4 lanes: lane q ends with texel q's sum
                                 h0 = wp.where(lo, c0, c2) + shfl_xor_float(wp.where(lo, c2, c0), 2)
                                 h1 = wp.where(lo, c1, c3) + shfl_xor_float(wp.where(lo, c3, c1), 2)
                                 val = wp.where(even, h0, h1) + shfl_xor_float(wp.where(even, h1, h0), 1)
                                 if u0 + q < top:
-                                    texel_values(1, warp_id, (u0 + q - base) * TEX_GROUPS + grp, val, vlo, vhi)
+                                    at = texel_slot(u0 - base, q, grp, lane_off, wp.static(swz))
+                                    wp.static(values)(1, warp_id, at, val, vlo, vhi)
                             warp_sync()
                             for k in range(4):
                                 if io[k] >= base and io[k] < top:
-                                    texel_values(0, warp_id, io[k] - base, val, vlo, vhi)
+                                    wp.static(values)(0, warp_id, io[k] - base, val, vlo, vhi)
                                     acc_lo += wo[k] * vlo
                                     acc_hi += wo[k] * vhi
                                 if ic[k] >= base and ic[k] < top:
-                                    texel_values(0, warp_id, ic[k] - base, val, vlo, vhi)
+                                    wp.static(values)(0, warp_id, ic[k] - base, val, vlo, vhi)
                                     acc_lo += wc[k] * vlo
                                     acc_hi += wc[k] * vhi
                             warp_sync()
                         if lane < nd:
                             for g4 in range(4):
-                                smem_float(acc_mode, (g4 * nd + lane) * COOP_TILE + j, acc_lo[g4] * scale)
-                                smem_float(acc_mode, ((g4 + 4) * nd + lane) * COOP_TILE + j, acc_hi[g4] * scale)
+                                smem_float(acc_mode, tile_slot(g4 * nd + lane, j, wp.static(swz)), acc_lo[g4] * scale)
+                                smem_float(
+                                    acc_mode, tile_slot((g4 + 4) * nd + lane, j, wp.static(swz)), acc_hi[g4] * scale
+                                )
             block_sync()
             orow = rrow
             if per_view != 0:
@@ -2067,11 +2219,11 @@ def texel_forward(
             p = p0 + lane
             if p < npix:
                 for dd in range(warp_id, nd, COOP_WARPS):
-                    n = smem_int(0, dd * COOP_TILE + lane, 0)
+                    n = smem_int(0, tile_slot(dd, lane, wp.static(swz)), 0)
                     inv = wp.where(n > 1, 1.0 / float(n), 1.0)
                     at = (orow * TEX_GROUPS * num_d + d0 + dd) * npix + p
                     for g in range(TEX_GROUPS):
-                        acc = smem_float(0, (g * nd + dd) * COOP_TILE + lane, 0.0) * inv
+                        acc = smem_float(0, tile_slot(g * nd + dd, lane, wp.static(swz)), 0.0) * inv
                         out[at + g * num_d * npix] = feat_dtype(acc)
                     valid[orow, d0 + dd, p] = wp.where(n > 0, wp.uint8(1), wp.uint8(0))
             block_sync()

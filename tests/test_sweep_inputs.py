@@ -376,3 +376,86 @@ def test_projection_of_non_finite_values_stays_on_valid_texels():
         f, t = faces.numpy(), texels.numpy()
         assert f.min() >= 0 and f.max() < rows, (cube, f)
         assert t.min() >= 0 and t.max() < width * height, (cube, t)
+
+
+def test_lean_erp_projection_matches_view_taps():
+    """The texel forward's ERP projection (`erp_view_taps_lean`, one reciprocal square root and
+    the coordinates as multiply-adds) against `view_taps`: the same texels, weights to float32
+    rounding, the same `seen` under a source mask; random points plus points on the seam, at
+    the poles, at the source centre and non-finite ones."""
+    import numpy as np
+    import warp as wp
+
+    from fova_warp.kernels import sweep as sk
+
+    @wp.kernel(enable_backward=False)
+    def both(
+        rot: wp.array(dtype=wp.mat33f),
+        trans: wp.array(dtype=wp.vec3f),
+        point: wp.array(dtype=wp.vec3f),
+        width: int,
+        height: int,
+        valid: wp.array2d(dtype=wp.uint8),
+        has_valid: int,
+        seen: wp.array2d(dtype=wp.int32),
+        texels: wp.array2d(dtype=sk.vec8i),
+        weights: wp.array2d(dtype=wp.vec4f),
+    ):
+        i = wp.tid()
+        s0, f0, t0, w0, c0 = sk.view_taps(0, rot[i], trans[i], point[i], width, height, valid, 0, has_valid)
+        s1, f1, t1, w1, c1 = sk.erp_view_taps_lean(rot[i], trans[i], point[i], width, height, valid, 0, has_valid)
+        seen[i, 0] = wp.where(s0, 1, 0)
+        seen[i, 1] = wp.where(s1, 1, 0)
+        texels[i, 0] = t0
+        texels[i, 1] = t1
+        weights[i, 0] = w0
+        weights[i, 1] = w1
+
+    rng = np.random.default_rng(1)
+    n = 4000
+    rots = np.stack([np.linalg.qr(rng.normal(size=(3, 3)))[0] for _ in range(n)])
+    trans = rng.normal(size=(n, 3)) * 0.3
+    points = rng.normal(size=(n, 3)) * rng.uniform(0.1, 20.0, size=(n, 1))
+    # exact directions after the pose: the seam (x = 0, z < 0), the poles (+-y), the centre
+    special = [(0.0, 0.3, -1.0), (0.0, -2.0, -0.5), (0.0, 1.0, 0.0), (0.0, -1.0, 0.0), (1e-9, 5.0, 1e-9)]
+    special += [(0.0, 0.0, 0.0), (float("nan"), 0.0, 1.0), (float("inf"), 1.0, 1.0)]
+    for k, q in enumerate(special):
+        rots[k] = np.eye(3)
+        trans[k] = 0.0
+        points[k] = q
+    for width, height in ((16, 8), (64, 32), (256, 96)):
+        for has_valid in (0, 1):
+            mask = (rng.random((1, width * height)) > 0.1).astype(np.uint8)
+            seen = wp.zeros((n, 2), dtype=wp.int32)
+            texels = wp.zeros((n, 2), dtype=sk.vec8i)
+            weights = wp.zeros((n, 2), dtype=wp.vec4f)
+            wp.launch(
+                both,
+                dim=n,
+                inputs=[
+                    wp.array(rots.astype(np.float32), dtype=wp.mat33f),
+                    wp.array(trans.astype(np.float32), dtype=wp.vec3f),
+                    wp.array(points.astype(np.float32), dtype=wp.vec3f),
+                    width,
+                    height,
+                    wp.array(mask, dtype=wp.uint8),
+                    has_valid,
+                ],
+                outputs=[seen, texels, weights],
+                device="cpu",
+            )
+            s, t, w = seen.numpy(), texels.numpy(), weights.numpy()
+            on = s[:, 0] == 1
+            assert (s[:, 0] == s[:, 1]).all(), (width, has_valid, np.flatnonzero(s[:, 0] != s[:, 1]))
+            good, bad = len(special) - 3, len(special)
+            assert not on[good:bad].any() and (has_valid or on[:good].all())
+            assert t.min() >= 0 and t.max() < width * height
+            # a tap whose weight is ~0 may move to a neighbouring texel under rounding; the
+            # bilinear sample of any map may not
+            feat = rng.normal(size=width * height)
+            sample0 = (w[on, 0] * feat[t[on, 0, :4]]).sum(1)
+            sample1 = (w[on, 1] * feat[t[on, 1, :4]]).sum(1)
+            np.testing.assert_allclose(sample1, sample0, atol=2e-4 * max(width / 64, 1))
+            same = (t[on, 0] == t[on, 1]).all(1)
+            assert same.mean() > 0.99, same.mean()
+            np.testing.assert_allclose(w[on, 1][same], w[on, 0][same], atol=1e-4 * max(width / 64, 1))

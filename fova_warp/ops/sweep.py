@@ -304,6 +304,8 @@ COOP_VARIANT: dict[str, bool] = {"table": False, "quad": True, "reuse": True, "t
 TEXEL_MIN_BLOCKS = 0  # the texel forward's register cap (blocks per multiprocessor; 0: none)
 TEXEL_BATCH = 4  # distinct texels it loads per step
 TEXEL_FAST_MATH = False  # approximate trigonometry: within 0-4 % of exact on an H100, so exact
+TEXEL_SWIZZLE = False  # its shared-memory layout free of bank conflicts (not yet run on a GPU)
+TEXEL_LEAN = False  # per-warp reference rays, the lean ERP projection (not yet run on a GPU)
 
 
 def _coop_kernels(dtype: torch.dtype, c: int, groups: int, fusion: int = 0, cube: bool = False, npix: int = 0):
@@ -318,7 +320,9 @@ def _coop_kernels(dtype: torch.dtype, c: int, groups: int, fusion: int = 0, cube
     # the texel forward: gwc in groups of 8 (any cooperative C then has 4 lanes a group), texel keys in range
     faces = 6 if cube else 1
     if COOP_VARIANT["texel"] and fusion == 0 and groups == _k.TEX_GROUPS and faces * npix < _k.TEX_MAX_KEYS:
-        fwd = _k.texel_forward(wp_dtype, cpl, cube, TEXEL_MIN_BLOCKS, TEXEL_BATCH, TEXEL_FAST_MATH)
+        fwd = _k.texel_forward(
+            wp_dtype, cpl, cube, TEXEL_MIN_BLOCKS, TEXEL_BATCH, TEXEL_FAST_MATH, TEXEL_SWIZZLE, TEXEL_LEAN
+        )
     return fwd, bwd
 
 
