@@ -400,6 +400,8 @@ def main() -> int:
     ap.add_argument("--texel-min-blocks", type=int, default=None, help="register cap of the op's texel forward")
     ap.add_argument("--texel-batch", type=int, default=None, help="texels per step of the op's texel forward")
     ap.add_argument("--texel-fast-math", type=int, choices=[0, 1], default=None, help="its approximate trigonometry")
+    ap.add_argument("--texel-swizzle", type=int, choices=[0, 1], default=None, help="its conflict-free shared layout")
+    ap.add_argument("--texel-lean", type=int, choices=[0, 1], default=None, help="its per-warp rays, lean projection")
     args = ap.parse_args()
     if args.texel_min_blocks is not None:
         sweep_ops.TEXEL_MIN_BLOCKS = args.texel_min_blocks
@@ -407,13 +409,18 @@ def main() -> int:
         sweep_ops.TEXEL_BATCH = args.texel_batch
     if args.texel_fast_math is not None:
         sweep_ops.TEXEL_FAST_MATH = bool(args.texel_fast_math)
+    if args.texel_swizzle is not None:
+        sweep_ops.TEXEL_SWIZZLE = bool(args.texel_swizzle)
+    if args.texel_lean is not None:
+        sweep_ops.TEXEL_LEAN = bool(args.texel_lean)
     if args.coop != "default":
         sweep_ops.COOP_VARIANT.update(
             table=args.coop == "table", quad="quad" in args.coop, reuse="reuse" in args.coop, texel="texel" in args.coop
         )
     print(
         f"cooperative kernels: {sweep_ops.COOP_VARIANT}, texel forward min_blocks {sweep_ops.TEXEL_MIN_BLOCKS}, "
-        f"batch {sweep_ops.TEXEL_BATCH}, fast_math {sweep_ops.TEXEL_FAST_MATH}"
+        f"batch {sweep_ops.TEXEL_BATCH}, fast_math {sweep_ops.TEXEL_FAST_MATH}, swizzle {sweep_ops.TEXEL_SWIZZLE}, "
+        f"lean {sweep_ops.TEXEL_LEAN}"
     )
     import warp as wp
 
