@@ -57,15 +57,18 @@ VARIANTS = {
     ),
 }
 # The texel-correlation forward (kernels.sweep.texel_forward, ERP): (min_blocks, batch, fast_math,
-# swizzle, lean), the register cap (0: none), the distinct texels loaded per step, the forward's
-# approximate trigonometry, its bank-conflict-free shared layout and its per-warp reference rays;
-# timed and checked like the others.
+# swizzle, lean, compact, pred), the register cap (0: none), the distinct texels loaded per step,
+# the forward's approximate trigonometry, its bank-conflict-free shared layout, its per-warp
+# reference rays and lean projection, its compact texel table and its predicated blend; timed
+# and checked like the others.
 TEXEL_VARIANTS = (
-    (0, 4, False, False, False),
-    (0, 4, False, True, False),
-    (0, 4, False, True, True),
-    (0, 8, False, True, True),
-    (5, 4, False, True, True),
+    (0, 4, False, False, False, False, False),
+    (0, 4, False, True, True, False, False),
+    (0, 4, False, True, True, True, False),
+    (0, 4, False, True, True, False, True),
+    (0, 4, False, True, True, True, True),
+    (6, 4, False, True, True, True, True),
+    (0, 8, False, True, True, True, True),
 )
 
 
@@ -402,6 +405,8 @@ def main() -> int:
     ap.add_argument("--texel-fast-math", type=int, choices=[0, 1], default=None, help="its approximate trigonometry")
     ap.add_argument("--texel-swizzle", type=int, choices=[0, 1], default=None, help="its conflict-free shared layout")
     ap.add_argument("--texel-lean", type=int, choices=[0, 1], default=None, help="its per-warp rays, lean projection")
+    ap.add_argument("--texel-compact", type=int, choices=[0, 1], default=None, help="its compact texel table")
+    ap.add_argument("--texel-pred", type=int, choices=[0, 1], default=None, help="its predicated blend")
     args = ap.parse_args()
     if args.texel_min_blocks is not None:
         sweep_ops.TEXEL_MIN_BLOCKS = args.texel_min_blocks
@@ -413,6 +418,10 @@ def main() -> int:
         sweep_ops.TEXEL_SWIZZLE = bool(args.texel_swizzle)
     if args.texel_lean is not None:
         sweep_ops.TEXEL_LEAN = bool(args.texel_lean)
+    if args.texel_compact is not None:
+        sweep_ops.TEXEL_COMPACT = bool(args.texel_compact)
+    if args.texel_pred is not None:
+        sweep_ops.TEXEL_PRED = bool(args.texel_pred)
     if args.coop != "default":
         sweep_ops.COOP_VARIANT.update(
             table=args.coop == "table", quad="quad" in args.coop, reuse="reuse" in args.coop, texel="texel" in args.coop
@@ -420,7 +429,7 @@ def main() -> int:
     print(
         f"cooperative kernels: {sweep_ops.COOP_VARIANT}, texel forward min_blocks {sweep_ops.TEXEL_MIN_BLOCKS}, "
         f"batch {sweep_ops.TEXEL_BATCH}, fast_math {sweep_ops.TEXEL_FAST_MATH}, swizzle {sweep_ops.TEXEL_SWIZZLE}, "
-        f"lean {sweep_ops.TEXEL_LEAN}"
+        f"lean {sweep_ops.TEXEL_LEAN}, compact {sweep_ops.TEXEL_COMPACT}, pred {sweep_ops.TEXEL_PRED}"
     )
     import warp as wp
 

@@ -37,6 +37,7 @@ def main() -> None:
         variant = variants[name]
         sweep_ops.COOP_VARIANT.update(variant)
         sweep_ops.TEXEL_SWIZZLE = sweep_ops.TEXEL_LEAN = name != "texel-before"
+        sweep_ops.TEXEL_COMPACT = sweep_ops.TEXEL_PRED = name == "texel"
         for _ in range(2):
             vol, _ = sweep_with(ref, src, pose, dist, groups=8, impl="coop")
             vol.sum().backward()

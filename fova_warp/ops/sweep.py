@@ -306,10 +306,15 @@ TEXEL_BATCH = 4  # distinct texels it loads per step
 TEXEL_FAST_MATH = False  # approximate trigonometry: within 0-4 % of exact on an H100, so exact
 TEXEL_SWIZZLE = False  # its shared-memory layout free of bank conflicts (not yet run on a GPU)
 TEXEL_LEAN = False  # per-warp reference rays, the lean ERP projection (not yet run on a GPU)
+TEXEL_COMPACT = False  # ERP: the compact texel table and byte counts (not yet run on a GPU)
+TEXEL_PRED = False  # predicated blend reads and correlation writes (not yet run on a GPU)
 
 
-def _coop_kernels(dtype: torch.dtype, c: int, groups: int, fusion: int = 0, cube: bool = False, npix: int = 0):
-    """(forward, backward) kernels the op launches for these features; `npix` = pixels per face."""
+def _coop_kernels(
+    dtype: torch.dtype, c: int, groups: int, fusion: int = 0, cube: bool = False, npix: int = 0, views: int = 1
+):
+    """(forward, backward) kernels the op launches for these features; `npix` = pixels per face,
+    `views` = sources."""
     cpl, lpg = _coop_config(c, groups, dtype)
     reuse = COOP_VARIANT["reuse"]
     wp_dtype = WP_DTYPE[dtype]
@@ -321,7 +326,16 @@ def _coop_kernels(dtype: torch.dtype, c: int, groups: int, fusion: int = 0, cube
     faces = 6 if cube else 1
     if COOP_VARIANT["texel"] and fusion == 0 and groups == _k.TEX_GROUPS and faces * npix < _k.TEX_MAX_KEYS:
         fwd = _k.texel_forward(
-            wp_dtype, cpl, cube, TEXEL_MIN_BLOCKS, TEXEL_BATCH, TEXEL_FAST_MATH, TEXEL_SWIZZLE, TEXEL_LEAN
+            wp_dtype,
+            cpl,
+            cube,
+            TEXEL_MIN_BLOCKS,
+            TEXEL_BATCH,
+            TEXEL_FAST_MATH,
+            TEXEL_SWIZZLE,
+            TEXEL_LEAN,
+            TEXEL_COMPACT and views < 256,  # its counts are bytes
+            TEXEL_PRED,
         )
     return fwd, bwd
 
@@ -391,7 +405,9 @@ def _sweep_coop_impl(
     out, valid = _new_outputs(ref, rot, distances, groups, per_view)
     if out.numel() == 0:
         return out, valid
-    fwd, _ = _coop_kernels(ref.dtype, ref.shape[2], groups, fusion, cube, ref.shape[1])
+    fwd, _ = _coop_kernels(
+        ref.dtype, ref.shape[2], groups, fusion, cube, ref.shape[1], rot.shape[0] // distances.shape[0]
+    )
     flags = (cube, width, height, groups, fusion, per_view)
     _coop_launch(fwd, ref, src, src_valid, rot, trans, distances, flags, [_wp_arg(out.reshape(-1)), _wp_arg(valid)])
     return out, valid
