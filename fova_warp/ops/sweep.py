@@ -304,8 +304,8 @@ COOP_VARIANT: dict[str, bool] = {"table": False, "quad": True, "reuse": True, "t
 TEXEL_MIN_BLOCKS = 0  # the texel forward's register cap (blocks per multiprocessor; 0: none)
 TEXEL_BATCH = 4  # distinct texels it loads per step
 TEXEL_FAST_MATH = False  # approximate trigonometry: within 0-4 % of exact on an H100, so exact
-TEXEL_SWIZZLE = False  # its shared-memory layout free of bank conflicts (not yet run on a GPU)
-TEXEL_LEAN = False  # per-warp reference rays, the lean ERP projection (not yet run on a GPU)
+TEXEL_SWIZZLE = True  # its shared-memory layout free of bank conflicts: 215 -> 207 us on an H200
+TEXEL_LEAN = True  # per-warp reference rays, the lean ERP projection: -> 177 us (96 registers, 5 blocks an SM)
 TEXEL_COMPACT = False  # ERP: the compact texel table and byte counts (not yet run on a GPU)
 TEXEL_PRED = False  # predicated blend reads and correlation writes (not yet run on a GPU)
 
