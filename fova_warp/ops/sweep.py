@@ -305,9 +305,12 @@ TEXEL_MIN_BLOCKS = 0  # the texel forward's register cap (blocks per multiproces
 TEXEL_BATCH = 4  # distinct texels it loads per step
 TEXEL_FAST_MATH = False  # approximate trigonometry: within 0-4 % of exact on an H100, so exact
 TEXEL_SWIZZLE = True  # its shared-memory layout free of bank conflicts: 215 -> 207 us on an H200
-TEXEL_LEAN = True  # per-warp reference rays, the lean ERP projection: -> 177 us (96 registers, 5 blocks an SM)
-TEXEL_COMPACT = False  # ERP: the compact texel table and byte counts (not yet run on a GPU)
-TEXEL_PRED = False  # predicated blend reads and correlation writes (not yet run on a GPU)
+TEXEL_LEAN = True  # per-warp reference rays, the lean ERP projection: -> 175 us (96 registers, 5 blocks an SM)
+# the compact ERP texel table: its 7 KB less shared memory a block leave more L1 cache, but only
+# while 5 blocks still fill an SM; alone, at 80 registers, 6 blocks fit and the L1 shrinks again
+# (249 us); with `pred`, 159 us against pred alone's 161 (float32), 221 against 150 (float16)
+TEXEL_COMPACT = False
+TEXEL_PRED = True  # predicated blend reads and correlation writes: -> 151-161 us (float32), 144-150 (float16)
 
 
 def _coop_kernels(
