@@ -1876,7 +1876,10 @@ def texel_values(mode: int, warp: int, i: int, x: wp.float32, lo: wp.ref[wp.vec4
 # shifted by 16 banks. A blend's 16-byte read of row i then lands on bank group i % 8 (eight
 # lanes a phase, so distinct rows rarely collide; equal rows broadcast), and a batch's 32 writes
 # (4 texels x 8 groups) cover 32 distinct banks.
-TEX_ROWS = TEX_ROUND + 8  # rows of the split table: a batch of 8 may write past the round's last
+# Rows of the split table. A round's batches start at multiples of the batch (4 or 8, dividing
+# TEX_ROUND), so even unconditional writes (`pred`) stay below TEX_ROUND; the 8 spare rows are the
+# layout that ran on the GPUs (1.25 KB a block; dropping them is untimed).
+TEX_ROWS = TEX_ROUND + 8
 TEX_HI = TEX_ROWS * 4 + 16  # floats from a warp's first half-table to its second (16 banks on)
 
 
@@ -1944,7 +1947,9 @@ def erp_view_taps_lean(
     """`view_taps` for an ERP source in float32, in fewer instructions (the texel forward's
     projection): one reciprocal square root instead of a length and two divisions, the texel
     coordinates as one multiply-add from each angle, the pole and seam wraps once per row and
-    column. The same taps and weights up to float32 rounding (a few ulps of the coordinates)."""
+    column. The same taps and weights up to float32 rounding (a few ulps of the coordinates); so
+    `seen` may differ under a mask where rounding moves a zero-weight tap onto another texel, as it
+    may between float32 and float64 `view_taps`."""
     q = rot * point + trans
     r2 = wp.dot(q, q)
     seen = r2 > MIN_SOURCE_RANGE * MIN_SOURCE_RANGE and wp.isfinite(r2)
@@ -1981,7 +1986,7 @@ def erp_view_taps_lean(
     texels = vec8i()
     for k in range(4):
         yy = wp.where(k < 2, ya, yb)
-        xx = x0 + k % 2 + wp.where(k < 2, sa, sb)  # in [-1, 3 width / 2)
+        xx = x0 + k % 2 + wp.where(k < 2, sa, sb)  # in [-1, 3 width / 2]: one wrap suffices
         if xx < 0:
             xx = xx + width
         elif xx >= width:
@@ -2125,7 +2130,7 @@ def texel_forward(
     an ERP source projects through `erp_view_taps_lean`; `compact` (ERP only): the compact texel
     table and byte counts (`texel_table_compact`, `smem_count8`; 7 KB less shared memory a block,
     more of it left to the L1 cache, and no atomic counter); `pred`: the blend reads and the
-    correlation writes predicated instead of branched (needs `swizzle`)."""
+    correlation writes predicated instead of branched (with `swizzle` only)."""
     if batch not in (4, 8):
         raise ValueError(f"batch must be 4 or 8, got {batch}")
     load = _LOADS[(feat_dtype, cpl)]
@@ -2285,7 +2290,7 @@ def texel_forward(
                                     h4 = wp.where(lo, c4, c6) + shfl_xor_float(wp.where(lo, c6, c4), 2)
                                     h5 = wp.where(lo, c5, c7) + shfl_xor_float(wp.where(lo, c7, c5), 2)
                                     val = wp.where(even, h4, h5) + shfl_xor_float(wp.where(even, h5, h4), 1)
-                                    if wp.static(pred) or u0 + 4 + q < top:  # pred: padded rows
+                                    if wp.static(pred) or u0 + 4 + q < top:  # pred: rows past top go unread
                                         at = texel_slot(u0 + 4 - base, q, grp, lane_off, wp.static(swz))
                                         wp.static(values)(1, warp_id, at, val, vlo, vhi)
                                 # transposed butterfly over the group's 4 lanes: lane q ends with texel q's sum

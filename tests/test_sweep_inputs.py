@@ -418,7 +418,8 @@ def test_lean_erp_projection_matches_view_taps():
     points = rng.normal(size=(n, 3)) * rng.uniform(0.1, 20.0, size=(n, 1))
     # exact directions after the pose: the seam (x = 0, z < 0), the poles (+-y), the centre
     special = [(0.0, 0.3, -1.0), (0.0, -2.0, -0.5), (0.0, 1.0, 0.0), (0.0, -1.0, 0.0), (1e-9, 5.0, 1e-9)]
-    special += [(0.0, 0.0, 0.0), (float("nan"), 0.0, 1.0), (float("inf"), 1.0, 1.0)]
+    # unseen: the centre, a NaN, a range whose square overflows float32
+    special += [(0.0, 0.0, 0.0), (float("nan"), 0.0, 1.0), (1.0e20, 0.0, 0.0)]
     for k, q in enumerate(special):
         rots[k] = np.eye(3)
         trans[k] = 0.0
@@ -445,10 +446,13 @@ def test_lean_erp_projection_matches_view_taps():
                 device="cpu",
             )
             s, t, w = seen.numpy(), texels.numpy(), weights.numpy()
-            on = s[:, 0] == 1
-            assert (s[:, 0] == s[:, 1]).all(), (width, has_valid, np.flatnonzero(s[:, 0] != s[:, 1]))
+            # `seen` may differ only where rounding moved a (zero-weight) tap to another texel
+            differ = (s[:, 0] != s[:, 1]) & (t[:, 0, :4] == t[:, 1, :4]).all(1)
+            assert not differ.any(), (width, has_valid, np.flatnonzero(differ))
+            assert (s[:, 0] != s[:, 1]).mean() < 1e-3
+            on = (s[:, 0] == 1) & (s[:, 1] == 1)
             good, bad = len(special) - 3, len(special)
-            assert not on[good:bad].any() and (has_valid or on[:good].all())
+            assert not s[good:bad].any() and (has_valid or on[:good].all())
             assert t.min() >= 0 and t.max() < width * height
             # a tap whose weight is ~0 may move to a neighbouring texel under rounding; the
             # bilinear sample of any map may not
