@@ -56,20 +56,10 @@ VARIANTS = {
         (1, 0, False, True, True, 0),
     ),
 }
-# The texel-correlation forward (kernels.sweep.texel_forward, ERP): (min_blocks, batch, fast_math,
-# swizzle, lean, compact, pred), the register cap (0: none), the distinct texels loaded per step,
-# the forward's approximate trigonometry, its bank-conflict-free shared layout, its per-warp
-# reference rays and lean projection, its compact texel table and its predicated blend; timed
-# and checked like the others.
-TEXEL_VARIANTS = (
-    (0, 4, False, False, False, False, False),
-    (0, 4, False, True, True, False, False),
-    (0, 4, False, True, True, True, False),
-    (0, 4, False, True, True, False, True),
-    (0, 4, False, True, True, True, True),
-    (6, 4, False, True, True, True, True),
-    (0, 8, False, True, True, True, True),
-)
+# The texel-correlation forward (kernels.sweep.texel_forward, ERP): (min_blocks, batch, fast_math),
+# the register cap (0: none), the distinct texels loaded per step and the forward's approximate
+# trigonometry; timed and checked like the others.
+TEXEL_VARIANTS = ((0, 4, False), (5, 4, False), (6, 4, False), (0, 8, False), (0, 4, True))
 
 
 def random_pose(b: int, v: int, gen: torch.Generator, rotate: bool = True, shift: float = 0.3) -> torch.Tensor:
@@ -403,10 +393,6 @@ def main() -> int:
     ap.add_argument("--texel-min-blocks", type=int, default=None, help="register cap of the op's texel forward")
     ap.add_argument("--texel-batch", type=int, default=None, help="texels per step of the op's texel forward")
     ap.add_argument("--texel-fast-math", type=int, choices=[0, 1], default=None, help="its approximate trigonometry")
-    ap.add_argument("--texel-swizzle", type=int, choices=[0, 1], default=None, help="its conflict-free shared layout")
-    ap.add_argument("--texel-lean", type=int, choices=[0, 1], default=None, help="its per-warp rays, lean projection")
-    ap.add_argument("--texel-compact", type=int, choices=[0, 1], default=None, help="its compact texel table")
-    ap.add_argument("--texel-pred", type=int, choices=[0, 1], default=None, help="its predicated blend")
     args = ap.parse_args()
     if args.texel_min_blocks is not None:
         sweep_ops.TEXEL_MIN_BLOCKS = args.texel_min_blocks
@@ -414,22 +400,13 @@ def main() -> int:
         sweep_ops.TEXEL_BATCH = args.texel_batch
     if args.texel_fast_math is not None:
         sweep_ops.TEXEL_FAST_MATH = bool(args.texel_fast_math)
-    if args.texel_swizzle is not None:
-        sweep_ops.TEXEL_SWIZZLE = bool(args.texel_swizzle)
-    if args.texel_lean is not None:
-        sweep_ops.TEXEL_LEAN = bool(args.texel_lean)
-    if args.texel_compact is not None:
-        sweep_ops.TEXEL_COMPACT = bool(args.texel_compact)
-    if args.texel_pred is not None:
-        sweep_ops.TEXEL_PRED = bool(args.texel_pred)
     if args.coop != "default":
         sweep_ops.COOP_VARIANT.update(
             table=args.coop == "table", quad="quad" in args.coop, reuse="reuse" in args.coop, texel="texel" in args.coop
         )
     print(
         f"cooperative kernels: {sweep_ops.COOP_VARIANT}, texel forward min_blocks {sweep_ops.TEXEL_MIN_BLOCKS}, "
-        f"batch {sweep_ops.TEXEL_BATCH}, fast_math {sweep_ops.TEXEL_FAST_MATH}, swizzle {sweep_ops.TEXEL_SWIZZLE}, "
-        f"lean {sweep_ops.TEXEL_LEAN}, compact {sweep_ops.TEXEL_COMPACT}, pred {sweep_ops.TEXEL_PRED}"
+        f"batch {sweep_ops.TEXEL_BATCH}, fast_math {sweep_ops.TEXEL_FAST_MATH}"
     )
     import warp as wp
 

@@ -31,14 +31,10 @@ def main() -> None:
         "quad": {"table": True, "quad": True, "reuse": False, "texel": False},
         "quad+reuse": {"table": False, "quad": True, "reuse": True, "texel": False},
         "texel": {"table": False, "quad": True, "reuse": True, "texel": True},
-        "texel-before": {"table": False, "quad": True, "reuse": True, "texel": True},
     }
-    defaults = {f: getattr(sweep_ops, f) for f in ("TEXEL_SWIZZLE", "TEXEL_LEAN", "TEXEL_COMPACT", "TEXEL_PRED")}
     for name in sys.argv[1:] or list(variants):
         variant = variants[name]
         sweep_ops.COOP_VARIANT.update(variant)
-        for flag, value in defaults.items():  # texel-before: the texel forward as of 2026-12-13 16:39 UTC
-            setattr(sweep_ops, flag, value and name != "texel-before")
         for _ in range(2):
             vol, _ = sweep_with(ref, src, pose, dist, groups=8, impl="coop")
             vol.sum().backward()

@@ -21,7 +21,6 @@ import warp as wp
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from gpu_sweep import features, kernel_ms, launch_forward, random_pose  # noqa: E402
 
-from fova_warp.ops import sweep as sweep_ops  # noqa: E402
 from fova_warp.ops.sweep import reciprocal_tangent_distances  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -34,7 +33,7 @@ exps = {
     "base": [],
     "const_taps": [
         (
-            """                        if wp.static(lean and not cube_map):
+            """                        if wp.static(not cube_map):
                             seen, faces, texels, w, corner = erp_view_taps_lean(
                                 rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
                             )
@@ -75,8 +74,7 @@ def variants():
             spec = importlib.util.spec_from_file_location(f"texel_diag_{name}_{int(fm)}", path)
             mod = importlib.util.module_from_spec(spec)
             spec.loader.exec_module(mod)
-            flags = (sweep_ops.TEXEL_SWIZZLE, sweep_ops.TEXEL_LEAN, sweep_ops.TEXEL_COMPACT, sweep_ops.TEXEL_PRED)
-            f = mod.texel_forward(wp.float32, 4, False, 0, 4, False, *flags)  # as the op builds it
+            f = mod.texel_forward(wp.float32, 4, False, 0, 4)
             f.module.options["fast_math"] = fm
             yield name, fm, f
 

@@ -1854,31 +1854,13 @@ def texel_table(mode: int, warp: int, a: int) -> int:
     ...
 
 
-@wp.func_native(
-    _ON_CUDA.format(
-        cuda=f"""__shared__ float4 ctab[{COOP_WARPS}][{TEX_ROUND * TEX_GROUPS // 4}];
-if (mode == 1) {{ reinterpret_cast<float*>(ctab[warp])[i] = x; return x; }}
-const float4 a = ctab[warp][2 * i];
-const float4 b = ctab[warp][2 * i + 1];
-lo = wp::vec_t<4, wp::float32>(a.x, a.y, a.z, a.w);
-hi = wp::vec_t<4, wp::float32>(b.x, b.y, b.z, b.w);
-return x;""",
-        cpu="return x;",
-    )
-)
-def texel_values(mode: int, warp: int, i: int, x: wp.float32, lo: wp.ref[wp.vec4f], hi: wp.ref[wp.vec4f]) -> wp.float32:
-    """A warp's (TEX_ROUND, 8) per-texel, per-group correlations: mode 0 reads row i into lo
-    (groups 0-3) and hi (4-7), 1 writes element i = x."""
-    ...
-
-
-# The split table: groups 0-3 and 4-7 of a texel in two arrays of 16-byte rows, the second
-# shifted by 16 banks. A blend's 16-byte read of row i then lands on bank group i % 8 (eight
-# lanes a phase, so distinct rows rarely collide; equal rows broadcast), and a batch's 32 writes
-# (4 texels x 8 groups) cover 32 distinct banks.
-# Rows of the split table. A round's batches start at multiples of the batch (4 or 8, dividing
-# TEX_ROUND), so even unconditional writes (`pred`) stay below TEX_ROUND; the 8 spare rows are the
-# layout that ran on the GPUs (1.25 KB a block; dropping them is untimed).
+# A warp's per-texel correlations: groups 0-3 and 4-7 of a texel in two arrays of 16-byte rows,
+# the second shifted by 16 banks. A blend's 16-byte read of row i then lands on bank group i % 8
+# (eight lanes a phase, so distinct rows rarely collide; equal rows broadcast), and a batch's 32
+# writes (4 texels x 8 groups) cover 32 distinct banks. A round's batches start at multiples of
+# the batch (4 or 8, dividing TEX_ROUND), so even the unconditional writes stay below TEX_ROUND
+# rows; the 8 spare rows are the layout that ran on the GPUs (1.25 KB a block; dropping them is
+# untimed).
 TEX_ROWS = TEX_ROUND + 8
 TEX_HI = TEX_ROWS * 4 + 16  # floats from a warp's first half-table to its second (16 banks on)
 
@@ -1896,33 +1878,26 @@ return x;""",
         cpu="return x;",
     )
 )
-def texel_values_split(
-    mode: int, warp: int, i: int, x: wp.float32, lo: wp.ref[wp.vec4f], hi: wp.ref[wp.vec4f]
-) -> wp.float32:
-    """`texel_values` on the split table: mode 0 reads row i as `texel_values` does, mode 1 writes
-    float i of the table (`texel_slot`) = x."""
+def texel_values(mode: int, warp: int, i: int, x: wp.float32, lo: wp.ref[wp.vec4f], hi: wp.ref[wp.vec4f]) -> wp.float32:
+    """A warp's (TEX_ROUND, 8) per-texel, per-group correlations: mode 0 reads row i into lo
+    (groups 0-3) and hi (4-7), 1 writes float i of the table (`texel_slot`) = x."""
     ...
 
 
 @wp.func
-def texel_slot(row: int, q: int, grp: int, lane_off: int, split: int) -> int:
-    """Where lane (q, grp) of a batch whose first texel is table row `row` writes its correlation:
-    the split table's float index (lane_off = 4 q + grp % 4, plus TEX_HI for groups 4-7), or the
-    element of `texel_values`."""
-    if split != 0:
-        return 4 * row + lane_off
-    return (row + q) * TEX_GROUPS + grp
+def texel_slot(row: int, lane_off: int) -> int:
+    """The float of `texel_values` where lane (q, grp) of a batch whose first texel is row `row`
+    writes its correlation; lane_off = 4 q + grp % 4, plus TEX_HI for groups 4-7."""
+    return 4 * row + lane_off
 
 
 @wp.func
-def tile_slot(row: int, j: int, swizzle: int) -> int:
-    """Index of pixel j (< COOP_TILE = 32) of tile row `row`; with `swizzle` the pixel is XORed
-    with the row, so a warp writing one pixel of 32 consecutive rows hits 32 distinct banks
-    (without it, all in one bank: a 24-way conflict at 24 hypotheses), while a warp reading 32
-    pixels of one row stays conflict-free."""
-    if swizzle != 0:
-        return row * COOP_TILE + (j ^ (row & 31))
-    return row * COOP_TILE + j
+def tile_slot(row: int, j: int) -> int:
+    """Index of pixel j (< COOP_TILE = 32) of the texel forward's tile row `row`: the pixel XORed
+    with the row, so a warp writing one pixel of 32 consecutive rows hits 32 distinct banks (plain
+    row * 32 + j put them all in one bank: a 24-way conflict at 24 hypotheses), while a warp
+    reading 32 pixels of one row stays conflict-free."""
+    return row * COOP_TILE + (j ^ (row & 31))
 
 
 @wp.func_native(_ON_CUDA.format(cuda="__syncwarp();", cpu=""))
@@ -2000,92 +1975,6 @@ def erp_view_taps_lean(
     return seen, vec8i(), texels, weights, False
 
 
-TEXC_HASH_BITS = 7
-TEXC_HASH = 1 << TEXC_HASH_BITS  # an ERP pass meets at most 4 * TEX_MAX_D = 96 distinct texels
-TEXC_LIST = 4 * TEX_MAX_D
-
-
-@wp.func_native(
-    _ON_CUDA.format(
-        cuda=f"""__shared__ __align__(16) int htabc[{COOP_WARPS}][{TEXC_HASH}];
-__shared__ int tlistc[{COOP_WARPS}][{TEXC_LIST}];
-__shared__ int tcountc[{COOP_WARPS}];
-int* h = htabc[warp];
-if (mode == 0) {{
-    __syncwarp();
-    for (int i = a; i < {TEXC_HASH}; i += 32) h[i] = -1;
-    __syncwarp();
-    return 0;
-}}
-if (mode == 1) {{
-    if (a < 0) return -1;
-    unsigned int s = ((unsigned int)a * 2654435761u) >> {32 - TEXC_HASH_BITS};
-    while (true) {{
-        const int cur = atomicCAS(h + s, -1, a << 8);
-        if (cur == -1 || (cur >> 8) == a) return (int)s;
-        s = (s + 1) & {TEXC_HASH - 1};
-    }}
-}}
-if (mode == 5) {{
-    __syncwarp();
-    int4 v = reinterpret_cast<int4*>(h)[a];
-    const int o0 = v.x != -1, o1 = v.y != -1, o2 = v.z != -1, o3 = v.w != -1;
-    const int c = o0 + o1 + o2 + o3;
-    int incl = c;
-    for (int d = 1; d < 32; d <<= 1) {{
-        const int t = __shfl_up_sync(0xffffffffu, incl, d);
-        if (a >= d) incl += t;
-    }}
-    int id = incl - c;
-    int* tl = tlistc[warp];
-    if (o0) {{ tl[id] = v.x >> 8; v.x |= id; ++id; }}
-    if (o1) {{ tl[id] = v.y >> 8; v.y |= id; ++id; }}
-    if (o2) {{ tl[id] = v.z >> 8; v.z |= id; ++id; }}
-    if (o3) {{ tl[id] = v.w >> 8; v.w |= id; ++id; }}
-    reinterpret_cast<int4*>(h)[a] = v;
-    if (a == 31) tcountc[warp] = incl;
-    __syncwarp();
-    return 0;
-}}
-if (mode == 2) return a < 0 ? -1 : (h[a] & 255);
-if (mode == 3) return tcountc[warp];
-return tlistc[warp][a];""",
-        cpu="return -1;",
-    )
-)
-def texel_table_compact(mode: int, warp: int, a: int) -> int:
-    """`texel_table` for an ERP pass, in less shared memory (128 slots, 4 taps a hypothesis), and
-    without its per-texel atomic counter: inserts (mode 1) only claim slots, and mode 5 (every
-    lane, a = lane, 4 slots each) numbers the claimed slots by a warp-wide prefix sum."""
-    ...
-
-
-@wp.func_native(
-    _ON_CUDA.format(
-        cuda=f"""__shared__ unsigned char counts8[{TEX_MAX_D * COOP_TILE}];
-if (mode == 1) counts8[i] = (unsigned char)x; else if (mode == 2) counts8[i] += (unsigned char)x;
-return counts8[i];""",
-        cpu="return x;",
-    )
-)
-def smem_count8(mode: int, i: int, x: int) -> int:
-    """`smem_int` in bytes, for the compact texel forward's per-hypothesis source counts (at most
-    255 sources; the op uses it below that)."""
-    ...
-
-
-@wp.func
-def texel_keys_compact(live: bool, faces: vec8i, texels: vec8i, w: wp.vec4f, npix: int, warp: int):
-    """`texel_keys` on the compact table (ERP: no corner taps)."""
-    so = wp.vec4i(-1)
-    for k in range(4):
-        key = -1
-        if live and w[k] > 0.0:
-            key = faces[k] * npix + texels[k]
-        so[k] = texel_table_compact(1, warp, key)
-    return so
-
-
 @wp.func
 def texel_keys(live: bool, corner: bool, faces: vec8i, texels: vec8i, w: wp.vec4f, npix: int, warp: int):
     """Insert a hypothesis' taps into its warp's texel table -> slots of the 4 main taps and of
@@ -2113,35 +2002,24 @@ def texel_forward(
     min_blocks: int = 0,
     batch: int = 4,
     fast_math: bool = False,
-    swizzle: bool = True,
-    lean: bool = True,
-    compact: bool = False,
-    pred: bool = False,
 ) -> wp.Kernel:
     """The texel-correlation forward, gwc with G = 8, C = 32 * cpl (cpl in 1, 2, 4), float16 or
     float32 channels-last features; arguments, layouts and launch as `coop_kernels`' forward
     (`fusion` must be 0; launch with d_chunk <= TEX_MAX_D and faces * pixels < TEX_MAX_KEYS).
     `batch`: distinct texels the forward loads per step (4 or 8: more loads in flight, more registers);
     `min_blocks` as `coop_kernels`'; `fast_math`: the forward's projection with the GPU's approximate
-    trigonometry and division (errors of a few float32 ulps on the directions, far below a texel);
-    `swizzle`: the output tile and the per-texel table laid out free of shared-memory bank
-    conflicts (`tile_slot`, `texel_values_split`); off, the layout measured before; `lean`: each
-    warp computes its 8 pixels' reference rays once, in 8 lanes, instead of once per pixel, and
-    an ERP source projects through `erp_view_taps_lean`; `compact` (ERP only): the compact texel
-    table and byte counts (`texel_table_compact`, `smem_count8`; 7 KB less shared memory a block,
-    more of it left to the L1 cache, and no atomic counter); `pred`: the blend reads and the
-    correlation writes predicated instead of branched (with `swizzle` only)."""
+    trigonometry and division (errors of a few float32 ulps on the directions, far below a texel).
+
+    Its shared memory is free of bank conflicts (`tile_slot`, `texel_values`); each warp computes
+    its 8 pixels' reference rays once, in 8 lanes; an ERP source projects through
+    `erp_view_taps_lean`; the blend's table reads and the batches' correlation writes are
+    predicated, not branched. Together 1.32-1.37x faster than before them on an H100
+    (bench/RESULTS.md)."""
     if batch not in (4, 8):
         raise ValueError(f"batch must be 4 or 8, got {batch}")
     load = _LOADS[(feat_dtype, cpl)]
     chans = 32 * cpl
     bounds = (COOP_BLOCK, min_blocks) if min_blocks > 0 else COOP_BLOCK
-    swz = 1 if swizzle else 0
-    values = texel_values_split if swizzle else texel_values
-    compact = compact and not cube_map
-    pred = pred and swizzle
-    table = texel_table_compact if compact else texel_table
-    counts = smem_count8 if compact else smem_int
 
     @wp.kernel(module="unique", enable_backward=False, grid_stride=False, launch_bounds=bounds)
     def texel_fwd(
@@ -2200,10 +2078,8 @@ def texel_forward(
         # the reference rays of the warp's pixels, lane i holding pixel warp_id + 4 i's
         # (COOP_TILE / COOP_WARPS = 8 a warp), handed out by shuffles: one ray computation for
         # eight pixels, where every lane would otherwise compute the same ray for each
-        ray_lane = wp.vec3f(0.0)
-        if wp.static(lean):
-            pr = wp.min(p0 + warp_id + (lane % 8) * COOP_WARPS, npix - 1)
-            ray_lane = ref_ray(rep, f, pr % width, pr / width, width, height, wp.float32(0.0))
+        pr = wp.min(p0 + warp_id + (lane % 8) * COOP_WARPS, npix - 1)
+        ray_lane = ref_ray(rep, f, pr % width, pr / width, width, height, wp.float32(0.0))
         val = wp.float32(0.0)
         vlo = wp.vec4f(0.0)
         vhi = wp.vec4f(0.0)
@@ -2212,24 +2088,22 @@ def texel_forward(
                 for i in range(in_block, ntile, COOP_BLOCK):
                     smem_float(1, i, 0.0)
                 for i in range(in_block, nd * COOP_TILE, COOP_BLOCK):
-                    wp.static(counts)(1, i, 0)
+                    smem_int(1, i, 0)
             block_sync()
             for jj in range(COOP_TILE / COOP_WARPS):
                 j = warp_id + jj * COOP_WARPS
                 p = p0 + j
                 if p < npix:
                     r = wp.static(load)(ref, (rrow * npix + p) * wp.static(chans) + e)
-                    ray = ray_lane
-                    if wp.static(lean):
-                        ray = wp.vec3f(shfl_float(ray[0], jj), shfl_float(ray[1], jj), shfl_float(ray[2], jj))
-                    else:
-                        ray = ref_ray(rep, f, p % width, p / width, width, height, wp.float32(0.0))
+                    ray = wp.vec3f(
+                        shfl_float(ray_lane[0], jj), shfl_float(ray_lane[1], jj), shfl_float(ray_lane[2], jj)
+                    )
                     dist = distances[b, f, d0 + wp.min(lane, nd - 1), p]
                     point = ray * dist
                     for vv in range(views_per_pass):
                         bv = b * num_views + vp + vv
                         srow = bv * num_faces
-                        if wp.static(lean and not cube_map):
+                        if wp.static(not cube_map):
                             seen, faces, texels, w, corner = erp_view_taps_lean(
                                 rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
                             )
@@ -2239,29 +2113,23 @@ def texel_forward(
                             )
                         live = seen and lane < nd
                         if lane < nd:
-                            wp.static(counts)(acc_mode, tile_slot(lane, j, wp.static(swz)), wp.where(live, 1, 0))
-                        wp.static(table)(0, warp_id, lane)
-                        so = wp.vec4i(-1)
-                        sc = wp.vec4i(-1)
-                        if wp.static(compact):
-                            so = texel_keys_compact(live, faces, texels, w, npix, warp_id)
-                            texel_table_compact(5, warp_id, lane)
-                        else:
-                            so, sc = texel_keys(live, corner, faces, texels, w, npix, warp_id)
+                            smem_int(acc_mode, tile_slot(lane, j), wp.where(live, 1, 0))
+                        texel_table(0, warp_id, lane)
+                        so, sc = texel_keys(live, corner, faces, texels, w, npix, warp_id)
                         warp_sync()
                         io = wp.vec4i(
-                            wp.static(table)(2, warp_id, so[0]),
-                            wp.static(table)(2, warp_id, so[1]),
-                            wp.static(table)(2, warp_id, so[2]),
-                            wp.static(table)(2, warp_id, so[3]),
+                            texel_table(2, warp_id, so[0]),
+                            texel_table(2, warp_id, so[1]),
+                            texel_table(2, warp_id, so[2]),
+                            texel_table(2, warp_id, so[3]),
                         )
                         ic = wp.vec4i(
-                            wp.static(table)(2, warp_id, sc[0]),
-                            wp.static(table)(2, warp_id, sc[1]),
-                            wp.static(table)(2, warp_id, sc[2]),
-                            wp.static(table)(2, warp_id, sc[3]),
+                            texel_table(2, warp_id, sc[0]),
+                            texel_table(2, warp_id, sc[1]),
+                            texel_table(2, warp_id, sc[2]),
+                            texel_table(2, warp_id, sc[3]),
                         )
-                        n_u = wp.static(table)(3, warp_id, 0)
+                        n_u = texel_table(3, warp_id, 0)
                         wo = w * wp.where(corner, 0.5, 1.0)  # past a corner, a tap is the mean of two texels
                         wc = w * 0.5
                         row0 = srow * npix
@@ -2270,19 +2138,19 @@ def texel_forward(
                         for base in range(0, n_u, TEX_ROUND):
                             top = wp.min(n_u, base + TEX_ROUND)
                             for u0 in range(base, top, wp.static(batch)):
-                                k0 = wp.static(table)(4, warp_id, u0)
-                                k1 = wp.static(table)(4, warp_id, wp.min(u0 + 1, top - 1))
-                                k2 = wp.static(table)(4, warp_id, wp.min(u0 + 2, top - 1))
-                                k3 = wp.static(table)(4, warp_id, wp.min(u0 + 3, top - 1))
+                                k0 = texel_table(4, warp_id, u0)
+                                k1 = texel_table(4, warp_id, wp.min(u0 + 1, top - 1))
+                                k2 = texel_table(4, warp_id, wp.min(u0 + 2, top - 1))
+                                k3 = texel_table(4, warp_id, wp.min(u0 + 3, top - 1))
                                 c0 = lane_dot(r, wp.static(load)(src, (row0 + k0) * wp.static(chans) + e))
                                 c1 = lane_dot(r, wp.static(load)(src, (row0 + k1) * wp.static(chans) + e))
                                 c2 = lane_dot(r, wp.static(load)(src, (row0 + k2) * wp.static(chans) + e))
                                 c3 = lane_dot(r, wp.static(load)(src, (row0 + k3) * wp.static(chans) + e))
                                 if wp.static(batch == 8):
-                                    k4 = wp.static(table)(4, warp_id, wp.min(u0 + 4, top - 1))
-                                    k5 = wp.static(table)(4, warp_id, wp.min(u0 + 5, top - 1))
-                                    k6 = wp.static(table)(4, warp_id, wp.min(u0 + 6, top - 1))
-                                    k7 = wp.static(table)(4, warp_id, wp.min(u0 + 7, top - 1))
+                                    k4 = texel_table(4, warp_id, wp.min(u0 + 4, top - 1))
+                                    k5 = texel_table(4, warp_id, wp.min(u0 + 5, top - 1))
+                                    k6 = texel_table(4, warp_id, wp.min(u0 + 6, top - 1))
+                                    k7 = texel_table(4, warp_id, wp.min(u0 + 7, top - 1))
                                     c4 = lane_dot(r, wp.static(load)(src, (row0 + k4) * wp.static(chans) + e))
                                     c5 = lane_dot(r, wp.static(load)(src, (row0 + k5) * wp.static(chans) + e))
                                     c6 = lane_dot(r, wp.static(load)(src, (row0 + k6) * wp.static(chans) + e))
@@ -2290,40 +2158,29 @@ def texel_forward(
                                     h4 = wp.where(lo, c4, c6) + shfl_xor_float(wp.where(lo, c6, c4), 2)
                                     h5 = wp.where(lo, c5, c7) + shfl_xor_float(wp.where(lo, c7, c5), 2)
                                     val = wp.where(even, h4, h5) + shfl_xor_float(wp.where(even, h5, h4), 1)
-                                    if wp.static(pred) or u0 + 4 + q < top:  # pred: rows past top go unread
-                                        at = texel_slot(u0 + 4 - base, q, grp, lane_off, wp.static(swz))
-                                        wp.static(values)(1, warp_id, at, val, vlo, vhi)
+                                    # unconditional: rows past `top` hold values no tap reads
+                                    texel_values(1, warp_id, texel_slot(u0 + 4 - base, lane_off), val, vlo, vhi)
                                 # transposed butterfly over the group's 4 lanes: lane q ends with texel q's sum
                                 h0 = wp.where(lo, c0, c2) + shfl_xor_float(wp.where(lo, c2, c0), 2)
                                 h1 = wp.where(lo, c1, c3) + shfl_xor_float(wp.where(lo, c3, c1), 2)
                                 val = wp.where(even, h0, h1) + shfl_xor_float(wp.where(even, h1, h0), 1)
-                                if wp.static(pred) or u0 + q < top:
-                                    at = texel_slot(u0 - base, q, grp, lane_off, wp.static(swz))
-                                    wp.static(values)(1, warp_id, at, val, vlo, vhi)
+                                texel_values(1, warp_id, texel_slot(u0 - base, lane_off), val, vlo, vhi)
                             warp_sync()
                             for k in range(4):
-                                if wp.static(pred):  # read a row in range, keep it only for this round's taps
-                                    inr = io[k] >= base and io[k] < top
-                                    wp.static(values)(
-                                        0, warp_id, wp.clamp(io[k] - base, 0, TEX_ROUND - 1), val, vlo, vhi
-                                    )
-                                    acc_lo = wp.where(inr, acc_lo + wo[k] * vlo, acc_lo)
-                                    acc_hi = wp.where(inr, acc_hi + wo[k] * vhi, acc_hi)
-                                elif io[k] >= base and io[k] < top:
-                                    wp.static(values)(0, warp_id, io[k] - base, val, vlo, vhi)
-                                    acc_lo += wo[k] * vlo
-                                    acc_hi += wo[k] * vhi
+                                # read a row in range, keep it only for this round's taps: selects, not branches
+                                inr = io[k] >= base and io[k] < top
+                                texel_values(0, warp_id, wp.clamp(io[k] - base, 0, TEX_ROUND - 1), val, vlo, vhi)
+                                acc_lo = wp.where(inr, acc_lo + wo[k] * vlo, acc_lo)
+                                acc_hi = wp.where(inr, acc_hi + wo[k] * vhi, acc_hi)
                                 if ic[k] >= base and ic[k] < top:
-                                    wp.static(values)(0, warp_id, ic[k] - base, val, vlo, vhi)
+                                    texel_values(0, warp_id, ic[k] - base, val, vlo, vhi)
                                     acc_lo += wc[k] * vlo
                                     acc_hi += wc[k] * vhi
                             warp_sync()
                         if lane < nd:
                             for g4 in range(4):
-                                smem_float(acc_mode, tile_slot(g4 * nd + lane, j, wp.static(swz)), acc_lo[g4] * scale)
-                                smem_float(
-                                    acc_mode, tile_slot((g4 + 4) * nd + lane, j, wp.static(swz)), acc_hi[g4] * scale
-                                )
+                                smem_float(acc_mode, tile_slot(g4 * nd + lane, j), acc_lo[g4] * scale)
+                                smem_float(acc_mode, tile_slot((g4 + 4) * nd + lane, j), acc_hi[g4] * scale)
             block_sync()
             orow = rrow
             if per_view != 0:
@@ -2333,11 +2190,11 @@ def texel_forward(
             p = p0 + lane
             if p < npix:
                 for dd in range(warp_id, nd, COOP_WARPS):
-                    n = wp.static(counts)(0, tile_slot(dd, lane, wp.static(swz)), 0)
+                    n = smem_int(0, tile_slot(dd, lane), 0)
                     inv = wp.where(n > 1, 1.0 / float(n), 1.0)
                     at = (orow * TEX_GROUPS * num_d + d0 + dd) * npix + p
                     for g in range(TEX_GROUPS):
-                        acc = smem_float(0, tile_slot(g * nd + dd, lane, wp.static(swz)), 0.0) * inv
+                        acc = smem_float(0, tile_slot(g * nd + dd, lane), 0.0) * inv
                         out[at + g * num_d * npix] = feat_dtype(acc)
                     valid[orow, d0 + dd, p] = wp.where(n > 0, wp.uint8(1), wp.uint8(0))
             block_sync()

@@ -35,11 +35,6 @@ def test_the_ops_cooperative_kernels_build_for_each_gpu_architecture(can_compile
     kernels = [*sweep_ops._coop_kernels(torch.float16, 128, 8), sweep_kernels.coop_kernels(wp.float32, 2, 8)[1]]
     # the texel-correlation forward (gwc, G = 8), ERP and cube, 4 and 2 channels per lane
     kernels += [sweep_kernels.texel_forward(wp.float32, 4, False), sweep_kernels.texel_forward(wp.float16, 2, True)]
-    # and its bank-conflict-free, lean, compact and predicated settings (ERP and cube)
-    kernels += [
-        sweep_kernels.texel_forward(dt, 4, cube, 0, 4, False, True, True, True, True)
-        for dt, cube in ((wp.float32, False), (wp.float16, True))
-    ]
     for kernel in kernels:
         paths = wp.compile_aot_module(kernel.module, arch=arch, use_ptx=False, module_dir=str(tmp_path))
         assert paths and paths[0].stat().st_size > 0, kernel.key

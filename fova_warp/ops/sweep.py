@@ -304,20 +304,10 @@ COOP_VARIANT: dict[str, bool] = {"table": False, "quad": True, "reuse": True, "t
 TEXEL_MIN_BLOCKS = 0  # the texel forward's register cap (blocks per multiprocessor; 0: none)
 TEXEL_BATCH = 4  # distinct texels it loads per step
 TEXEL_FAST_MATH = False  # approximate trigonometry: within 0-4 % of exact on an H100, so exact
-TEXEL_SWIZZLE = True  # its shared-memory layout free of bank conflicts: 215 -> 207 us on an H200
-TEXEL_LEAN = True  # per-warp reference rays, the lean ERP projection: -> 175 us (96 registers, 5 blocks an SM)
-# the compact ERP texel table: its 7 KB less shared memory a block leave more L1 cache, but only
-# while 5 blocks still fill an SM; alone, at 80 registers, 6 blocks fit and the L1 shrinks again
-# (249 us); with `pred`, 159 us against pred alone's 161 (float32), 221 against 150 (float16)
-TEXEL_COMPACT = False
-TEXEL_PRED = True  # predicated blend reads and correlation writes: -> 151-161 us (float32), 144-150 (float16)
 
 
-def _coop_kernels(
-    dtype: torch.dtype, c: int, groups: int, fusion: int = 0, cube: bool = False, npix: int = 0, views: int = 1
-):
-    """(forward, backward) kernels the op launches for these features; `npix` = pixels per face,
-    `views` = sources."""
+def _coop_kernels(dtype: torch.dtype, c: int, groups: int, fusion: int = 0, cube: bool = False, npix: int = 0):
+    """(forward, backward) kernels the op launches for these features; `npix` = pixels per face."""
     cpl, lpg = _coop_config(c, groups, dtype)
     reuse = COOP_VARIANT["reuse"]
     wp_dtype = WP_DTYPE[dtype]
@@ -328,18 +318,7 @@ def _coop_kernels(
     # the texel forward: gwc in groups of 8 (any cooperative C then has 4 lanes a group), texel keys in range
     faces = 6 if cube else 1
     if COOP_VARIANT["texel"] and fusion == 0 and groups == _k.TEX_GROUPS and faces * npix < _k.TEX_MAX_KEYS:
-        fwd = _k.texel_forward(
-            wp_dtype,
-            cpl,
-            cube,
-            TEXEL_MIN_BLOCKS,
-            TEXEL_BATCH,
-            TEXEL_FAST_MATH,
-            TEXEL_SWIZZLE,
-            TEXEL_LEAN,
-            TEXEL_COMPACT and views < 256,  # its counts are bytes
-            TEXEL_PRED,
-        )
+        fwd = _k.texel_forward(wp_dtype, cpl, cube, TEXEL_MIN_BLOCKS, TEXEL_BATCH, TEXEL_FAST_MATH)
     return fwd, bwd
 
 
@@ -408,9 +387,7 @@ def _sweep_coop_impl(
     out, valid = _new_outputs(ref, rot, distances, groups, per_view)
     if out.numel() == 0:
         return out, valid
-    fwd, _ = _coop_kernels(
-        ref.dtype, ref.shape[2], groups, fusion, cube, ref.shape[1], rot.shape[0] // distances.shape[0]
-    )
+    fwd, _ = _coop_kernels(ref.dtype, ref.shape[2], groups, fusion, cube, ref.shape[1])
     flags = (cube, width, height, groups, fusion, per_view)
     _coop_launch(fwd, ref, src, src_valid, rot, trans, distances, flags, [_wp_arg(out.reshape(-1)), _wp_arg(valid)])
     return out, valid
