@@ -58,8 +58,9 @@ VARIANTS = {
 }
 # The texel-correlation forward (kernels.sweep.texel_forward, ERP): (min_blocks, batch, fast_math),
 # the register cap (0: none), the distinct texels loaded per step and the forward's approximate
-# trigonometry; timed and checked like the others.
-TEXEL_VARIANTS = ((0, 4, False), (5, 4, False), (6, 4, False), (0, 8, False), (0, 4, True))
+# trigonometry; timed and checked like the others. The op runs (6, 4, False) in float32 and
+# (0, 4, False) in float16.
+TEXEL_VARIANTS = ((0, 4, False), (6, 4, False), (5, 4, False), (0, 8, False), (6, 8, False), (6, 4, True))
 
 
 def random_pose(b: int, v: int, gen: torch.Generator, rotate: bool = True, shift: float = 0.3) -> torch.Tensor:
@@ -211,7 +212,7 @@ def variant_study(failures: list[str], texel_only: bool = False) -> list[str]:
     trans = pose[:, :, :3, 3].float().reshape(1, 3).contiguous()
     dview = dist.view(1, 1, d, 1).expand(1, 1, d, h * w)
     ref64, src64 = features(False, 1, 1, c, h, w, torch.float64, gen)
-    want, _ = sweep_with(ref64, src64, pose, dist, groups=g, impl="generic")
+    want, want_valid = sweep_with(ref64, src64, pose, dist, groups=g, impl="generic")
     want = want.reshape(1, g, d, h * w)
     flags = (False, w, h, g, 0, False)
     for dtype in (torch.float32, torch.float16):
@@ -265,9 +266,13 @@ def variant_study(failures: list[str], texel_only: bool = False) -> list[str]:
                 )
                 return gr, gs
 
+            out.fill_(float("nan"))  # an element the variant leaves unwritten fails the check
+            valid.fill_(2)
             run_fwd(0)
             torch.cuda.synchronize()
             err = rel(out, want)
+            if not torch.equal(valid.bool().reshape(-1), want_valid.reshape(-1)) or int(valid.max()) > 1:
+                err = float("nan")
             tf = kernel_ms(run_fwd, (f"{kind}_fwd",))[f"{kind}_fwd"]
             line = f"variant {kind} {str(dtype)[6:]} {opts}: fwd kernel {tf * 1e3:7.1f} us"
             ok = err < tol
@@ -395,7 +400,8 @@ def main() -> int:
     ap.add_argument("--texel-fast-math", type=int, choices=[0, 1], default=None, help="its approximate trigonometry")
     args = ap.parse_args()
     if args.texel_min_blocks is not None:
-        sweep_ops.TEXEL_MIN_BLOCKS = args.texel_min_blocks
+        n = args.texel_min_blocks
+        sweep_ops.TEXEL_MIN_BLOCKS = {(dt, cube): n for dt in (torch.float16, torch.float32) for cube in (False, True)}
     if args.texel_batch is not None:
         sweep_ops.TEXEL_BATCH = args.texel_batch
     if args.texel_fast_math is not None:

@@ -62,7 +62,15 @@ def main() -> None:
         fwd(0)
         t1 = time.perf_counter()
         torch.cuda.synchronize()
-        print(f"op fwd {tf:.3f} ms  fwd+bwd {tfb:.3f} ms  host of one fwd {1e3 * (t1 - t0):.3f} ms", flush=True)
+        t2 = time.perf_counter()
+        fb(0)
+        t3 = time.perf_counter()
+        torch.cuda.synchronize()
+        print(
+            f"op fwd {tf:.3f} ms  fwd+bwd {tfb:.3f} ms  host of one fwd {1e3 * (t1 - t0):.3f} ms, "
+            f"of one fwd+bwd {1e3 * (t3 - t2):.3f} ms",
+            flush=True,
+        )
     for i in range(5):
         fb(i % 3)
     torch.cuda.synchronize()

@@ -51,6 +51,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--arch", type=int, nargs="+", default=[90], help="CUDA architectures (90: H100/H200)")
     p.add_argument("--cache", default=None, help="kernel cache folder (default: Warp's)")
     p.add_argument("--ptx", action="store_true", help="also write PTX (for drivers that load PTX)")
+    p.add_argument(
+        "--texel-only",
+        action="store_true",
+        help="skip the cooperative variants of bench/gpu_sweep.py --variants and the pixel kernels "
+        "(what its --texel-only run and checks launch)",
+    )
     args = p.parse_args(argv)
     if args.cache:
         os.environ["WARP_CACHE_PATH"] = os.path.abspath(args.cache)
@@ -75,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     labels: dict[str, str] = {}  # module name -> which kernel and options (unroll, min_blocks, table, quad, reuse)
     for dtype, variants in VARIANTS.items():
         sweep_ops._coop_kernels(dtype, 128, 8)
-        for opts in variants:
+        for opts in () if args.texel_only else variants:
             for kernel in sweep_kernels.coop_kernels(WP_DTYPE[dtype], 4, 4, *opts):
                 labels[kernel.module.name] = f"{kernel.key} {str(dtype)[6:]} {opts}"
         default = dict(sweep_ops.COOP_VARIANT)
@@ -85,15 +91,14 @@ def main(argv: list[str] | None = None) -> int:
                 name = kernel.module.name
                 labels[name] = labels.get(name, f"{kernel.key} {str(dtype)[6:]}") + f" (op, reuse={reuse})"
         sweep_ops.COOP_VARIANT.update(default)
-        for cube in (False, True):  # the texel-correlation forwards of the study and of the op
-            for opts in TEXEL_VARIANTS:
-                kernel = sweep_kernels.texel_forward(WP_DTYPE[dtype], 4, cube, *opts)
-                rep = "cube" if cube else "erp"
-                labels[kernel.module.name] = f"{kernel.key} {str(dtype)[6:]} {rep} {opts}"
+        for opts in TEXEL_VARIANTS:  # the texel-correlation forwards of the study (ERP only)
+            kernel = sweep_kernels.texel_forward(WP_DTYPE[dtype], 4, False, *opts)
+            labels[kernel.module.name] = f"{kernel.key} {str(dtype)[6:]} erp {opts}"
+        for cube in (False, True):  # and of the op
             for kernel in sweep_ops._coop_kernels(dtype, 128, 8, 0, cube, 4096):
                 labels.setdefault(kernel.module.name, f"{kernel.key} {str(dtype)[6:]} (op)")
 
-    for width in sweep_kernels.PIX_WIDTHS:  # the gwc pixel kernels (impl="pixel"; the CPU's default)
+    for width in () if args.texel_only else sweep_kernels.PIX_WIDTHS:  # the gwc pixel kernels (the CPU's default)
         for kernel in sweep_kernels.pixel_kernels(width):
             labels[kernel.module.name] = f"{kernel.key} width {width}"
     for pose_dtype in (wp.float32, wp.float64):  # the op's per-call geometry preparation

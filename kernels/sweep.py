@@ -1810,12 +1810,16 @@ TEX_HASH_BITS = 8
 TEX_HASH = 1 << TEX_HASH_BITS  # open-addressing slots, more than TEX_LIST so probing ends
 TEX_ROUND = 32  # distinct texels whose correlations are held at once; more take several rounds
 TEX_MAX_KEYS = 1 << 23  # texel keys (face * pixels + texel) are stored as key << 8 | index
+# Pixels a texel-forward block sweeps: half the cooperative kernels' tile, so a launch has twice
+# the blocks (3.9 waves on an H100 at ERP 96x256, B=1, instead of 2.3, whose last third-full wave
+# left SMs idle) and its output tile takes 12 KB of shared memory instead of 24 (bench/RESULTS.md).
+TEX_TILE = 16
 
 
 @wp.func_native(
     _ON_CUDA.format(
         cuda=f"""__shared__ int htab[{COOP_WARPS}][{TEX_HASH}];
-__shared__ int tlist[{COOP_WARPS}][{TEX_LIST}];
+__shared__ __align__(16) int tlist[{COOP_WARPS}][{TEX_LIST + 4}];
 __shared__ int tcount[{COOP_WARPS}];
 int* h = htab[warp];
 if (mode == 0) {{
@@ -1823,34 +1827,62 @@ if (mode == 0) {{
     for (int i = a; i < {TEX_HASH}; i += 32) h[i] = -1;
     if (a == 0) tcount[warp] = 0;
     __syncwarp();
-    return 0;
+    return wp::vec_t<4, wp::int32>(0, 0, 0, 0);
 }}
 if (mode == 1) {{
-    if (a < 0) return -1;
+    // every lane of the warp inserts at once; a new texel's dense index is the warp's count
+    // so far plus its rank among this round's winners (a ballot, not an atomic counter)
+    const unsigned int below = (1u << (threadIdx.x & 31)) - 1u;
+    bool pend = a >= 0;
     unsigned int s = ((unsigned int)a * 2654435761u) >> {32 - TEX_HASH_BITS};
+    int res = -1;
+    int n = tcount[warp];
     while (true) {{
-        const int cur = atomicCAS(h + s, -1, (a << 8) | 255);
-        if (cur == -1) {{
-            const int id = atomicAdd(tcount + warp, 1);
-            atomicExch(h + s, (a << 8) | id);
+        int cur = 0;
+        if (pend) cur = atomicCAS(h + s, -1, (a << 8) | 255);
+        const bool won = pend && cur == -1;
+        const unsigned int wm = __ballot_sync(0xffffffffu, won);
+        if (won) {{
+            const int id = n + __popc(wm & below);
+            h[s] = (a << 8) | id;
             tlist[warp][id] = a;
-            return (int)s;
+            res = (int)s;
+            pend = false;
+        }} else if (pend && (cur >> 8) == a) {{
+            res = (int)s;
+            pend = false;
+        }} else if (pend) {{
+            s = (s + 1) & {TEX_HASH - 1};
         }}
-        if ((cur >> 8) == a) return (int)s;
-        s = (s + 1) & {TEX_HASH - 1};
+        n += __popc(wm);
+        if (!__any_sync(0xffffffffu, pend)) break;
     }}
+    if ((threadIdx.x & 31) == 0) tcount[warp] = n;
+    __syncwarp();
+    return wp::vec_t<4, wp::int32>(res, 0, 0, 0);
 }}
-if (mode == 2) return a < 0 ? -1 : (h[a] & 255);
-if (mode == 3) return tcount[warp];
-return tlist[warp][a];""",
-        cpu="return -1;",
+if (mode == 2) return wp::vec_t<4, wp::int32>(a < 0 ? -1 : (h[a] & 255), 0, 0, 0);
+if (mode == 3) {{
+    const int n = tcount[warp];
+    if (a < 4 && n > 0) tlist[warp][n + a] = tlist[warp][0];
+    __syncwarp();
+    return wp::vec_t<4, wp::int32>(n, 0, 0, 0);
+}}
+if (mode == 5) {{
+    const int4 k = reinterpret_cast<const int4*>(tlist[warp])[a >> 2];
+    return wp::vec_t<4, wp::int32>(k.x, k.y, k.z, k.w);
+}}
+return wp::vec_t<4, wp::int32>(tlist[warp][a], 0, 0, 0);""",
+        cpu="return wp::vec_t<4, wp::int32>(-1, -1, -1, -1);",
     )
 )
-def texel_table(mode: int, warp: int, a: int) -> int:
-    """A warp's table of the distinct texels its hypotheses tap. Modes: 0 clears it (every lane,
-    a = lane); 1 inserts key a (skipped when a < 0) and returns its slot; after a warp_sync, 2
-    turns a slot into the texel's dense index (-1 for a skipped key), 3 returns the number of
-    distinct texels and 4 the key of dense index a."""
+def texel_table(mode: int, warp: int, a: int) -> wp.vec4i:
+    """A warp's table of the distinct texels its hypotheses tap; element 0 of the result holds a
+    mode's answer. Modes: 0 clears it (every lane, a = lane); 1 inserts key a (skipped when a < 0;
+    every lane of the warp calling at once) and returns its slot; after a warp_sync, 2 turns a slot
+    into the texel's dense index (-1 for a skipped key), 3 returns the number n of distinct texels
+    after padding the list's entries n .. n + 3 with a valid key (every lane, a = lane), 4 returns
+    the key of dense index a and 5 the keys of dense indices a .. a + 3 (a a multiple of 4)."""
     ...
 
 
@@ -1893,11 +1925,38 @@ def texel_slot(row: int, lane_off: int) -> int:
 
 @wp.func
 def tile_slot(row: int, j: int) -> int:
-    """Index of pixel j (< COOP_TILE = 32) of the texel forward's tile row `row`: the pixel XORed
-    with the row, so a warp writing one pixel of 32 consecutive rows hits 32 distinct banks (plain
-    row * 32 + j put them all in one bank: a 24-way conflict at 24 hypotheses), while a warp
-    reading 32 pixels of one row stays conflict-free."""
-    return row * COOP_TILE + (j ^ (row & 31))
+    """Index of pixel j (< TEX_TILE = 16) of the texel forward's tile row `row`: two rows share the
+    32 banks, and the pixel is XORed with row / 2, so a warp writing one pixel of 32 consecutive
+    rows hits 32 distinct banks (plain row * 16 + j: 16 rows in one bank), and a warp reading 16
+    pixels of two consecutive rows too."""
+    return row * TEX_TILE + (j ^ ((row >> 1) & (TEX_TILE - 1)))
+
+
+@wp.func_native(
+    _ON_CUDA.format(
+        cuda=f"""__shared__ float ttile[{TEX_GROUPS * TEX_MAX_D * TEX_TILE}];
+if (mode == 1) ttile[i] = x; else if (mode == 2) ttile[i] += x;
+return ttile[i];""",
+        cpu="return x;",
+    )
+)
+def texel_tile(mode: int, i: int, x: wp.float32) -> wp.float32:
+    """The texel forward's (G, hypotheses, TEX_TILE) output tile: mode 0 reads, 1 writes x, 2 adds x."""
+    ...
+
+
+@wp.func_native(
+    _ON_CUDA.format(
+        cuda=f"""__shared__ int tcounts[{TEX_MAX_D * TEX_TILE}];
+if (mode == 1) tcounts[i] = x; else if (mode == 2) tcounts[i] += x;
+return tcounts[i];""",
+        cpu="return x;",
+    )
+)
+def texel_counts(mode: int, i: int, x: int) -> int:
+    """The texel forward's (hypotheses, TEX_TILE) counts of the sources that saw a point; modes as
+    `texel_tile`'s."""
+    ...
 
 
 @wp.func_native(_ON_CUDA.format(cuda="__syncwarp();", cpu=""))
@@ -1976,21 +2035,32 @@ def erp_view_taps_lean(
 
 
 @wp.func
-def texel_keys(live: bool, corner: bool, faces: vec8i, texels: vec8i, w: wp.vec4f, npix: int, warp: int):
-    """Insert a hypothesis' taps into its warp's texel table -> slots of the 4 main taps and of
-    the 4 taps past a cube corner (-1: no texel: unseen, zero weight, or no corner)."""
+def texel_keys(
+    live: bool,
+    corner: bool,
+    faces: vec8i,
+    texels: vec8i,
+    w: wp.vec4f,
+    npix: int,
+    warp: int,
+    corners: int,
+):
+    """Insert a hypothesis' taps into its warp's texel table (every lane of the warp calling)
+    -> slots of the 4 main taps and of the 4 taps past a cube corner (-1: no texel: unseen, zero
+    weight, or no corner); `corners` 0 skips the corner taps (an ERP has none)."""
     so = wp.vec4i(-1)
     sc = wp.vec4i(-1)
     for k in range(4):
         key = -1
         if live and w[k] > 0.0:
             key = faces[k] * npix + texels[k]
-        so[k] = texel_table(1, warp, key)
-    for k in range(4):
-        key = -1
-        if live and corner and w[k] > 0.0:
-            key = faces[k + 4] * npix + texels[k + 4]
-        sc[k] = texel_table(1, warp, key)
+        so[k] = texel_table(1, warp, key)[0]
+    if corners != 0:
+        for k in range(4):
+            key = -1
+            if live and corner and w[k] > 0.0:
+                key = faces[k + 4] * npix + texels[k + 4]
+            sc[k] = texel_table(1, warp, key)[0]
     return so, sc
 
 
@@ -2005,21 +2075,26 @@ def texel_forward(
 ) -> wp.Kernel:
     """The texel-correlation forward, gwc with G = 8, C = 32 * cpl (cpl in 1, 2, 4), float16 or
     float32 channels-last features; arguments, layouts and launch as `coop_kernels`' forward
-    (`fusion` must be 0; launch with d_chunk <= TEX_MAX_D and faces * pixels < TEX_MAX_KEYS).
+    (`fusion` must be 0; launch with d_chunk <= TEX_MAX_D, TEX_TILE = `tile_pixels(kernel)` pixels
+    a block and faces * pixels < TEX_MAX_KEYS).
     `batch`: distinct texels the forward loads per step (4 or 8: more loads in flight, more registers);
     `min_blocks` as `coop_kernels`'; `fast_math`: the forward's projection with the GPU's approximate
     trigonometry and division (errors of a few float32 ulps on the directions, far below a texel).
 
     Its shared memory is free of bank conflicts (`tile_slot`, `texel_values`); each warp computes
-    its 8 pixels' reference rays once, in 8 lanes; an ERP source projects through
+    its pixels' reference rays once, in a few lanes; an ERP source projects through
     `erp_view_taps_lean`; the blend's table reads and the batches' correlation writes are
-    predicated, not branched. Together 1.32-1.37x faster than before them on an H100
-    (bench/RESULTS.md)."""
+    predicated, not branched (together 1.32-1.37x on an H100). Its blocks sweep 16 pixels
+    (TEX_TILE); a warp numbers its new texels by a ballot instead of an atomic counter, and loads a
+    batch's four keys in one 16-byte read (with a register cap of 6 blocks an SM in float32,
+    another 1.32-1.36x; bench/RESULTS.md)."""
     if batch not in (4, 8):
         raise ValueError(f"batch must be 4 or 8, got {batch}")
     load = _LOADS[(feat_dtype, cpl)]
     chans = 32 * cpl
     bounds = (COOP_BLOCK, min_blocks) if min_blocks > 0 else COOP_BLOCK
+    per_warp = TEX_TILE // COOP_WARPS  # pixels a warp sweeps
+    rows_per_warp = 32 // TEX_TILE  # tile rows a warp writes out at once
 
     @wp.kernel(module="unique", enable_backward=False, grid_stride=False, launch_bounds=bounds)
     def texel_fwd(
@@ -2049,7 +2124,7 @@ def texel_forward(
         in_block = tid % COOP_BLOCK
         warp_id = in_block / 32
         t = tid / COOP_BLOCK
-        tile = t % tiles
+        tile_i = t % tiles
         t = t / tiles
         chunk = t % chunks
         t = t / chunks
@@ -2060,11 +2135,11 @@ def texel_forward(
         b = t / num_faces
         npix = distances.shape[3]
         num_d = distances.shape[2]
-        p0 = tile * COOP_TILE
+        p0 = tile_i * TEX_TILE
         d0 = chunk * d_chunk
         nd = wp.min(d_chunk, num_d - d0)
         rrow = b * num_faces + f
-        ntile = TEX_GROUPS * nd * COOP_TILE
+        ntile = TEX_GROUPS * nd * TEX_TILE
         passes = wp.where(per_view != 0, num_views, 1)
         views_per_pass = wp.where(per_view != 0, 1, num_views)
         scale = float(TEX_GROUPS) / float(wp.static(chans))
@@ -2075,10 +2150,10 @@ def texel_forward(
         even = q % 2 == 0
         acc_mode = wp.where(views_per_pass == 1, 1, 2)  # shared-tile writes, or adds over sources
         lane_off = 4 * q + grp % 4 + wp.where(grp >= 4, TEX_HI, 0)
-        # the reference rays of the warp's pixels, lane i holding pixel warp_id + 4 i's
-        # (COOP_TILE / COOP_WARPS = 8 a warp), handed out by shuffles: one ray computation for
-        # eight pixels, where every lane would otherwise compute the same ray for each
-        pr = wp.min(p0 + warp_id + (lane % 8) * COOP_WARPS, npix - 1)
+        # the reference rays of the warp's pixels, lane i holding pixel warp_id + 4 i's, handed out
+        # by shuffles: one ray computation for all of them, where every lane would otherwise
+        # compute the same ray for each
+        pr = wp.min(p0 + warp_id + (lane % wp.static(per_warp)) * COOP_WARPS, npix - 1)
         ray_lane = ref_ray(rep, f, pr % width, pr / width, width, height, wp.float32(0.0))
         val = wp.float32(0.0)
         vlo = wp.vec4f(0.0)
@@ -2086,11 +2161,11 @@ def texel_forward(
         for vp in range(passes):
             if views_per_pass > 1:  # sources add into the tile; one source writes all of it
                 for i in range(in_block, ntile, COOP_BLOCK):
-                    smem_float(1, i, 0.0)
-                for i in range(in_block, nd * COOP_TILE, COOP_BLOCK):
-                    smem_int(1, i, 0)
+                    texel_tile(1, i, 0.0)
+                for i in range(in_block, nd * TEX_TILE, COOP_BLOCK):
+                    texel_counts(1, i, 0)
             block_sync()
-            for jj in range(COOP_TILE / COOP_WARPS):
+            for jj in range(TEX_TILE / COOP_WARPS):  # a dynamic loop: unrolled, it spills
                 j = warp_id + jj * COOP_WARPS
                 p = p0 + j
                 if p < npix:
@@ -2113,23 +2188,23 @@ def texel_forward(
                             )
                         live = seen and lane < nd
                         if lane < nd:
-                            smem_int(acc_mode, tile_slot(lane, j), wp.where(live, 1, 0))
-                        texel_table(0, warp_id, lane)
-                        so, sc = texel_keys(live, corner, faces, texels, w, npix, warp_id)
+                            texel_counts(acc_mode, tile_slot(lane, j), wp.where(live, 1, 0))
+                        texel_table(0, warp_id, lane)[0]
+                        so, sc = texel_keys(live, corner, faces, texels, w, npix, warp_id, wp.static(rep))
                         warp_sync()
                         io = wp.vec4i(
-                            texel_table(2, warp_id, so[0]),
-                            texel_table(2, warp_id, so[1]),
-                            texel_table(2, warp_id, so[2]),
-                            texel_table(2, warp_id, so[3]),
+                            texel_table(2, warp_id, so[0])[0],
+                            texel_table(2, warp_id, so[1])[0],
+                            texel_table(2, warp_id, so[2])[0],
+                            texel_table(2, warp_id, so[3])[0],
                         )
                         ic = wp.vec4i(
-                            texel_table(2, warp_id, sc[0]),
-                            texel_table(2, warp_id, sc[1]),
-                            texel_table(2, warp_id, sc[2]),
-                            texel_table(2, warp_id, sc[3]),
+                            texel_table(2, warp_id, sc[0])[0],
+                            texel_table(2, warp_id, sc[1])[0],
+                            texel_table(2, warp_id, sc[2])[0],
+                            texel_table(2, warp_id, sc[3])[0],
                         )
-                        n_u = texel_table(3, warp_id, 0)
+                        n_u = texel_table(3, warp_id, lane)[0]  # and the list padded past its end
                         wo = w * wp.where(corner, 0.5, 1.0)  # past a corner, a tap is the mean of two texels
                         wc = w * 0.5
                         row0 = srow * npix
@@ -2138,19 +2213,20 @@ def texel_forward(
                         for base in range(0, n_u, TEX_ROUND):
                             top = wp.min(n_u, base + TEX_ROUND)
                             for u0 in range(base, top, wp.static(batch)):
-                                k0 = texel_table(4, warp_id, u0)
-                                k1 = texel_table(4, warp_id, wp.min(u0 + 1, top - 1))
-                                k2 = texel_table(4, warp_id, wp.min(u0 + 2, top - 1))
-                                k3 = texel_table(4, warp_id, wp.min(u0 + 3, top - 1))
+                                kv = texel_table(5, warp_id, u0)  # entries past the last hold a valid key
+                                k0 = kv[0]
+                                k1 = kv[1]
+                                k2 = kv[2]
+                                k3 = kv[3]
                                 c0 = lane_dot(r, wp.static(load)(src, (row0 + k0) * wp.static(chans) + e))
                                 c1 = lane_dot(r, wp.static(load)(src, (row0 + k1) * wp.static(chans) + e))
                                 c2 = lane_dot(r, wp.static(load)(src, (row0 + k2) * wp.static(chans) + e))
                                 c3 = lane_dot(r, wp.static(load)(src, (row0 + k3) * wp.static(chans) + e))
                                 if wp.static(batch == 8):
-                                    k4 = texel_table(4, warp_id, wp.min(u0 + 4, top - 1))
-                                    k5 = texel_table(4, warp_id, wp.min(u0 + 5, top - 1))
-                                    k6 = texel_table(4, warp_id, wp.min(u0 + 6, top - 1))
-                                    k7 = texel_table(4, warp_id, wp.min(u0 + 7, top - 1))
+                                    k4 = texel_table(4, warp_id, wp.min(u0 + 4, top - 1))[0]
+                                    k5 = texel_table(4, warp_id, wp.min(u0 + 5, top - 1))[0]
+                                    k6 = texel_table(4, warp_id, wp.min(u0 + 6, top - 1))[0]
+                                    k7 = texel_table(4, warp_id, wp.min(u0 + 7, top - 1))[0]
                                     c4 = lane_dot(r, wp.static(load)(src, (row0 + k4) * wp.static(chans) + e))
                                     c5 = lane_dot(r, wp.static(load)(src, (row0 + k5) * wp.static(chans) + e))
                                     c6 = lane_dot(r, wp.static(load)(src, (row0 + k6) * wp.static(chans) + e))
@@ -2179,26 +2255,34 @@ def texel_forward(
                             warp_sync()
                         if lane < nd:
                             for g4 in range(4):
-                                smem_float(acc_mode, tile_slot(g4 * nd + lane, j), acc_lo[g4] * scale)
-                                smem_float(acc_mode, tile_slot((g4 + 4) * nd + lane, j), acc_hi[g4] * scale)
+                                texel_tile(acc_mode, tile_slot(g4 * nd + lane, j), acc_lo[g4] * scale)
+                                texel_tile(acc_mode, tile_slot((g4 + 4) * nd + lane, j), acc_hi[g4] * scale)
             block_sync()
             orow = rrow
             if per_view != 0:
                 orow = (b * num_views + vp) * num_faces + f
-            # the tile out, pixel-contiguous: warp w writes the hypotheses w, w + 4, ... of every
-            # group, lane = pixel (no index division per element)
-            p = p0 + lane
+            # the tile out, pixel-contiguous: a warp writes `rows_per_warp` hypotheses of every group
+            # at once, lane = pixel (no index division per element)
+            pix = lane % TEX_TILE
+            p = p0 + pix
             if p < npix:
-                for dd in range(warp_id, nd, COOP_WARPS):
-                    n = smem_int(0, tile_slot(dd, lane), 0)
+                d_first = warp_id * wp.static(rows_per_warp) + lane / TEX_TILE
+                for dd in range(d_first, nd, COOP_WARPS * wp.static(rows_per_warp)):
+                    n = texel_counts(0, tile_slot(dd, pix), 0)
                     inv = wp.where(n > 1, 1.0 / float(n), 1.0)
                     at = (orow * TEX_GROUPS * num_d + d0 + dd) * npix + p
                     for g in range(TEX_GROUPS):
-                        acc = smem_float(0, tile_slot(g * nd + dd, lane), 0.0) * inv
+                        acc = texel_tile(0, tile_slot(g * nd + dd, pix), 0.0) * inv
                         out[at + g * num_d * npix] = feat_dtype(acc)
                     valid[orow, d0 + dd, p] = wp.where(n > 0, wp.uint8(1), wp.uint8(0))
             block_sync()
 
     texel_fwd.module.options["block_dim"] = COOP_BLOCK
     texel_fwd.module.options["fast_math"] = fast_math
+    texel_fwd.tile_pixels = TEX_TILE  # read by `tile_pixels`
     return texel_fwd
+
+
+def tile_pixels(kernel: wp.Kernel) -> int:
+    """Pixels a block of a cooperative or texel kernel sweeps (the launch's tile)."""
+    return getattr(kernel, "tile_pixels", COOP_TILE)

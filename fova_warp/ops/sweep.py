@@ -301,7 +301,10 @@ _sweep.register_autograd(_sweep_grad, setup_context=_sweep_generic_setup)
 # stays the reuse kernel). bench/RESULTS.md has the figures;
 # bench/gpu_sweep.py --coop picks another for a whole run, so that its checks and timings cover it.
 COOP_VARIANT: dict[str, bool] = {"table": False, "quad": True, "reuse": True, "texel": True}
-TEXEL_MIN_BLOCKS = 0  # the texel forward's register cap (blocks per multiprocessor; 0: none)
+# The texel forward's register cap (blocks per multiprocessor; absent or 0: none) by (dtype, cube):
+# the ERP float32 kernel takes 127 us at 6 against 153 without on an H100, the float16 one 119
+# against 116, and the cube's float32 one would spill (bench/RESULTS.md).
+TEXEL_MIN_BLOCKS: dict[tuple[torch.dtype, bool], int] = {(torch.float32, False): 6}
 TEXEL_BATCH = 4  # distinct texels it loads per step
 TEXEL_FAST_MATH = False  # approximate trigonometry: within 0-4 % of exact on an H100, so exact
 
@@ -318,7 +321,8 @@ def _coop_kernels(dtype: torch.dtype, c: int, groups: int, fusion: int = 0, cube
     # the texel forward: gwc in groups of 8 (any cooperative C then has 4 lanes a group), texel keys in range
     faces = 6 if cube else 1
     if COOP_VARIANT["texel"] and fusion == 0 and groups == _k.TEX_GROUPS and faces * npix < _k.TEX_MAX_KEYS:
-        fwd = _k.texel_forward(wp_dtype, cpl, cube, TEXEL_MIN_BLOCKS, TEXEL_BATCH, TEXEL_FAST_MATH)
+        min_blocks = TEXEL_MIN_BLOCKS.get((dtype, cube), 0)
+        fwd = _k.texel_forward(wp_dtype, cpl, cube, min_blocks, TEXEL_BATCH, TEXEL_FAST_MATH)
     return fwd, bwd
 
 
@@ -341,7 +345,7 @@ def _coop_launch(kernel, ref, src, src_valid, rot, trans, distances, flags, outp
     chunk_max = min(_k.COOP_MAX_CHUNK, _k.COOP_SMEM_FLOATS // (groups * _k.COOP_TILE))
     chunks = -(-d // chunk_max)
     d_chunk = -(-d // chunks)
-    tiles = -(-npix // _k.COOP_TILE)
+    tiles = -(-npix // _k.tile_pixels(kernel))
     wp.launch(
         kernel,
         dim=_k.COOP_BLOCK * b * f * chunks * tiles,
