@@ -12,7 +12,8 @@ rotation and a translation between the views:
   fused      build_cost_volume (cooperative kernels) on channels-last features (used in place);
   fused cf   the same on channels-first features (includes their transpose into a copy);
   generic    the thread-per-(hypothesis, pixel) channels-first kernel.
-Forward and forward+backward medians (CUDA events, inputs rotated over 3 sets), and the
+Forward and forward+backward medians (CUDA events, inputs rotated over 3 sets), the op's
+forward+backward replayed from CUDA graphs (its host path out of the timing), and the
 forward's peak extra memory next to the output's size. Prints one table last; writes JSON
 to $OUT/gpu_sweep.json when OUT is set.
 """
@@ -323,6 +324,25 @@ def peak_extra_mb(fn) -> float:
     return peak / 2**20
 
 
+def graphed(fn, sets: int):
+    """fn(i) for each input set i captured into a CUDA graph of its own -> a function replaying
+    graph i: the op with its host path (Python, autograd, launches) out of the timing, as a
+    training step under CUDA graphs runs it (fova_warp.graphs)."""
+    side = torch.cuda.Stream()
+    side.wait_stream(torch.cuda.current_stream())
+    with torch.cuda.stream(side):  # warm-up off the capture: kernels loaded, .grad buffers made
+        for i in range(sets):
+            fn(i)
+    torch.cuda.current_stream().wait_stream(side)
+    graphs = []
+    for i in range(sets):
+        g = torch.cuda.CUDAGraph()
+        with torch.cuda.graph(g):
+            fn(i)
+        graphs.append(g)
+    return lambda i: graphs[i].replay()
+
+
 def bench_row(cube: bool, v: int, b: int, dtype, rotate: bool = True, generic: bool = True) -> dict:
     c, g, d = 128, 8, 48
     h, w = (64, 64) if cube else (96, 256)
@@ -371,6 +391,7 @@ def bench_row(cube: bool, v: int, b: int, dtype, rotate: bool = True, generic: b
         row["fused_cf_mem_MB"] = peak_extra_mb(lambda i: fused(i, False))
     row["naive_fb_ms"] = median_ms(naive_fb, 3)
     row["fused_fb_ms"] = median_ms(fused_fb, 3)
+    row["fused_fb_graph_ms"] = median_ms(graphed(fused_fb, 3), 3)
     try:
         kern = kernel_ms(fused_fb, ("coop_fwd", "coop_bwd", "texel_fwd"))
     except Exception as exc:  # the profiler is optional
@@ -456,17 +477,22 @@ def main() -> int:
             json.dump({"card": props.name, "rows": rows, "failures": failures}, fh, indent=1)
     head = (
         f"{'shape':<13}{'V':>2}{'B':>3} {'dtype':<8}{'rot':>4} | {'naive':>7} {'n+proj':>7} {'fused':>7} "
-        f"{'fusedcf':>7} {'generic':>7} {'x':>5} | {'naive fb':>8} {'fused fb':>8} {'x':>5} | "
+        f"{'fusedcf':>7} {'generic':>7} {'x':>5} | {'naive fb':>8} {'fused fb':>8} {'x':>5} {'graphed':>8} {'x':>5} | "
         f"{'out MB':>7} {'naive MB':>8} {'fused MB':>8} {'cf MB':>7}"
     )
-    print("\nforward / forward+backward in ms (median), peak extra forward memory in MiB; card", props.name)
+    print(
+        "\nforward / forward+backward in ms (median; graphed: the op's forward+backward replayed from a CUDA "
+        "graph), peak extra forward memory in MiB; card",
+        props.name,
+    )
     print(head)
     for r in rows:
         print(
             f"{r['rep']:<13}{r['V']:>2}{r['B']:>3} {r['dtype']:<8}{'y' if r['rotated'] else 'n':>4} | "
             f"{r['naive_fwd_ms']:7.3f} {r['naive_proj_fwd_ms']:7.3f} {r['fused_fwd_ms']:7.3f} "
             f"{r['fused_cf_fwd_ms']:7.3f} {r['generic_fwd_ms']:7.3f} {r['naive_fwd_ms'] / r['fused_fwd_ms']:5.1f} | "
-            f"{r['naive_fb_ms']:8.3f} {r['fused_fb_ms']:8.3f} {r['naive_fb_ms'] / r['fused_fb_ms']:5.1f} | "
+            f"{r['naive_fb_ms']:8.3f} {r['fused_fb_ms']:8.3f} {r['naive_fb_ms'] / r['fused_fb_ms']:5.1f} "
+            f"{r['fused_fb_graph_ms']:8.3f} {r['naive_fb_ms'] / r['fused_fb_graph_ms']:5.1f} | "
             f"{r['out_MB']:7.1f} {r['naive_mem_MB']:8.1f} {r['fused_mem_MB']:8.1f} {r['fused_cf_mem_MB']:7.1f}"
         )
     print("\nkernel-only (CUPTI) fused forward / backward in us:")
