@@ -59,8 +59,7 @@ VARIANTS = {
 }
 # The texel-correlation forward (kernels.sweep.texel_forward, ERP): (min_blocks, batch, fast_math),
 # the register cap (0: none), the distinct texels loaded per step and the forward's approximate
-# trigonometry; timed and checked like the others. The op runs (6, 4, False) in float32 and
-# (0, 4, False) in float16.
+# trigonometry; timed and checked like the others. The op runs (0, 8, False) (ERP).
 TEXEL_VARIANTS = ((0, 4, False), (6, 4, False), (5, 4, False), (0, 8, False), (6, 8, False), (6, 4, True))
 
 
@@ -200,10 +199,27 @@ def launch_forward(kernel, ref, src, rot, trans, dview, flags, out, valid) -> No
     sweep_ops._coop_launch(kernel, ref, src, None, rot, trans, dview, flags, outputs)
 
 
-def variant_study(failures: list[str], texel_only: bool = False) -> list[str]:
+def load_sweep_copy(path: str):
+    """Another version of kernels/sweep.py (e.g. `git show REV:kernels/sweep.py > FILE`) as a module
+    of its own, so that its texel forward can be timed against this one's in the same run."""
+    import importlib.util
+    import tempfile
+
+    src = open(path).read().replace("from . import spherical as sph", "from fova_warp.kernels import spherical as sph")
+    copy = os.path.join(tempfile.mkdtemp(), "sweep_baseline.py")
+    with open(copy, "w") as fh:
+        fh.write(src)
+    spec = importlib.util.spec_from_file_location("sweep_baseline", copy)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def variant_study(failures: list[str], texel_only: bool = False, baseline=None) -> list[str]:
     """Kernel-only times of cooperative-kernel variants at ERP 96x256, C=128, G=8, D=48, B=1, V=1,
     each checked first against the float64 generic kernel (forward and both gradients);
-    `texel_only`: the texel-correlation forwards alone."""
+    `texel_only`: the texel-correlation forwards alone; `baseline`: a `load_sweep_copy` module whose
+    texel forwards (TEXEL_VARIANTS' settings) are timed and checked too, as "texel-base"."""
     lines = []
     gen = torch.Generator().manual_seed(3)
     c, g, d, h, w = 128, 8, 48, 96, 256
@@ -240,11 +256,15 @@ def variant_study(failures: list[str], texel_only: bool = False) -> list[str]:
         tol = 1e-4 if dtype == torch.float32 else 2e-3
         kinds = [] if texel_only else [("coop", o) for o in VARIANTS[dtype]]
         kinds += [("texel", m) for m in TEXEL_VARIANTS]
+        if baseline is not None:
+            kinds += [("texel-base", m) for m in TEXEL_VARIANTS[:2]]
         for kind, opts in kinds:
             if kind == "coop":
                 fwd, bwd = sweep_kernels.coop_kernels(WP_DTYPE[dtype], 4, 4, *opts)
             else:  # a forward only
-                fwd, bwd = sweep_kernels.texel_forward(WP_DTYPE[dtype], 4, False, *opts), None
+                mod = baseline if kind == "texel-base" else sweep_kernels
+                fwd, bwd = mod.texel_forward(WP_DTYPE[dtype], 4, False, *opts), None
+            key = "coop" if kind == "coop" else "texel"
 
             def run_fwd(i, fwd=fwd, sets=sets, out=out, valid=valid):
                 launch_forward(fwd, *sets[i], rot, trans, dview, flags, out, valid)
@@ -274,13 +294,13 @@ def variant_study(failures: list[str], texel_only: bool = False) -> list[str]:
             err = rel(out, want)
             if not torch.equal(valid.bool().reshape(-1), want_valid.reshape(-1)) or int(valid.max()) > 1:
                 err = float("nan")
-            tf = kernel_ms(run_fwd, (f"{kind}_fwd",))[f"{kind}_fwd"]
+            tf = kernel_ms(run_fwd, (f"{key}_fwd",))[f"{key}_fwd"]
             line = f"variant {kind} {str(dtype)[6:]} {opts}: fwd kernel {tf * 1e3:7.1f} us"
             ok = err < tol
             if bwd is not None:
                 gr64, gs64 = (x.to(torch.float64) for x in run_bwd(0))
                 berr = max(rel(gr64, want_gr), rel(gs64, want_gs))
-                tb = kernel_ms(run_bwd, (f"{kind}_bwd",))[f"{kind}_bwd"]
+                tb = kernel_ms(run_bwd, (f"{key}_bwd",))[f"{key}_bwd"]
                 line += f" bwd kernel {tb * 1e3:7.1f} us  rel err fwd {err:.1e} bwd {berr:.1e}"
                 ok = ok and berr < tol
             else:
@@ -410,6 +430,11 @@ def main() -> int:
     ap.add_argument("--texel-only", action="store_true", help="with --variants: the texel forwards alone")
     ap.add_argument("--no-table", action="store_true", help="skip the fused-against-naive table")
     ap.add_argument(
+        "--texel-baseline",
+        metavar="FILE",
+        help="with --variants: also time the texel forward of another kernels/sweep.py (same run)",
+    )
+    ap.add_argument(
         "--coop",
         choices=["default", "shuffle", "table", "quad", "table+reuse", "quad+reuse", "quad+reuse+texel"],
         default="default",
@@ -420,11 +445,14 @@ def main() -> int:
     ap.add_argument("--texel-batch", type=int, default=None, help="texels per step of the op's texel forward")
     ap.add_argument("--texel-fast-math", type=int, choices=[0, 1], default=None, help="its approximate trigonometry")
     args = ap.parse_args()
-    if args.texel_min_blocks is not None:
-        n = args.texel_min_blocks
-        sweep_ops.TEXEL_MIN_BLOCKS = {(dt, cube): n for dt in (torch.float16, torch.float32) for cube in (False, True)}
-    if args.texel_batch is not None:
-        sweep_ops.TEXEL_BATCH = args.texel_batch
+    if args.texel_min_blocks is not None or args.texel_batch is not None:
+        sweep_ops.TEXEL_OPTIONS = {
+            key: (
+                opts[0] if args.texel_min_blocks is None else args.texel_min_blocks,
+                opts[1] if args.texel_batch is None else args.texel_batch,
+            )
+            for key, opts in sweep_ops.TEXEL_OPTIONS.items()
+        }
     if args.texel_fast_math is not None:
         sweep_ops.TEXEL_FAST_MATH = bool(args.texel_fast_math)
     if args.coop != "default":
@@ -432,8 +460,8 @@ def main() -> int:
             table=args.coop == "table", quad="quad" in args.coop, reuse="reuse" in args.coop, texel="texel" in args.coop
         )
     print(
-        f"cooperative kernels: {sweep_ops.COOP_VARIANT}, texel forward min_blocks {sweep_ops.TEXEL_MIN_BLOCKS}, "
-        f"batch {sweep_ops.TEXEL_BATCH}, fast_math {sweep_ops.TEXEL_FAST_MATH}"
+        f"cooperative kernels: {sweep_ops.COOP_VARIANT}, texel forward (min_blocks, batch) "
+        f"{sweep_ops.TEXEL_OPTIONS}, fast_math {sweep_ops.TEXEL_FAST_MATH}"
     )
     import warp as wp
 
@@ -448,7 +476,8 @@ def main() -> int:
     variants = []
     if args.variants:
         try:
-            variants = variant_study(failures, args.texel_only)
+            baseline = load_sweep_copy(args.texel_baseline) if args.texel_baseline else None
+            variants = variant_study(failures, args.texel_only, baseline)
         except Exception as exc:  # keep the table even if a variant breaks
             import traceback
 

@@ -74,7 +74,7 @@ def variants():
             spec = importlib.util.spec_from_file_location(f"texel_diag_{name}_{int(fm)}", path)
             mod = importlib.util.module_from_spec(spec)
             spec.loader.exec_module(mod)
-            f = mod.texel_forward(wp.float32, 4, False, 6, 4)  # the op's float32 ERP settings
+            f = mod.texel_forward(wp.float32, 4, False, 0, 8)  # the op's float32 ERP settings
             f.module.options["fast_math"] = fm
             yield name, fm, f
 

@@ -1092,6 +1092,89 @@ def red_f32x2(a: wp.array(dtype=wp.float32), i: int, v: wp.vec2f): ...
 def red_f32x1(a: wp.array(dtype=wp.float32), i: int, v: wp.float32): ...
 
 
+# The same loads from row k of a table whose rows are `stride` elements apart, at element `base`
+# of row 0, the row offset widened before the multiply: three instructions a texel's address in the
+# texel forward's loop (a wide multiply-add, a two-part shift-add), where the 32-bit index
+# (row + k) * stride + lane took four.
+_ROW = "a.data + base + (long long)k * stride"  # the row offset widened before the multiply
+
+
+@wp.func_native(
+    _ON_CUDA.format(
+        cuda=f"const float4 v = __ldg(reinterpret_cast<const float4*>({_ROW}));\n"
+        "return wp::vec_t<4, wp::float32>(v.x, v.y, v.z, v.w);",
+        cpu=f"const float* p = {_ROW};\nreturn wp::vec_t<4, wp::float32>(p[0], p[1], p[2], p[3]);",
+    )
+)
+def load_f32x4_row(a: wp.array(dtype=wp.float32), base: int, k: int, stride: int) -> wp.vec4f: ...
+
+
+@wp.func_native(
+    _ON_CUDA.format(
+        cuda=f"const float2 v = __ldg(reinterpret_cast<const float2*>({_ROW}));\n"
+        "return wp::vec_t<2, wp::float32>(v.x, v.y);",
+        cpu=f"const float* p = {_ROW};\nreturn wp::vec_t<2, wp::float32>(p[0], p[1]);",
+    )
+)
+def load_f32x2_row(a: wp.array(dtype=wp.float32), base: int, k: int, stride: int) -> wp.vec2f: ...
+
+
+@wp.func_native(f"return *({_ROW});")
+def load_f32x1_row(a: wp.array(dtype=wp.float32), base: int, k: int, stride: int) -> wp.float32: ...
+
+
+@wp.func_native(
+    _ON_CUDA.format(
+        cuda=f"const uint2 v = __ldg(reinterpret_cast<const uint2*>({_ROW}));\n"
+        + _HALVES
+        + "\nreturn wp::vec_t<4, wp::float32>(wp::half_to_float(h0), wp::half_to_float(h1), "
+        "wp::half_to_float(h2), wp::half_to_float(h3));",
+        cpu=f"const wp::half* p = {_ROW};\n"
+        "return wp::vec_t<4, wp::float32>(wp::half_to_float(p[0]), wp::half_to_float(p[1]), "
+        "wp::half_to_float(p[2]), wp::half_to_float(p[3]));",
+    )
+)
+def load_f16x4_row(a: wp.array(dtype=wp.float16), base: int, k: int, stride: int) -> wp.vec4f: ...
+
+
+@wp.func_native(
+    _ON_CUDA.format(
+        cuda=f"const unsigned int u = __ldg(reinterpret_cast<const unsigned int*>({_ROW}));\n"
+        "wp::half h0, h1; h0.u = (unsigned short)(u & 0xffffu); h1.u = (unsigned short)(u >> 16);\n"
+        "return wp::vec_t<2, wp::float32>(wp::half_to_float(h0), wp::half_to_float(h1));",
+        cpu=f"const wp::half* p = {_ROW};\n"
+        "return wp::vec_t<2, wp::float32>(wp::half_to_float(p[0]), wp::half_to_float(p[1]));",
+    )
+)
+def load_f16x2_row(a: wp.array(dtype=wp.float16), base: int, k: int, stride: int) -> wp.vec2f: ...
+
+
+@wp.func_native(f"return wp::half_to_float(*({_ROW}));")
+def load_f16x1_row(a: wp.array(dtype=wp.float16), base: int, k: int, stride: int) -> wp.float32: ...
+
+
+# Plain element stores into a contiguous array: the element size is known at compile time, where
+# Warp's array store multiplies the index by the array's run-time stride in 64 bits (four
+# instructions a store in the texel forward's write-out).
+@wp.func_native("a.data[i] = v;")
+def store_f32(a: wp.array(dtype=wp.float32), i: int, v: wp.float32): ...
+
+
+@wp.func_native("a.data[i] = v;")
+def store_f16(a: wp.array(dtype=wp.float16), i: int, v: wp.float16): ...
+
+
+_STORES = {wp.float32: store_f32, wp.float16: store_f16}
+
+
+_ROW_LOADS = {
+    (wp.float32, 4): load_f32x4_row,
+    (wp.float32, 2): load_f32x2_row,
+    (wp.float32, 1): load_f32x1_row,
+    (wp.float16, 4): load_f16x4_row,
+    (wp.float16, 2): load_f16x2_row,
+    (wp.float16, 1): load_f16x1_row,
+}
 _LOADS = {
     (wp.float32, 4): load_f32x4,
     (wp.float32, 2): load_f32x2,
@@ -1830,36 +1913,50 @@ if (mode == 0) {{
     return wp::vec_t<4, wp::int32>(0, 0, 0, 0);
 }}
 if (mode == 1) {{
-    // every lane of the warp inserts at once; a new texel's dense index is the warp's count
-    // so far plus its rank among this round's winners (a ballot, not an atomic counter)
+    // every lane of the warp inserts its four keys at once; a new texel's dense index is the
+    // warp's count so far plus its rank among the winners before it (ballots, not an atomic
+    // counter). A key equal to an earlier one, of this lane or another, finds its claimed slot.
     const unsigned int below = (1u << (threadIdx.x & 31)) - 1u;
-    bool pend = a >= 0;
-    unsigned int s = ((unsigned int)a * 2654435761u) >> {32 - TEX_HASH_BITS};
-    int res = -1;
+    int key[4];
+    unsigned int s[4];
+    bool pend[4];
+    int res[4];
+#pragma unroll
+    for (int k = 0; k < 4; ++k) {{
+        key[k] = a4[k];
+        pend[k] = key[k] >= 0;
+        s[k] = ((unsigned int)key[k] * 2654435761u) >> {32 - TEX_HASH_BITS};
+        res[k] = -1;
+    }}
     int n = tcount[warp];
     while (true) {{
-        int cur = 0;
-        if (pend) cur = atomicCAS(h + s, -1, (a << 8) | 255);
-        const bool won = pend && cur == -1;
-        const unsigned int wm = __ballot_sync(0xffffffffu, won);
-        if (won) {{
-            const int id = n + __popc(wm & below);
-            h[s] = (a << 8) | id;
-            tlist[warp][id] = a;
-            res = (int)s;
-            pend = false;
-        }} else if (pend && (cur >> 8) == a) {{
-            res = (int)s;
-            pend = false;
-        }} else if (pend) {{
-            s = (s + 1) & {TEX_HASH - 1};
+        bool more = false;
+#pragma unroll
+        for (int k = 0; k < 4; ++k) {{
+            int cur = 0;
+            if (pend[k]) cur = atomicCAS(h + s[k], -1, (key[k] << 8) | 255);
+            const bool won = pend[k] && cur == -1;
+            const unsigned int wm = __ballot_sync(0xffffffffu, won);
+            if (won) {{
+                const int id = n + __popc(wm & below);
+                h[s[k]] = (key[k] << 8) | id;
+                tlist[warp][id] = key[k];
+                res[k] = (int)s[k];
+                pend[k] = false;
+            }} else if (pend[k] && (cur >> 8) == key[k]) {{
+                res[k] = (int)s[k];
+                pend[k] = false;
+            }} else if (pend[k]) {{
+                s[k] = (s[k] + 1) & {TEX_HASH - 1};
+            }}
+            n += __popc(wm);
+            more = more || pend[k];
         }}
-        n += __popc(wm);
-        if (!__any_sync(0xffffffffu, pend)) break;
+        if (!__any_sync(0xffffffffu, more)) break;
     }}
     if ((threadIdx.x & 31) == 0) tcount[warp] = n;
     __syncwarp();
-    return wp::vec_t<4, wp::int32>(res, 0, 0, 0);
+    return wp::vec_t<4, wp::int32>(res[0], res[1], res[2], res[3]);
 }}
 if (mode == 2) return wp::vec_t<4, wp::int32>(a < 0 ? -1 : (h[a] & 255), 0, 0, 0);
 if (mode == 3) {{
@@ -1876,14 +1973,28 @@ return wp::vec_t<4, wp::int32>(tlist[warp][a], 0, 0, 0);""",
         cpu="return wp::vec_t<4, wp::int32>(-1, -1, -1, -1);",
     )
 )
-def texel_table(mode: int, warp: int, a: int) -> wp.vec4i:
+def texel_table_native(mode: int, warp: int, a: int, a4: wp.vec4i) -> wp.vec4i:
     """A warp's table of the distinct texels its hypotheses tap; element 0 of the result holds a
-    mode's answer. Modes: 0 clears it (every lane, a = lane); 1 inserts key a (skipped when a < 0;
-    every lane of the warp calling at once) and returns its slot; after a warp_sync, 2 turns a slot
+    mode's answer. Modes: 0 clears it (every lane, a = lane); 1 inserts the four keys a4 (each
+    skipped when < 0; every lane of the warp calling at once) and returns their slots; after a
+    warp_sync, 2 turns a slot
     into the texel's dense index (-1 for a skipped key), 3 returns the number n of distinct texels
     after padding the list's entries n .. n + 3 with a valid key (every lane, a = lane), 4 returns
     the key of dense index a and 5 the keys of dense indices a .. a + 3 (a a multiple of 4)."""
     ...
+
+
+@wp.func
+def texel_table(mode: int, warp: int, a: int) -> wp.vec4i:
+    """`texel_table_native` in a mode of one key (every mode but 1)."""
+    return texel_table_native(mode, warp, a, wp.vec4i(-1))
+
+
+@wp.func
+def texel_insert(warp: int, keys: wp.vec4i) -> wp.vec4i:
+    """Insert a lane's four keys (each skipped when < 0) into its warp's texel table, every lane of
+    the warp calling at once -> their slots (-1 for a skipped key)."""
+    return texel_table_native(1, warp, 0, keys)
 
 
 # A warp's per-texel correlations: groups 0-3 and 4-7 of a texel in two arrays of 16-byte rows,
@@ -2048,19 +2159,18 @@ def texel_keys(
     """Insert a hypothesis' taps into its warp's texel table (every lane of the warp calling)
     -> slots of the 4 main taps and of the 4 taps past a cube corner (-1: no texel: unseen, zero
     weight, or no corner); `corners` 0 skips the corner taps (an ERP has none)."""
-    so = wp.vec4i(-1)
-    sc = wp.vec4i(-1)
+    keys = wp.vec4i(-1)
     for k in range(4):
-        key = -1
         if live and w[k] > 0.0:
-            key = faces[k] * npix + texels[k]
-        so[k] = texel_table(1, warp, key)[0]
+            keys[k] = faces[k] * npix + texels[k]
+    so = texel_insert(warp, keys)
+    sc = wp.vec4i(-1)
     if corners != 0:
         for k in range(4):
-            key = -1
+            keys[k] = -1
             if live and corner and w[k] > 0.0:
-                key = faces[k + 4] * npix + texels[k + 4]
-            sc[k] = texel_table(1, warp, key)[0]
+                keys[k] = faces[k + 4] * npix + texels[k + 4]
+        sc = texel_insert(warp, keys)
     return so, sc
 
 
@@ -2085,12 +2195,15 @@ def texel_forward(
     its pixels' reference rays once, in a few lanes; an ERP source projects through
     `erp_view_taps_lean`; the blend's table reads and the batches' correlation writes are
     predicated, not branched (together 1.32-1.37x on an H100). Its blocks sweep 16 pixels
-    (TEX_TILE); a warp numbers its new texels by a ballot instead of an atomic counter, and loads a
-    batch's four keys in one 16-byte read (with a register cap of 6 blocks an SM in float32,
-    another 1.32-1.36x; bench/RESULTS.md)."""
+    (TEX_TILE); a warp inserts a hypothesis' four taps in one pass and numbers its new texels by
+    ballots instead of an atomic counter, loads a batch's four keys in one 16-byte read, and
+    addresses texels and output with compile-time element sizes (with the op's settings another
+    1.32-1.36x, then 1.06-1.10x; bench/RESULTS.md)."""
     if batch not in (4, 8):
         raise ValueError(f"batch must be 4 or 8, got {batch}")
     load = _LOADS[(feat_dtype, cpl)]
+    load_row = _ROW_LOADS[(feat_dtype, cpl)]
+    store = _STORES[feat_dtype]
     chans = 32 * cpl
     bounds = (COOP_BLOCK, min_blocks) if min_blocks > 0 else COOP_BLOCK
     per_warp = TEX_TILE // COOP_WARPS  # pixels a warp sweeps
@@ -2207,7 +2320,7 @@ def texel_forward(
                         n_u = texel_table(3, warp_id, lane)[0]  # and the list padded past its end
                         wo = w * wp.where(corner, 0.5, 1.0)  # past a corner, a tap is the mean of two texels
                         wc = w * 0.5
-                        row0 = srow * npix
+                        lane0 = srow * npix * wp.static(chans) + e  # this lane's channels of texel 0
                         acc_lo = wp.vec4f(0.0)
                         acc_hi = wp.vec4f(0.0)
                         for base in range(0, n_u, TEX_ROUND):
@@ -2218,19 +2331,19 @@ def texel_forward(
                                 k1 = kv[1]
                                 k2 = kv[2]
                                 k3 = kv[3]
-                                c0 = lane_dot(r, wp.static(load)(src, (row0 + k0) * wp.static(chans) + e))
-                                c1 = lane_dot(r, wp.static(load)(src, (row0 + k1) * wp.static(chans) + e))
-                                c2 = lane_dot(r, wp.static(load)(src, (row0 + k2) * wp.static(chans) + e))
-                                c3 = lane_dot(r, wp.static(load)(src, (row0 + k3) * wp.static(chans) + e))
+                                c0 = lane_dot(r, wp.static(load_row)(src, lane0, k0, wp.static(chans)))
+                                c1 = lane_dot(r, wp.static(load_row)(src, lane0, k1, wp.static(chans)))
+                                c2 = lane_dot(r, wp.static(load_row)(src, lane0, k2, wp.static(chans)))
+                                c3 = lane_dot(r, wp.static(load_row)(src, lane0, k3, wp.static(chans)))
                                 if wp.static(batch == 8):
                                     k4 = texel_table(4, warp_id, wp.min(u0 + 4, top - 1))[0]
                                     k5 = texel_table(4, warp_id, wp.min(u0 + 5, top - 1))[0]
                                     k6 = texel_table(4, warp_id, wp.min(u0 + 6, top - 1))[0]
                                     k7 = texel_table(4, warp_id, wp.min(u0 + 7, top - 1))[0]
-                                    c4 = lane_dot(r, wp.static(load)(src, (row0 + k4) * wp.static(chans) + e))
-                                    c5 = lane_dot(r, wp.static(load)(src, (row0 + k5) * wp.static(chans) + e))
-                                    c6 = lane_dot(r, wp.static(load)(src, (row0 + k6) * wp.static(chans) + e))
-                                    c7 = lane_dot(r, wp.static(load)(src, (row0 + k7) * wp.static(chans) + e))
+                                    c4 = lane_dot(r, wp.static(load_row)(src, lane0, k4, wp.static(chans)))
+                                    c5 = lane_dot(r, wp.static(load_row)(src, lane0, k5, wp.static(chans)))
+                                    c6 = lane_dot(r, wp.static(load_row)(src, lane0, k6, wp.static(chans)))
+                                    c7 = lane_dot(r, wp.static(load_row)(src, lane0, k7, wp.static(chans)))
                                     h4 = wp.where(lo, c4, c6) + shfl_xor_float(wp.where(lo, c6, c4), 2)
                                     h5 = wp.where(lo, c5, c7) + shfl_xor_float(wp.where(lo, c7, c5), 2)
                                     val = wp.where(even, h4, h5) + shfl_xor_float(wp.where(even, h5, h4), 1)
@@ -2273,7 +2386,7 @@ def texel_forward(
                     at = (orow * TEX_GROUPS * num_d + d0 + dd) * npix + p
                     for g in range(TEX_GROUPS):
                         acc = texel_tile(0, tile_slot(g * nd + dd, pix), 0.0) * inv
-                        out[at + g * num_d * npix] = feat_dtype(acc)
+                        wp.static(store)(out, at + g * num_d * npix, feat_dtype(acc))  # out is contiguous
                     valid[orow, d0 + dd, p] = wp.where(n > 0, wp.uint8(1), wp.uint8(0))
             block_sync()
 

@@ -301,11 +301,16 @@ _sweep.register_autograd(_sweep_grad, setup_context=_sweep_generic_setup)
 # stays the reuse kernel). bench/RESULTS.md has the figures;
 # bench/gpu_sweep.py --coop picks another for a whole run, so that its checks and timings cover it.
 COOP_VARIANT: dict[str, bool] = {"table": False, "quad": True, "reuse": True, "texel": True}
-# The texel forward's register cap (blocks per multiprocessor; absent or 0: none) by (dtype, cube):
-# the ERP float32 kernel takes 127 us at 6 against 153 without on an H100, the float16 one 119
-# against 116, and the cube's float32 one would spill (bench/RESULTS.md).
-TEXEL_MIN_BLOCKS: dict[tuple[torch.dtype, bool], int] = {(torch.float32, False): 6}
-TEXEL_BATCH = 4  # distinct texels it loads per step
+# The texel forward's (register cap in blocks per multiprocessor (0: none), distinct texels loaded
+# per step) by (dtype, cube). On an H100 (2026-12-14 03:13 UTC) the ERP kernels take 119 us
+# (float32) and 105 us (float16) with (0, 8), against 123 / 113 us with the next best settings; the
+# cube's were timed with (0, 4) only (bench/RESULTS.md).
+TEXEL_OPTIONS: dict[tuple[torch.dtype, bool], tuple[int, int]] = {
+    (torch.float32, False): (0, 8),
+    (torch.float16, False): (0, 8),
+    (torch.float32, True): (0, 4),
+    (torch.float16, True): (0, 4),
+}
 TEXEL_FAST_MATH = False  # approximate trigonometry: within 0-4 % of exact on an H100, so exact
 
 
@@ -321,8 +326,8 @@ def _coop_kernels(dtype: torch.dtype, c: int, groups: int, fusion: int = 0, cube
     # the texel forward: gwc in groups of 8 (any cooperative C then has 4 lanes a group), texel keys in range
     faces = 6 if cube else 1
     if COOP_VARIANT["texel"] and fusion == 0 and groups == _k.TEX_GROUPS and faces * npix < _k.TEX_MAX_KEYS:
-        min_blocks = TEXEL_MIN_BLOCKS.get((dtype, cube), 0)
-        fwd = _k.texel_forward(wp_dtype, cpl, cube, min_blocks, TEXEL_BATCH, TEXEL_FAST_MATH)
+        min_blocks, batch = TEXEL_OPTIONS[(dtype, cube)]
+        fwd = _k.texel_forward(wp_dtype, cpl, cube, min_blocks, batch, TEXEL_FAST_MATH)
     return fwd, bwd
 
 
