@@ -199,17 +199,18 @@ def launch_forward(kernel, ref, src, rot, trans, dview, flags, out, valid) -> No
     sweep_ops._coop_launch(kernel, ref, src, None, rot, trans, dview, flags, outputs)
 
 
-def load_sweep_copy(path: str):
-    """Another version of kernels/sweep.py (e.g. `git show REV:kernels/sweep.py > FILE`) as a module
-    of its own, so that its texel forward can be timed against this one's in the same run."""
+def load_sweep_copy(source: str, name: str = "sweep_baseline"):
+    """A version of kernels/sweep.py's source text (another revision: `git show REV:kernels/sweep.py`,
+    or an altered copy) as a module of its own, so that its kernels can be timed against this one's
+    in the same run."""
     import importlib.util
     import tempfile
 
-    src = open(path).read().replace("from . import spherical as sph", "from fova_warp.kernels import spherical as sph")
-    copy = os.path.join(tempfile.mkdtemp(), "sweep_baseline.py")
+    source = source.replace("from . import spherical as sph", "from fova_warp.kernels import spherical as sph")
+    copy = os.path.join(tempfile.mkdtemp(), f"{name}.py")
     with open(copy, "w") as fh:
-        fh.write(src)
-    spec = importlib.util.spec_from_file_location("sweep_baseline", copy)
+        fh.write(source)
+    spec = importlib.util.spec_from_file_location(name, copy)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -476,7 +477,10 @@ def main() -> int:
     variants = []
     if args.variants:
         try:
-            baseline = load_sweep_copy(args.texel_baseline) if args.texel_baseline else None
+            baseline = None
+            if args.texel_baseline:
+                with open(args.texel_baseline) as fh:
+                    baseline = load_sweep_copy(fh.read())
             variants = variant_study(failures, args.texel_only, baseline)
         except Exception as exc:  # keep the table even if a variant breaks
             import traceback

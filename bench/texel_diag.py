@@ -10,7 +10,6 @@ A diagnostic: the altered kernels compute wrong volumes by construction, only th
 The copies are compiled from a temporary module file outside the source tree.
 """
 
-import importlib.util
 import os
 import sys
 import tempfile
@@ -19,13 +18,12 @@ import torch
 import warp as wp
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from gpu_sweep import features, kernel_ms, launch_forward, random_pose  # noqa: E402
+from gpu_sweep import features, kernel_ms, launch_forward, load_sweep_copy, random_pose  # noqa: E402
 
 from fova_warp.ops.sweep import reciprocal_tangent_distances  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 base = open(os.path.join(HERE, "..", "kernels", "sweep.py")).read()
-base = base.replace("from . import spherical as sph", "from fova_warp.kernels import spherical as sph")
 i = base.index("def texel_forward(")
 fwd_start = base.index("    def texel_fwd(", i)
 fwd_end = base.index("    texel_fwd.module.options", fwd_start)
@@ -59,7 +57,6 @@ exps = {
 
 def variants():
     """(name, fast_math, forward kernel) for each diagnostic copy."""
-    tmp = tempfile.mkdtemp()
     for name, reps in exps.items():
         for fm in (False, True):
             s = base
@@ -67,13 +64,7 @@ def variants():
             for a, b in reps:
                 assert a in seg, (name, a)
                 seg = seg.replace(a, b)
-            s = s[:fwd_start] + seg + s[fwd_end:]
-            path = os.path.join(tmp, f"texel_diag_{name}_{int(fm)}.py")
-            with open(path, "w") as fh:
-                fh.write(s)
-            spec = importlib.util.spec_from_file_location(f"texel_diag_{name}_{int(fm)}", path)
-            mod = importlib.util.module_from_spec(spec)
-            spec.loader.exec_module(mod)
+            mod = load_sweep_copy(s[:fwd_start] + seg + s[fwd_end:], f"texel_diag_{name}_{int(fm)}")
             f = mod.texel_forward(wp.float32, 4, False, 0, 8)  # the op's float32 ERP settings
             f.module.options["fast_math"] = fm
             yield name, fm, f

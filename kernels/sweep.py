@@ -938,27 +938,24 @@ def group_sum(x: wp.float32, width: int) -> wp.float32: ...
 def block_sync(): ...
 
 
-@wp.func_native(
-    _ON_CUDA.format(
-        cuda=f"""__shared__ float tile[{COOP_SMEM_FLOATS}];
-if (mode == 1) tile[i] = x; else if (mode == 2) tile[i] += x;
-return tile[i];""",
+def _block_array(ctype: str, name: str, size: int) -> str:
+    """The body of a block-wide shared array of `size` elements, one function per array: mode 0
+    reads element i, 1 writes x, 2 adds x; returns the element (on the CPU, x)."""
+    return _ON_CUDA.format(
+        cuda=f"__shared__ {ctype} {name}[{size}];\n"
+        f"if (mode == 1) {name}[i] = x; else if (mode == 2) {name}[i] += x;\n"
+        f"return {name}[i];",
         cpu="return x;",
     )
-)
+
+
+@wp.func_native(_block_array("float", "tile", COOP_SMEM_FLOATS))
 def smem_float(mode: int, i: int, x: wp.float32) -> wp.float32:
     """The block's float tile: mode 0 reads, 1 writes x, 2 adds x; returns the element."""
     ...
 
 
-@wp.func_native(
-    _ON_CUDA.format(
-        cuda=f"""__shared__ int counts[{COOP_SMEM_COUNTS}];
-if (mode == 1) counts[i] = x; else if (mode == 2) counts[i] += x;
-return counts[i];""",
-        cpu="return x;",
-    )
-)
+@wp.func_native(_block_array("int", "counts", COOP_SMEM_COUNTS))
 def smem_int(mode: int, i: int, x: int) -> int:
     """The block's int tile: mode 0 reads, 1 writes x, 2 adds x; returns the element."""
     ...
@@ -995,62 +992,94 @@ def tap_table(write: int, warp: int, slot: int, o: wp.ref[wp.vec4i], w: wp.ref[w
     ...
 
 
-# Vector loads of `width` consecutive channels starting at element i (i a multiple of width).
-@wp.func_native(
-    _ON_CUDA.format(
-        cuda="const float4 v = __ldg(reinterpret_cast<const float4*>(a.data) + (i >> 2));\n"
-        "return wp::vec_t<4, wp::float32>(v.x, v.y, v.z, v.w);",
-        cpu="return wp::vec_t<4, wp::float32>(a.data[i], a.data[i + 1], a.data[i + 2], a.data[i + 3]);",
-    )
-)
-def load_f32x4(a: wp.array(dtype=wp.float32), i: int) -> wp.vec4f: ...
-
-
-@wp.func_native(
-    _ON_CUDA.format(
-        cuda="const float2 v = __ldg(reinterpret_cast<const float2*>(a.data) + (i >> 1));\n"
-        "return wp::vec_t<2, wp::float32>(v.x, v.y);",
-        cpu="return wp::vec_t<2, wp::float32>(a.data[i], a.data[i + 1]);",
-    )
-)
-def load_f32x2(a: wp.array(dtype=wp.float32), i: int) -> wp.vec2f: ...
-
-
-@wp.func_native("return a.data[i];")
-def load_f32x1(a: wp.array(dtype=wp.float32), i: int) -> wp.float32: ...
-
-
 _HALVES = """wp::half h0, h1, h2, h3;
 h0.u = (unsigned short)(v.x & 0xffffu); h1.u = (unsigned short)(v.x >> 16);
 h2.u = (unsigned short)(v.y & 0xffffu); h3.u = (unsigned short)(v.y >> 16);"""
+# The texel forward's row form: row k of a table whose rows are `stride` elements apart, at element
+# `base` of row 0, the row offset widened before the multiply (three instructions a texel's address
+# in its loop, where the 32-bit index (row + k) * stride + lane took four).
+_ROW = "a.data + base + (long long)k * stride"
 
 
-@wp.func_native(
-    _ON_CUDA.format(
-        cuda="const uint2 v = __ldg(reinterpret_cast<const uint2*>(a.data) + (i >> 2));\n"
-        + _HALVES
-        + "\nreturn wp::vec_t<4, wp::float32>(wp::half_to_float(h0), wp::half_to_float(h1), "
-        "wp::half_to_float(h2), wp::half_to_float(h3));",
-        cpu="return wp::vec_t<4, wp::float32>(wp::half_to_float(a.data[i]), wp::half_to_float(a.data[i + 1]), "
-        "wp::half_to_float(a.data[i + 2]), wp::half_to_float(a.data[i + 3]));",
+def _load_snippet(half: bool, width: int, row: bool = False) -> str:
+    """The body of a load of `width` consecutive channels (float16 when `half`) as float32, from
+    element i (i a multiple of width) or, with `row`, from element `base` of row k (`_ROW`); on
+    CUDA one 4- to 16-byte read-only load."""
+    first = _ROW if row else "a.data + i"
+    to_float = "wp::half_to_float" if half else ""
+    vec = f"wp::vec_t<{width}, wp::float32>"
+    if width == 1:
+        return f"return {to_float}(*({first}));"
+    cpu = f"const {'wp::half' if half else 'float'}* p = {first};\nreturn {vec}("
+    cpu += ", ".join(f"{to_float}(p[{j}])" for j in range(width)) + ");"
+    vt = {(False, 4): "float4", (False, 2): "float2", (True, 4): "uint2", (True, 2): "unsigned int"}[(half, width)]
+    ptr = (
+        f"reinterpret_cast<const {vt}*>({_ROW})"
+        if row
+        else f"reinterpret_cast<const {vt}*>(a.data) + (i >> {width // 2})"
     )
-)
+    if not half:
+        cuda = f"const {vt} v = __ldg({ptr});\nreturn {vec}(" + ", ".join("v." + c for c in "xyzw"[:width]) + ");"
+    elif width == 4:
+        cuda = f"const uint2 v = __ldg({ptr});\n{_HALVES}\nreturn {vec}("
+        cuda += ", ".join(f"wp::half_to_float(h{j})" for j in range(4)) + ");"
+    else:
+        cuda = (
+            f"const unsigned int u = __ldg({ptr});\n"
+            "wp::half h0, h1; h0.u = (unsigned short)(u & 0xffffu); h1.u = (unsigned short)(u >> 16);\n"
+            f"return {vec}(wp::half_to_float(h0), wp::half_to_float(h1));"
+        )
+    return _ON_CUDA.format(cuda=cuda, cpu=cpu)
+
+
+# Vector loads of `width` consecutive channels starting at element i (i a multiple of width).
+@wp.func_native(_load_snippet(False, 4))
+def load_f32x4(a: wp.array(dtype=wp.float32), i: int) -> wp.vec4f: ...
+
+
+@wp.func_native(_load_snippet(False, 2))
+def load_f32x2(a: wp.array(dtype=wp.float32), i: int) -> wp.vec2f: ...
+
+
+@wp.func_native(_load_snippet(False, 1))
+def load_f32x1(a: wp.array(dtype=wp.float32), i: int) -> wp.float32: ...
+
+
+@wp.func_native(_load_snippet(True, 4))
 def load_f16x4(a: wp.array(dtype=wp.float16), i: int) -> wp.vec4f: ...
 
 
-@wp.func_native(
-    _ON_CUDA.format(
-        cuda="const unsigned int u = __ldg(reinterpret_cast<const unsigned int*>(a.data) + (i >> 1));\n"
-        "wp::half h0, h1; h0.u = (unsigned short)(u & 0xffffu); h1.u = (unsigned short)(u >> 16);\n"
-        "return wp::vec_t<2, wp::float32>(wp::half_to_float(h0), wp::half_to_float(h1));",
-        cpu="return wp::vec_t<2, wp::float32>(wp::half_to_float(a.data[i]), wp::half_to_float(a.data[i + 1]));",
-    )
-)
+@wp.func_native(_load_snippet(True, 2))
 def load_f16x2(a: wp.array(dtype=wp.float16), i: int) -> wp.vec2f: ...
 
 
-@wp.func_native("return wp::half_to_float(a.data[i]);")
+@wp.func_native(_load_snippet(True, 1))
 def load_f16x1(a: wp.array(dtype=wp.float16), i: int) -> wp.float32: ...
+
+
+# The same loads in the row form (`_ROW`).
+@wp.func_native(_load_snippet(False, 4, row=True))
+def load_f32x4_row(a: wp.array(dtype=wp.float32), base: int, k: int, stride: int) -> wp.vec4f: ...
+
+
+@wp.func_native(_load_snippet(False, 2, row=True))
+def load_f32x2_row(a: wp.array(dtype=wp.float32), base: int, k: int, stride: int) -> wp.vec2f: ...
+
+
+@wp.func_native(_load_snippet(False, 1, row=True))
+def load_f32x1_row(a: wp.array(dtype=wp.float32), base: int, k: int, stride: int) -> wp.float32: ...
+
+
+@wp.func_native(_load_snippet(True, 4, row=True))
+def load_f16x4_row(a: wp.array(dtype=wp.float16), base: int, k: int, stride: int) -> wp.vec4f: ...
+
+
+@wp.func_native(_load_snippet(True, 2, row=True))
+def load_f16x2_row(a: wp.array(dtype=wp.float16), base: int, k: int, stride: int) -> wp.vec2f: ...
+
+
+@wp.func_native(_load_snippet(True, 1, row=True))
+def load_f16x1_row(a: wp.array(dtype=wp.float16), base: int, k: int, stride: int) -> wp.float32: ...
 
 
 # Vector atomic adds of `width` consecutive float32 elements starting at i: one 16- or 8-byte
@@ -1090,67 +1119,6 @@ def red_f32x2(a: wp.array(dtype=wp.float32), i: int, v: wp.vec2f): ...
     )
 )
 def red_f32x1(a: wp.array(dtype=wp.float32), i: int, v: wp.float32): ...
-
-
-# The same loads from row k of a table whose rows are `stride` elements apart, at element `base`
-# of row 0, the row offset widened before the multiply: three instructions a texel's address in the
-# texel forward's loop (a wide multiply-add, a two-part shift-add), where the 32-bit index
-# (row + k) * stride + lane took four.
-_ROW = "a.data + base + (long long)k * stride"  # the row offset widened before the multiply
-
-
-@wp.func_native(
-    _ON_CUDA.format(
-        cuda=f"const float4 v = __ldg(reinterpret_cast<const float4*>({_ROW}));\n"
-        "return wp::vec_t<4, wp::float32>(v.x, v.y, v.z, v.w);",
-        cpu=f"const float* p = {_ROW};\nreturn wp::vec_t<4, wp::float32>(p[0], p[1], p[2], p[3]);",
-    )
-)
-def load_f32x4_row(a: wp.array(dtype=wp.float32), base: int, k: int, stride: int) -> wp.vec4f: ...
-
-
-@wp.func_native(
-    _ON_CUDA.format(
-        cuda=f"const float2 v = __ldg(reinterpret_cast<const float2*>({_ROW}));\n"
-        "return wp::vec_t<2, wp::float32>(v.x, v.y);",
-        cpu=f"const float* p = {_ROW};\nreturn wp::vec_t<2, wp::float32>(p[0], p[1]);",
-    )
-)
-def load_f32x2_row(a: wp.array(dtype=wp.float32), base: int, k: int, stride: int) -> wp.vec2f: ...
-
-
-@wp.func_native(f"return *({_ROW});")
-def load_f32x1_row(a: wp.array(dtype=wp.float32), base: int, k: int, stride: int) -> wp.float32: ...
-
-
-@wp.func_native(
-    _ON_CUDA.format(
-        cuda=f"const uint2 v = __ldg(reinterpret_cast<const uint2*>({_ROW}));\n"
-        + _HALVES
-        + "\nreturn wp::vec_t<4, wp::float32>(wp::half_to_float(h0), wp::half_to_float(h1), "
-        "wp::half_to_float(h2), wp::half_to_float(h3));",
-        cpu=f"const wp::half* p = {_ROW};\n"
-        "return wp::vec_t<4, wp::float32>(wp::half_to_float(p[0]), wp::half_to_float(p[1]), "
-        "wp::half_to_float(p[2]), wp::half_to_float(p[3]));",
-    )
-)
-def load_f16x4_row(a: wp.array(dtype=wp.float16), base: int, k: int, stride: int) -> wp.vec4f: ...
-
-
-@wp.func_native(
-    _ON_CUDA.format(
-        cuda=f"const unsigned int u = __ldg(reinterpret_cast<const unsigned int*>({_ROW}));\n"
-        "wp::half h0, h1; h0.u = (unsigned short)(u & 0xffffu); h1.u = (unsigned short)(u >> 16);\n"
-        "return wp::vec_t<2, wp::float32>(wp::half_to_float(h0), wp::half_to_float(h1));",
-        cpu=f"const wp::half* p = {_ROW};\n"
-        "return wp::vec_t<2, wp::float32>(wp::half_to_float(p[0]), wp::half_to_float(p[1]));",
-    )
-)
-def load_f16x2_row(a: wp.array(dtype=wp.float16), base: int, k: int, stride: int) -> wp.vec2f: ...
-
-
-@wp.func_native(f"return wp::half_to_float(*({_ROW}));")
-def load_f16x1_row(a: wp.array(dtype=wp.float16), base: int, k: int, stride: int) -> wp.float32: ...
 
 
 # Plain element stores into a contiguous array: the element size is known at compile time, where
@@ -1977,10 +1945,10 @@ def texel_table_native(mode: int, warp: int, a: int, a4: wp.vec4i) -> wp.vec4i:
     """A warp's table of the distinct texels its hypotheses tap; element 0 of the result holds a
     mode's answer. Modes: 0 clears it (every lane, a = lane); 1 inserts the four keys a4 (each
     skipped when < 0; every lane of the warp calling at once) and returns their slots; after a
-    warp_sync, 2 turns a slot
-    into the texel's dense index (-1 for a skipped key), 3 returns the number n of distinct texels
-    after padding the list's entries n .. n + 3 with a valid key (every lane, a = lane), 4 returns
-    the key of dense index a and 5 the keys of dense indices a .. a + 3 (a a multiple of 4)."""
+    warp_sync, 2 turns a slot into the texel's dense index (-1 for a skipped key), 3 returns the
+    number n of distinct texels after padding the list's entries n .. n + 3 with a valid key
+    (every lane, a = lane), 4 returns the key of dense index a and 5 the keys of dense indices
+    a .. a + 3 (a a multiple of 4)."""
     ...
 
 
@@ -2043,27 +2011,13 @@ def tile_slot(row: int, j: int) -> int:
     return row * TEX_TILE + (j ^ ((row >> 1) & (TEX_TILE - 1)))
 
 
-@wp.func_native(
-    _ON_CUDA.format(
-        cuda=f"""__shared__ float ttile[{TEX_GROUPS * TEX_MAX_D * TEX_TILE}];
-if (mode == 1) ttile[i] = x; else if (mode == 2) ttile[i] += x;
-return ttile[i];""",
-        cpu="return x;",
-    )
-)
+@wp.func_native(_block_array("float", "ttile", TEX_GROUPS * TEX_MAX_D * TEX_TILE))
 def texel_tile(mode: int, i: int, x: wp.float32) -> wp.float32:
     """The texel forward's (G, hypotheses, TEX_TILE) output tile: mode 0 reads, 1 writes x, 2 adds x."""
     ...
 
 
-@wp.func_native(
-    _ON_CUDA.format(
-        cuda=f"""__shared__ int tcounts[{TEX_MAX_D * TEX_TILE}];
-if (mode == 1) tcounts[i] = x; else if (mode == 2) tcounts[i] += x;
-return tcounts[i];""",
-        cpu="return x;",
-    )
-)
+@wp.func_native(_block_array("int", "tcounts", TEX_MAX_D * TEX_TILE))
 def texel_counts(mode: int, i: int, x: int) -> int:
     """The texel forward's (hypotheses, TEX_TILE) counts of the sources that saw a point; modes as
     `texel_tile`'s."""
