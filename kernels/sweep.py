@@ -2155,6 +2155,10 @@ def texel_forward(
     1.32-1.36x, then 1.06-1.10x; bench/RESULTS.md)."""
     if batch not in (4, 8):
         raise ValueError(f"batch must be 4 or 8, got {batch}")
+    if (feat_dtype, cpl) not in _LOADS:
+        raise ValueError(
+            f"texel_forward: feat_dtype must be wp.float16 or wp.float32 and cpl 1, 2 or 4, got {feat_dtype}, {cpl}"
+        )
     load = _LOADS[(feat_dtype, cpl)]
     load_row = _ROW_LOADS[(feat_dtype, cpl)]
     store = _STORES[feat_dtype]

@@ -378,6 +378,21 @@ def test_projection_of_non_finite_values_stays_on_valid_texels():
         assert t.min() >= 0 and t.max() < width * height, (cube, t)
 
 
+def test_texel_forward_rejects_settings_it_has_no_kernel_for():
+    import warp as wp
+
+    from fova_warp.kernels import sweep as sk
+
+    with pytest.raises(ValueError, match="batch must be 4 or 8"):
+        sk.texel_forward(wp.float32, 4, False, batch=5)
+    with pytest.raises(ValueError, match="cpl 1, 2 or 4"):
+        sk.texel_forward(wp.float32, 3, False)
+    with pytest.raises(ValueError, match="feat_dtype"):
+        sk.texel_forward(wp.float64, 4, False)
+    assert sk.tile_pixels(sk.texel_forward(wp.float32, 4, False)) == sk.TEX_TILE
+    assert sk.tile_pixels(sk.coop_kernels(wp.float32, 4, 4)[0]) == sk.COOP_TILE
+
+
 def test_lean_erp_projection_matches_view_taps():
     """The texel forward's ERP projection (`erp_view_taps_lean`, one reciprocal square root and
     the coordinates as multiply-adds) against `view_taps`: the same texels, weights to float32
