@@ -17,7 +17,9 @@ FORMAT = "fova_warp/1"
 
 
 def save_checkpoint(state: dict[str, Any], path: str | Path) -> Path:
-    """Write `state` to `path` through a temporary file and a rename, so a crash never leaves half a file."""
+    """Write `state` to `path` through a temporary file and a rename, so a crash never leaves half a
+    file at `path`. A process killed mid-write (SIGKILL) cannot remove its temporary file; the next
+    save to the same path removes such leftovers."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
@@ -30,6 +32,8 @@ def save_checkpoint(state: dict[str, Any], path: str | Path) -> Path:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    for stale in path.parent.glob(f"{path.name}.*.tmp"):  # partial writes of killed processes
+        stale.unlink(missing_ok=True)
     return path
 
 

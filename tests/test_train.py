@@ -16,7 +16,7 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
-from fova_warp.checkpoint import load_checkpoint
+from fova_warp.checkpoint import load_checkpoint, save_checkpoint
 from fova_warp.config import ConfigError
 from fova_warp.data.synth import build_preset
 from fova_warp.settings import compose
@@ -230,7 +230,13 @@ def test_sigterm_checkpoints_and_exits_cleanly_and_sigkill_leaves_a_loadable_che
     proc.communicate(timeout=60)
     ckpt = next((tmp_path / "kill").glob("*/checkpoints/last.pt"))
     state = load_checkpoint(ckpt)
-    assert state["step"] >= 1 and not list(ckpt.parent.glob("*.tmp"))
+    assert state["step"] >= 1
+    # the kill may land inside a write and leave its temporary file (nothing can remove it then);
+    # the next save of last.pt, as a resume makes, clears every such leftover
+    (ckpt.parent / "last.pt.killed.tmp").write_bytes(b"partial")
+    save_checkpoint(state, ckpt)
+    assert not list(ckpt.parent.glob("*.tmp"))
+    assert load_checkpoint(ckpt)["step"] == state["step"]
 
 
 def _free_port() -> int:
