@@ -57,10 +57,18 @@ VARIANTS = {
         (1, 0, False, True, True, 0),
     ),
 }
-# The texel-correlation forward (kernels.sweep.texel_forward, ERP): (min_blocks, batch, fast_math),
-# the register cap (0: none), the distinct texels loaded per step and the forward's approximate
-# trigonometry; timed and checked like the others. The op runs (0, 8, False) (ERP).
-TEXEL_VARIANTS = ((0, 4, False), (6, 4, False), (5, 4, False), (0, 8, False), (6, 8, False), (6, 4, True))
+# The texel-correlation forward (kernels.sweep.texel_forward, ERP): (min_blocks, batch, fast_math,
+# loads_first), the register cap (0: none), the distinct texels loaded per step, the forward's
+# approximate trigonometry and the order of a step's loads; timed and checked like the others. The
+# op runs (5, 8, False, True) in float32 and (0, 8, False, False) in float16 (ERP).
+TEXEL_VARIANTS = (
+    (0, 8, False, False),
+    (5, 8, False, False),
+    (5, 8, False, True),
+    (6, 8, False, True),
+    (0, 4, False, False),
+    (6, 4, True, False),
+)
 
 
 def random_pose(b: int, v: int, gen: torch.Generator, rotate: bool = True, shift: float = 0.3) -> torch.Tensor:
@@ -264,7 +272,8 @@ def variant_study(failures: list[str], texel_only: bool = False, baseline=None) 
                 fwd, bwd = sweep_kernels.coop_kernels(WP_DTYPE[dtype], 4, 4, *opts)
             else:  # a forward only
                 mod = baseline if kind == "texel-base" else sweep_kernels
-                fwd, bwd = mod.texel_forward(WP_DTYPE[dtype], 4, False, *opts), None
+                # an earlier revision's forward may lack the last options
+                fwd, bwd = mod.texel_forward(WP_DTYPE[dtype], 4, False, *opts[: 3 if kind == "texel-base" else 4]), None
             key = "coop" if kind == "coop" else "texel"
 
             def run_fwd(i, fwd=fwd, sets=sets, out=out, valid=valid):
@@ -451,6 +460,7 @@ def main() -> int:
             key: (
                 opts[0] if args.texel_min_blocks is None else args.texel_min_blocks,
                 opts[1] if args.texel_batch is None else args.texel_batch,
+                opts[2],
             )
             for key, opts in sweep_ops.TEXEL_OPTIONS.items()
         }
@@ -461,7 +471,7 @@ def main() -> int:
             table=args.coop == "table", quad="quad" in args.coop, reuse="reuse" in args.coop, texel="texel" in args.coop
         )
     print(
-        f"cooperative kernels: {sweep_ops.COOP_VARIANT}, texel forward (min_blocks, batch) "
+        f"cooperative kernels: {sweep_ops.COOP_VARIANT}, texel forward (min_blocks, batch, loads_first) "
         f"{sweep_ops.TEXEL_OPTIONS}, fast_math {sweep_ops.TEXEL_FAST_MATH}"
     )
     import warp as wp

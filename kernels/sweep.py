@@ -1186,6 +1186,21 @@ def lane_dot(a: wp.float32, b: wp.float32):  # noqa: F811 (Warp overload for one
     return a * b
 
 
+@wp.func
+def quad_dots(r: Any, t0: Any, t1: Any, t2: Any, t3: Any) -> wp.vec4f:
+    """A lane's partial correlations with four texels (its channels of each)."""
+    return wp.vec4f(lane_dot(r, t0), lane_dot(r, t1), lane_dot(r, t2), lane_dot(r, t3))
+
+
+@wp.func
+def quad_sums(c: wp.vec4f, lo: bool, even: bool) -> wp.float32:
+    """`quad_dots` summed over a group's 4 lanes by a transposed butterfly: lane q (= lane % 4;
+    lo = q < 2, even = q % 2 == 0) ends with texel q's correlation."""
+    h0 = wp.where(lo, c[0], c[2]) + shfl_xor_float(wp.where(lo, c[2], c[0]), 2)
+    h1 = wp.where(lo, c[1], c[3]) + shfl_xor_float(wp.where(lo, c[3], c[1]), 2)
+    return wp.where(even, h0, h1) + shfl_xor_float(wp.where(even, h1, h0), 1)
+
+
 @functools.cache
 def geometry_kernel(pose_dtype: type, comp_dtype: type) -> wp.Kernel:
     """The sweep's per-call preparation in one launch: (B*V, 4, 4) poses -> rotations (B*V) and
@@ -1870,7 +1885,7 @@ TEX_TILE = 16
 @wp.func_native(
     _ON_CUDA.format(
         cuda=f"""__shared__ int htab[{COOP_WARPS}][{TEX_HASH}];
-__shared__ __align__(16) int tlist[{COOP_WARPS}][{TEX_LIST + 4}];
+__shared__ __align__(16) int tlist[{COOP_WARPS}][{TEX_LIST + 8}];
 __shared__ int tcount[{COOP_WARPS}];
 int* h = htab[warp];
 if (mode == 0) {{
@@ -1929,15 +1944,12 @@ if (mode == 1) {{
 if (mode == 2) return wp::vec_t<4, wp::int32>(a < 0 ? -1 : (h[a] & 255), 0, 0, 0);
 if (mode == 3) {{
     const int n = tcount[warp];
-    if (a < 4 && n > 0) tlist[warp][n + a] = tlist[warp][0];
+    if (a < 8 && n > 0) tlist[warp][n + a] = tlist[warp][0];
     __syncwarp();
     return wp::vec_t<4, wp::int32>(n, 0, 0, 0);
 }}
-if (mode == 5) {{
-    const int4 k = reinterpret_cast<const int4*>(tlist[warp])[a >> 2];
-    return wp::vec_t<4, wp::int32>(k.x, k.y, k.z, k.w);
-}}
-return wp::vec_t<4, wp::int32>(tlist[warp][a], 0, 0, 0);""",
+const int4 k = reinterpret_cast<const int4*>(tlist[warp])[a >> 2];  // mode 4
+return wp::vec_t<4, wp::int32>(k.x, k.y, k.z, k.w);""",
         cpu="return wp::vec_t<4, wp::int32>(-1, -1, -1, -1);",
     )
 )
@@ -1946,9 +1958,8 @@ def texel_table_native(mode: int, warp: int, a: int, a4: wp.vec4i) -> wp.vec4i:
     mode's answer. Modes: 0 clears it (every lane, a = lane); 1 inserts the four keys a4 (each
     skipped when < 0; every lane of the warp calling at once) and returns their slots; after a
     warp_sync, 2 turns a slot into the texel's dense index (-1 for a skipped key), 3 returns the
-    number n of distinct texels after padding the list's entries n .. n + 3 with a valid key
-    (every lane, a = lane), 4 returns the key of dense index a and 5 the keys of dense indices
-    a .. a + 3 (a a multiple of 4)."""
+    number n of distinct texels after padding the list's entries n .. n + 7 with a valid key
+    (every lane, a = lane), 4 returns the keys of dense indices a .. a + 3 (a a multiple of 4)."""
     ...
 
 
@@ -2136,6 +2147,7 @@ def texel_forward(
     min_blocks: int = 0,
     batch: int = 4,
     fast_math: bool = False,
+    loads_first: bool = False,
 ) -> wp.Kernel:
     """The texel-correlation forward, gwc with G = 8, C = 32 * cpl (cpl in 1, 2, 4), float16 or
     float32 channels-last features; arguments, layouts and launch as `coop_kernels`' forward
@@ -2143,7 +2155,10 @@ def texel_forward(
     a block and faces * pixels < TEX_MAX_KEYS).
     `batch`: distinct texels the forward loads per step (4 or 8: more loads in flight, more registers);
     `min_blocks` as `coop_kernels`'; `fast_math`: the forward's projection with the GPU's approximate
-    trigonometry and division (errors of a few float32 ulps on the directions, far below a texel).
+    trigonometry and division (errors of a few float32 ulps on the directions, far below a texel);
+    `loads_first`: a step issues all its loads before its first correlations (the compiler then
+    keeps every load of a step in flight; which order is faster depends on the dtype,
+    bench/RESULTS.md).
 
     Its shared memory is free of bank conflicts (`tile_slot`, `texel_values`); each warp computes
     its pixels' reference rays once, in a few lanes; an ERP source projects through
@@ -2152,7 +2167,8 @@ def texel_forward(
     (TEX_TILE); a warp inserts a hypothesis' four taps in one pass and numbers its new texels by
     ballots instead of an atomic counter, loads a batch's four keys in one 16-byte read, and
     addresses texels and output with compile-time element sizes (with the op's settings another
-    1.32-1.36x, then 1.06-1.10x; bench/RESULTS.md)."""
+    1.32-1.36x, then 1.06-1.10x), and in float32 issues a step's loads first (1.07x;
+    bench/RESULTS.md)."""
     if batch not in (4, 8):
         raise ValueError(f"batch must be 4 or 8, got {batch}")
     if (feat_dtype, cpl) not in _LOADS:
@@ -2284,33 +2300,26 @@ def texel_forward(
                         for base in range(0, n_u, TEX_ROUND):
                             top = wp.min(n_u, base + TEX_ROUND)
                             for u0 in range(base, top, wp.static(batch)):
-                                kv = texel_table(5, warp_id, u0)  # entries past the last hold a valid key
-                                k0 = kv[0]
-                                k1 = kv[1]
-                                k2 = kv[2]
-                                k3 = kv[3]
-                                c0 = lane_dot(r, wp.static(load_row)(src, lane0, k0, wp.static(chans)))
-                                c1 = lane_dot(r, wp.static(load_row)(src, lane0, k1, wp.static(chans)))
-                                c2 = lane_dot(r, wp.static(load_row)(src, lane0, k2, wp.static(chans)))
-                                c3 = lane_dot(r, wp.static(load_row)(src, lane0, k3, wp.static(chans)))
+                                # entries past the list's end hold a valid key; the rows past `top`
+                                # they write hold values no tap reads
+                                kv = texel_table(4, warp_id, u0)
+                                t0 = wp.static(load_row)(src, lane0, kv[0], wp.static(chans))
+                                t1 = wp.static(load_row)(src, lane0, kv[1], wp.static(chans))
+                                t2 = wp.static(load_row)(src, lane0, kv[2], wp.static(chans))
+                                t3 = wp.static(load_row)(src, lane0, kv[3], wp.static(chans))
+                                if wp.static(not loads_first):
+                                    ca = quad_dots(r, t0, t1, t2, t3)
                                 if wp.static(batch == 8):
-                                    k4 = texel_table(4, warp_id, wp.min(u0 + 4, top - 1))[0]
-                                    k5 = texel_table(4, warp_id, wp.min(u0 + 5, top - 1))[0]
-                                    k6 = texel_table(4, warp_id, wp.min(u0 + 6, top - 1))[0]
-                                    k7 = texel_table(4, warp_id, wp.min(u0 + 7, top - 1))[0]
-                                    c4 = lane_dot(r, wp.static(load_row)(src, lane0, k4, wp.static(chans)))
-                                    c5 = lane_dot(r, wp.static(load_row)(src, lane0, k5, wp.static(chans)))
-                                    c6 = lane_dot(r, wp.static(load_row)(src, lane0, k6, wp.static(chans)))
-                                    c7 = lane_dot(r, wp.static(load_row)(src, lane0, k7, wp.static(chans)))
-                                    h4 = wp.where(lo, c4, c6) + shfl_xor_float(wp.where(lo, c6, c4), 2)
-                                    h5 = wp.where(lo, c5, c7) + shfl_xor_float(wp.where(lo, c7, c5), 2)
-                                    val = wp.where(even, h4, h5) + shfl_xor_float(wp.where(even, h5, h4), 1)
-                                    # unconditional: rows past `top` hold values no tap reads
+                                    kv = texel_table(4, warp_id, u0 + 4)
+                                    t4 = wp.static(load_row)(src, lane0, kv[0], wp.static(chans))
+                                    t5 = wp.static(load_row)(src, lane0, kv[1], wp.static(chans))
+                                    t6 = wp.static(load_row)(src, lane0, kv[2], wp.static(chans))
+                                    t7 = wp.static(load_row)(src, lane0, kv[3], wp.static(chans))
+                                    val = quad_sums(quad_dots(r, t4, t5, t6, t7), lo, even)
                                     texel_values(1, warp_id, texel_slot(u0 + 4 - base, lane_off), val, vlo, vhi)
-                                # transposed butterfly over the group's 4 lanes: lane q ends with texel q's sum
-                                h0 = wp.where(lo, c0, c2) + shfl_xor_float(wp.where(lo, c2, c0), 2)
-                                h1 = wp.where(lo, c1, c3) + shfl_xor_float(wp.where(lo, c3, c1), 2)
-                                val = wp.where(even, h0, h1) + shfl_xor_float(wp.where(even, h1, h0), 1)
+                                if wp.static(loads_first):
+                                    ca = quad_dots(r, t0, t1, t2, t3)
+                                val = quad_sums(ca, lo, even)
                                 texel_values(1, warp_id, texel_slot(u0 - base, lane_off), val, vlo, vhi)
                             warp_sync()
                             for k in range(4):

@@ -33,8 +33,11 @@ def test_the_ops_cooperative_kernels_build_for_each_gpu_architecture(can_compile
     # what the op launches for the model's features (C=128, groups of 16; float16 under
     # autocast) and, for other shapes, the shuffle kernels with 2 channels per lane
     kernels = [*sweep_ops._coop_kernels(torch.float16, 128, 8), sweep_kernels.coop_kernels(wp.float32, 2, 8)[1]]
-    # the texel-correlation forward (gwc, G = 8), ERP and cube, 4 and 2 channels per lane
-    kernels += [sweep_kernels.texel_forward(wp.float32, 4, False), sweep_kernels.texel_forward(wp.float16, 2, True)]
+    # the texel-correlation forward (gwc, G = 8): the op's for ERP and cube, others with 2 and 1
+    # channels per lane and each step size
+    kernels += [sweep_ops._coop_kernels(torch.float32, 128, 8, 0, cube, 4096)[0] for cube in (False, True)]
+    kernels += [sweep_kernels.texel_forward(wp.float16, 2, True)]
+    kernels += [sweep_kernels.texel_forward(wp.float32, 1, False, 0, 8, loads_first=True)]
     for kernel in kernels:
         paths = wp.compile_aot_module(kernel.module, arch=arch, use_ptx=False, module_dir=str(tmp_path))
         assert paths and paths[0].stat().st_size > 0, kernel.key

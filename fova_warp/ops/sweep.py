@@ -302,14 +302,14 @@ _sweep.register_autograd(_sweep_grad, setup_context=_sweep_generic_setup)
 # bench/gpu_sweep.py --coop picks another for a whole run, so that its checks and timings cover it.
 COOP_VARIANT: dict[str, bool] = {"table": False, "quad": True, "reuse": True, "texel": True}
 # The texel forward's (register cap in blocks per multiprocessor (0: none), distinct texels loaded
-# per step) by (dtype, cube). On an H100 (2026-12-14 03:13 UTC) the ERP kernels take 119 us
-# (float32) and 105 us (float16) with (0, 8), against 123 / 113 us with the next best settings; the
-# cube's were timed with (0, 4) only (bench/RESULTS.md).
-TEXEL_OPTIONS: dict[tuple[torch.dtype, bool], tuple[int, int]] = {
-    (torch.float32, False): (0, 8),
-    (torch.float16, False): (0, 8),
-    (torch.float32, True): (0, 4),
-    (torch.float16, True): (0, 4),
+# per step, loads first) by (dtype, cube). On an H100 (2026-12-14, 05:17 UTC) the ERP kernels take
+# 111 us in float32 with (5, 8, True) against 119 us before, and 105 us in float16 with (0, 8),
+# whose loads-first forms took 108-112 us; the cube's were timed with (0, 4) only (bench/RESULTS.md).
+TEXEL_OPTIONS: dict[tuple[torch.dtype, bool], tuple[int, int, bool]] = {
+    (torch.float32, False): (5, 8, True),
+    (torch.float16, False): (0, 8, False),
+    (torch.float32, True): (0, 4, False),
+    (torch.float16, True): (0, 4, False),
 }
 TEXEL_FAST_MATH = False  # approximate trigonometry: within 0-4 % of exact on an H100, so exact
 
@@ -326,8 +326,8 @@ def _coop_kernels(dtype: torch.dtype, c: int, groups: int, fusion: int = 0, cube
     # the texel forward: gwc in groups of 8 (any cooperative C then has 4 lanes a group), texel keys in range
     faces = 6 if cube else 1
     if COOP_VARIANT["texel"] and fusion == 0 and groups == _k.TEX_GROUPS and faces * npix < _k.TEX_MAX_KEYS:
-        min_blocks, batch = TEXEL_OPTIONS[(dtype, cube)]
-        fwd = _k.texel_forward(wp_dtype, cpl, cube, min_blocks, batch, TEXEL_FAST_MATH)
+        min_blocks, batch, loads_first = TEXEL_OPTIONS[(dtype, cube)]
+        fwd = _k.texel_forward(wp_dtype, cpl, cube, min_blocks, batch, TEXEL_FAST_MATH, loads_first)
     return fwd, bwd
 
 

@@ -1,0 +1,192 @@
+"""Texel-forward experiments on a CUDA machine:
+
+    git show b2e9933:kernels/sweep.py > /tmp/base.py    # a revision to time against, optional
+    python bench/texel_study.py --base /tmp/base.py     # --precompile: build the variants (any machine)
+
+ERP 96x256, C=128, G=8, D=48, B=1, V=1, float32 and float16. Each variant is an altered copy of
+kernels/sweep.py (`gpu_sweep.load_sweep_copy`) and/or a shared-memory carveout preference set on
+its CUDA function, checked against the float64 generic sweep before it is timed (kernel time,
+CUPTI), next to the op's texel forward in the same run. The alterations:
+  trim      a texel list of 4 taps a hypothesis (ERP only) and no spare rows in the correlation
+            table: 3 KB less shared memory a block, so 5 blocks fit a 132 KB carveout
+  lockstep  a block barrier before each pixel of a warp, so the block's warps sweep neighbouring
+            pixels together and share their texels through L1
+  swizzle   consecutive tiles for the blocks that share an SM in a wave (132 SMs x 5 blocks
+            assumed, block i of a wave on SM i % 132)
+VARIANTS holds the last run's list; bench/RESULTS.md (2026-12-14, 04:28 UTC) has the earlier ones.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import os
+import sys
+
+import torch
+import warp as wp
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from gpu_sweep import DEV, features, kernel_ms, launch_forward, load_sweep_copy, random_pose, rel  # noqa: E402
+from precompile import cubin_resources  # noqa: E402
+
+from fova_warp._warp import WP_DTYPE  # noqa: E402
+from fova_warp.kernels import sweep as sweep_kernels  # noqa: E402
+from fova_warp.ops.sweep import reciprocal_tangent_distances, sweep_with  # noqa: E402
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+SOURCE = os.path.join(HERE, "..", "kernels", "sweep.py")
+CARVEOUT = 9  # CU_FUNC_ATTRIBUTE_PREFERRED_SHARED_MEMORY_CARVEOUT (percent of the maximum)
+
+
+def altered(text: str, what: tuple[str, ...]) -> str:
+    def sub(old: str, new: str) -> None:
+        nonlocal text
+        if text.count(old) != 1:
+            raise RuntimeError(f"alteration anchor not unique: {old!r}")
+        text = text.replace(old, new)
+
+    if "trim" in what:
+        sub("TEX_LIST = 8 * TEX_MAX_D", "TEX_LIST = 4 * TEX_MAX_D")
+        sub("TEX_ROWS = TEX_ROUND + 8", "TEX_ROWS = TEX_ROUND")
+    if "lockstep" in what:
+        anchor = "            for jj in range(TEX_TILE / COOP_WARPS):  # a dynamic loop: unrolled, it spills\n"
+        sub(anchor, anchor + "                block_sync()\n")
+    if "swizzle" in what:
+        anchor = "        t = tid / COOP_BLOCK\n        tile_i = t % tiles\n"
+        sub(
+            anchor,
+            "        t = tid / COOP_BLOCK\n"
+            "        nblk = tiles * chunks * wp.static(6 if cube_map else 1) * distances.shape[0]\n"
+            "        if t < (nblk / 660) * 660:\n"
+            "            gi = t % 660\n"
+            "            t = t - gi + (gi % 132) * 5 + gi / 132\n"
+            "        tile_i = t % tiles\n",
+        )
+    return text
+
+
+def set_carveout(kernel, percent: int) -> int:
+    hooks = kernel.module.get_kernel_hooks(kernel, wp.get_device("cuda:0"))
+    cuda = ctypes.CDLL("libcuda.so.1")
+    return cuda.cuFuncSetAttribute(ctypes.c_void_p(hooks.forward), CARVEOUT, ctypes.c_int(percent))
+
+
+# (alterations, min_blocks, batch, loads_first, carveout percent or None: the driver's choice);
+# "base": the texel forward of the kernels/sweep.py given with --base (another revision), unaltered
+VARIANTS = [
+    (("base",), 0, 8, False, None),
+    ((), 0, 8, False, None),
+    ((), 5, 8, True, None),
+    ((), 5, 8, False, None),
+    ((), 0, 8, True, None),
+    (("base",), 0, 8, False, None),
+]
+
+
+def load_copies(base: str | None = None) -> dict:
+    text = open(SOURCE).read()
+    copies = {(): None}
+    for what in {v[0] for v in VARIANTS if v[0]}:
+        if what == ("base",):
+            if base is not None:
+                copies[what] = load_sweep_copy(open(base).read(), "sweep_base")
+            continue
+        copies[what] = load_sweep_copy(altered(text, what), "sweep_" + "_".join(what))
+    return copies
+
+
+def forward(mod, what: tuple, dtype, min_blocks: int, batch: int, loads_first: bool):
+    """A variant's ERP texel forward (C = 128); an earlier revision ("base") lacks `loads_first`."""
+    if what == ("base",):
+        return mod.texel_forward(dtype, 4, False, min_blocks, batch)
+    return mod.texel_forward(dtype, 4, False, min_blocks, batch, loads_first=loads_first)
+
+
+def precompile(base: str | None) -> None:
+    """Build every variant's module for sm_90 into Warp's kernel cache (WARP_CACHE_PATH; any machine)."""
+    for what, copy in load_copies(base).items():
+        mod = copy or sweep_kernels
+        for dtype in (wp.float32, wp.float16):
+            for w, mb, batch, first, _ in VARIANTS:
+                if w == what:
+                    kernel = forward(mod, what, dtype, mb, batch, first)
+                    path = wp.compile_aot_module(kernel.module, arch=90, use_ptx=False)[0]
+                    print(what, dtype.__name__, mb, batch, cubin_resources(str(path)), flush=True)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--base", default=None, help="another kernels/sweep.py, timed as 'base'")
+    ap.add_argument("--precompile", action="store_true", help="only build the variants (WARP_CACHE_PATH)")
+    args = ap.parse_args()
+    if args.precompile:
+        precompile(args.base)
+        return 0
+    copies = load_copies(args.base)
+    gen = torch.Generator().manual_seed(3)
+    c, g, d, h, w = 128, 8, 48, 96, 256
+    dist = reciprocal_tangent_distances(0.5, 100.0, d).to(DEV)
+    pose = random_pose(1, 1, gen)
+    rot = pose[:, :, :3, :3].float().reshape(1, 3, 3).contiguous()
+    trans = pose[:, :, :3, 3].float().reshape(1, 3).contiguous()
+    dview = dist.view(1, 1, d, 1).expand(1, 1, d, h * w)
+    ref64, src64 = features(False, 1, 1, c, h, w, torch.float64, gen)
+    want, want_valid = sweep_with(ref64, src64, pose, dist, groups=g, impl="generic")
+    want = want.reshape(1, g, d, h * w)
+    flags = (False, w, h, g, 0, False)
+    failures = 0
+    print(f"device {torch.cuda.get_device_name(0)}  warp {wp.__version__}", flush=True)
+    for rnd in range(2):
+        for dtype in (torch.float32, torch.float16):
+            sets = []
+            for _ in range(3):
+                r, s_ = features(False, 1, 1, c, h, w, dtype, gen)
+                sets.append(
+                    (
+                        r.permute(0, 2, 3, 1).reshape(1, h * w, c).contiguous(),
+                        s_.permute(0, 1, 3, 4, 2).reshape(1, h * w, c).contiguous(),
+                    )
+                )
+            r0 = ref64.to(dtype).permute(0, 2, 3, 1).reshape(1, h * w, c).contiguous()
+            s0 = src64.to(dtype).permute(0, 1, 3, 4, 2).reshape(1, h * w, c).contiguous()
+            sets[0] = (r0, s0)
+            out = torch.empty((1, g, d, h * w), dtype=dtype, device=DEV)
+            valid = torch.empty((1, d, h * w), dtype=torch.uint8, device=DEV)
+            tol = 1e-4 if dtype == torch.float32 else 2e-3
+            for what, mb, batch, first, carve in VARIANTS:
+                if what not in copies:
+                    continue
+                fwd = forward(copies[what] or sweep_kernels, what, WP_DTYPE[dtype], mb, batch, first)
+
+                def run(i, fwd=fwd, sets=sets, out=out, valid=valid):
+                    launch_forward(fwd, *sets[i], rot, trans, dview, flags, out, valid)
+
+                out.fill_(float("nan"))
+                valid.fill_(2)
+                run(0)  # loads the module, so its function exists
+                torch.cuda.synchronize()
+                rc = set_carveout(fwd, -1 if carve is None else carve)  # -1: no preference
+                out.fill_(float("nan"))
+                valid.fill_(2)
+                run(0)
+                torch.cuda.synchronize()
+                err = rel(out, want)
+                if not torch.equal(valid.bool().reshape(-1), want_valid.reshape(-1)) or int(valid.max()) > 1:
+                    err = float("nan")
+                tf = kernel_ms(run, ("texel_fwd",), iters=12)["texel_fwd"]
+                ok = err < tol
+                failures += not ok
+                name = "+".join(what) or "op's"
+                print(
+                    f"round {rnd} {str(dtype)[6:]:8s} {name:15s} ({mb}, {batch}, {first!s:5}) carveout "
+                    f"{'driver' if carve is None else carve:>6} (rc {rc}): {tf * 1e3:7.1f} us  rel err {err:.1e}"
+                    f"{'' if ok else '  FAILED'}",
+                    flush=True,
+                )
+    print("checks: all passed" if not failures else f"checks: {failures} FAILED")
+    return 1 if failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
