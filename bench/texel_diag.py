@@ -65,7 +65,7 @@ def variants():
                 assert a in seg, (name, a)
                 seg = seg.replace(a, b)
             mod = load_sweep_copy(s[:fwd_start] + seg + s[fwd_end:], f"texel_diag_{name}_{int(fm)}")
-            f = mod.texel_forward(wp.float32, 4, False, 0, 8)  # the op's float32 ERP settings
+            f = mod.texel_forward(wp.float32, 4, False, 5, 8, loads_first=True)  # the op's float32 ERP settings
             f.module.options["fast_math"] = fm
             yield name, fm, f
 
