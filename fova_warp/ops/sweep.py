@@ -302,9 +302,9 @@ _sweep.register_autograd(_sweep_grad, setup_context=_sweep_generic_setup)
 # bench/gpu_sweep.py --coop picks another for a whole run, so that its checks and timings cover it.
 COOP_VARIANT: dict[str, bool] = {"table": False, "quad": True, "reuse": True, "texel": True}
 # The texel forward's (register cap in blocks per multiprocessor (0: none), distinct texels loaded
-# per step, loads first) by (dtype, cube). On an H100 (2026-12-14, 05:17 UTC) the ERP kernels take
+# per step, loads first) by (dtype, cube). On an H100 (2026-12-14, 05:23 UTC) the ERP kernels take
 # 111 us in float32 with (5, 8, True) against 119 us before, and 105 us in float16 with (0, 8),
-# whose loads-first forms took 108-112 us; the cube's were timed with (0, 4) only (bench/RESULTS.md).
+# whose loads-first forms took 104-111 us; the cube's were timed with (0, 4) only (bench/RESULTS.md).
 TEXEL_OPTIONS: dict[tuple[torch.dtype, bool], tuple[int, int, bool]] = {
     (torch.float32, False): (5, 8, True),
     (torch.float16, False): (0, 8, False),
