@@ -116,13 +116,16 @@ def precompile(base: str | None) -> None:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(description="Texel-forward variants, checked and timed in one run (CUDA).")
     ap.add_argument("--base", default=None, help="another kernels/sweep.py, timed as 'base'")
     ap.add_argument("--precompile", action="store_true", help="only build the variants (WARP_CACHE_PATH)")
     args = ap.parse_args()
     if args.precompile:
         precompile(args.base)
         return 0
+    if not torch.cuda.is_available():
+        print("texel_study.py times CUDA kernels: no CUDA device here (--precompile builds them anywhere)")
+        return 2
     copies = load_copies(args.base)
     gen = torch.Generator().manual_seed(3)
     c, g, d, h, w = 128, 8, 48, 96, 256
