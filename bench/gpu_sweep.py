@@ -26,6 +26,7 @@ import json
 import os
 import statistics
 import sys
+import types
 
 import torch
 
@@ -224,6 +225,66 @@ def load_sweep_copy(source: str, name: str = "sweep_baseline"):
     return mod
 
 
+def study_inputs(gen: torch.Generator) -> types.SimpleNamespace:
+    """The variant studies' problem (ERP 96x256, C=128, G=8, D=48, B=1, V=1, a random pose): its
+    shapes, geometry in the kernels' layouts, float64 features and the float64 generic sweep's
+    volume (`want`, (1, G, D, P)) and `valid`, drawn from `gen`."""
+    c, g, d, h, w = 128, 8, 48, 96, 256
+    dist = reciprocal_tangent_distances(0.5, 100.0, d).to(DEV)
+    pose = random_pose(1, 1, gen)
+    ref64, src64 = features(False, 1, 1, c, h, w, torch.float64, gen)
+    want, want_valid = sweep_with(ref64, src64, pose, dist, groups=g, impl="generic")
+    return types.SimpleNamespace(
+        c=c,
+        g=g,
+        d=d,
+        h=h,
+        w=w,
+        dist=dist,
+        pose=pose,
+        rot=pose[:, :, :3, :3].float().reshape(1, 3, 3).contiguous(),
+        trans=pose[:, :, :3, 3].float().reshape(1, 3).contiguous(),
+        dview=dist.view(1, 1, d, 1).expand(1, 1, d, h * w),
+        flags=(False, w, h, g, 0, False),
+        ref64=ref64,
+        src64=src64,
+        want=want.reshape(1, g, d, h * w),
+        want_valid=want_valid.reshape(-1),
+    )
+
+
+def study_sets(st: types.SimpleNamespace, dtype, gen: torch.Generator) -> tuple[list, torch.Tensor, torch.Tensor]:
+    """Three channels-last (ref, src) input sets of `dtype`, the first the float64 features rounded
+    (the one checked), and the forward's output and `valid` buffers."""
+    hw = st.h * st.w
+
+    def rows(r, s_):
+        return (
+            r.permute(0, 2, 3, 1).reshape(1, hw, st.c).contiguous(),
+            s_.permute(0, 1, 3, 4, 2).reshape(1, hw, st.c).contiguous(),
+        )
+
+    sets = [rows(*features(False, 1, 1, st.c, st.h, st.w, dtype, gen)) for _ in range(3)]
+    sets[0] = rows(st.ref64.to(dtype), st.src64.to(dtype))
+    out = torch.empty((1, st.g, st.d, hw), dtype=dtype, device=DEV)
+    valid = torch.empty((1, st.d, hw), dtype=torch.uint8, device=DEV)
+    return sets, out, valid
+
+
+def poison_buffers(out: torch.Tensor, valid: torch.Tensor) -> None:
+    """Fill a forward's buffers so that an element it leaves unwritten fails `study_error`."""
+    out.fill_(float("nan"))
+    valid.fill_(2)
+
+
+def study_error(st: types.SimpleNamespace, out: torch.Tensor, valid: torch.Tensor) -> float:
+    """Relative error of a forward's volume against the float64 one; NaN where `valid` differs."""
+    torch.cuda.synchronize()
+    if not torch.equal(valid.bool().reshape(-1), st.want_valid) or int(valid.max()) > 1:
+        return float("nan")
+    return rel(out, st.want)
+
+
 def variant_study(failures: list[str], texel_only: bool = False, baseline=None) -> list[str]:
     """Kernel-only times of cooperative-kernel variants at ERP 96x256, C=128, G=8, D=48, B=1, V=1,
     each checked first against the float64 generic kernel (forward and both gradients);
@@ -231,31 +292,12 @@ def variant_study(failures: list[str], texel_only: bool = False, baseline=None) 
     texel forwards (TEXEL_VARIANTS' settings) are timed and checked too, as "texel-base"."""
     lines = []
     gen = torch.Generator().manual_seed(3)
-    c, g, d, h, w = 128, 8, 48, 96, 256
-    dist = reciprocal_tangent_distances(0.5, 100.0, d).to(DEV)
-    pose = random_pose(1, 1, gen)
-    rot = pose[:, :, :3, :3].float().reshape(1, 3, 3).contiguous()
-    trans = pose[:, :, :3, 3].float().reshape(1, 3).contiguous()
-    dview = dist.view(1, 1, d, 1).expand(1, 1, d, h * w)
-    ref64, src64 = features(False, 1, 1, c, h, w, torch.float64, gen)
-    want, want_valid = sweep_with(ref64, src64, pose, dist, groups=g, impl="generic")
-    want = want.reshape(1, g, d, h * w)
-    flags = (False, w, h, g, 0, False)
+    st = study_inputs(gen)
+    c, g, d, h, w = st.c, st.g, st.d, st.h, st.w
+    pose, dist, rot, trans, dview, flags = st.pose, st.dist, st.rot, st.trans, st.dview, st.flags
+    ref64, src64 = st.ref64, st.src64
     for dtype in (torch.float32, torch.float16):
-        sets = []
-        for _ in range(3):
-            r, s_ = features(False, 1, 1, c, h, w, dtype, gen)
-            sets.append(
-                (
-                    r.permute(0, 2, 3, 1).reshape(1, h * w, c).contiguous(),
-                    s_.permute(0, 1, 3, 4, 2).reshape(1, h * w, c).contiguous(),
-                )
-            )
-        r0 = ref64.to(dtype).permute(0, 2, 3, 1).reshape(1, h * w, c).contiguous()
-        s0 = src64.to(dtype).permute(0, 1, 3, 4, 2).reshape(1, h * w, c).contiguous()
-        sets[0] = (r0, s0)
-        out = torch.empty((1, g, d, h * w), dtype=dtype, device=DEV)
-        valid = torch.empty((1, d, h * w), dtype=torch.uint8, device=DEV)
+        sets, out, valid = study_sets(st, dtype, gen)
         gout = torch.randn((1, g, d, h * w), generator=gen).to(DEV, dtype)
         r64, s64 = ref64.clone().requires_grad_(), src64.clone().requires_grad_()
         vol, _ = sweep_with(r64, s64, pose, dist, groups=g, impl="generic")
@@ -297,13 +339,9 @@ def variant_study(failures: list[str], texel_only: bool = False, baseline=None) 
                 )
                 return gr, gs
 
-            out.fill_(float("nan"))  # an element the variant leaves unwritten fails the check
-            valid.fill_(2)
+            poison_buffers(out, valid)
             run_fwd(0)
-            torch.cuda.synchronize()
-            err = rel(out, want)
-            if not torch.equal(valid.bool().reshape(-1), want_valid.reshape(-1)) or int(valid.max()) > 1:
-                err = float("nan")
+            err = study_error(st, out, valid)
             tf = kernel_ms(run_fwd, (f"{key}_fwd",))[f"{key}_fwd"]
             line = f"variant {kind} {str(dtype)[6:]} {opts}: fwd kernel {tf * 1e3:7.1f} us"
             ok = err < tol

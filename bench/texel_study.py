@@ -27,12 +27,19 @@ import torch
 import warp as wp
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from gpu_sweep import DEV, features, kernel_ms, launch_forward, load_sweep_copy, random_pose, rel  # noqa: E402
+from gpu_sweep import (  # noqa: E402
+    kernel_ms,
+    launch_forward,
+    load_sweep_copy,
+    poison_buffers,
+    study_error,
+    study_inputs,
+    study_sets,
+)
 from precompile import cubin_resources  # noqa: E402
 
 from fova_warp._warp import WP_DTYPE  # noqa: E402
 from fova_warp.kernels import sweep as sweep_kernels  # noqa: E402
-from fova_warp.ops.sweep import reciprocal_tangent_distances, sweep_with  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 SOURCE = os.path.join(HERE, "..", "kernels", "sweep.py")
@@ -128,34 +135,12 @@ def main() -> int:
         return 2
     copies = load_copies(args.base)
     gen = torch.Generator().manual_seed(3)
-    c, g, d, h, w = 128, 8, 48, 96, 256
-    dist = reciprocal_tangent_distances(0.5, 100.0, d).to(DEV)
-    pose = random_pose(1, 1, gen)
-    rot = pose[:, :, :3, :3].float().reshape(1, 3, 3).contiguous()
-    trans = pose[:, :, :3, 3].float().reshape(1, 3).contiguous()
-    dview = dist.view(1, 1, d, 1).expand(1, 1, d, h * w)
-    ref64, src64 = features(False, 1, 1, c, h, w, torch.float64, gen)
-    want, want_valid = sweep_with(ref64, src64, pose, dist, groups=g, impl="generic")
-    want = want.reshape(1, g, d, h * w)
-    flags = (False, w, h, g, 0, False)
+    st = study_inputs(gen)
     failures = 0
     print(f"device {torch.cuda.get_device_name(0)}  warp {wp.__version__}", flush=True)
     for rnd in range(2):
         for dtype in (torch.float32, torch.float16):
-            sets = []
-            for _ in range(3):
-                r, s_ = features(False, 1, 1, c, h, w, dtype, gen)
-                sets.append(
-                    (
-                        r.permute(0, 2, 3, 1).reshape(1, h * w, c).contiguous(),
-                        s_.permute(0, 1, 3, 4, 2).reshape(1, h * w, c).contiguous(),
-                    )
-                )
-            r0 = ref64.to(dtype).permute(0, 2, 3, 1).reshape(1, h * w, c).contiguous()
-            s0 = src64.to(dtype).permute(0, 1, 3, 4, 2).reshape(1, h * w, c).contiguous()
-            sets[0] = (r0, s0)
-            out = torch.empty((1, g, d, h * w), dtype=dtype, device=DEV)
-            valid = torch.empty((1, d, h * w), dtype=torch.uint8, device=DEV)
+            sets, out, valid = study_sets(st, dtype, gen)
             tol = 1e-4 if dtype == torch.float32 else 2e-3
             for what, mb, batch, first, carve in VARIANTS:
                 if what not in copies:
@@ -163,20 +148,14 @@ def main() -> int:
                 fwd = forward(copies[what] or sweep_kernels, what, WP_DTYPE[dtype], mb, batch, first)
 
                 def run(i, fwd=fwd, sets=sets, out=out, valid=valid):
-                    launch_forward(fwd, *sets[i], rot, trans, dview, flags, out, valid)
+                    launch_forward(fwd, *sets[i], st.rot, st.trans, st.dview, st.flags, out, valid)
 
-                out.fill_(float("nan"))
-                valid.fill_(2)
                 run(0)  # loads the module, so its function exists
                 torch.cuda.synchronize()
                 rc = set_carveout(fwd, -1 if carve is None else carve)  # -1: no preference
-                out.fill_(float("nan"))
-                valid.fill_(2)
+                poison_buffers(out, valid)
                 run(0)
-                torch.cuda.synchronize()
-                err = rel(out, want)
-                if not torch.equal(valid.bool().reshape(-1), want_valid.reshape(-1)) or int(valid.max()) > 1:
-                    err = float("nan")
+                err = study_error(st, out, valid)
                 tf = kernel_ms(run, ("texel_fwd",), iters=12)["texel_fwd"]
                 ok = err < tol
                 failures += not ok
