@@ -204,8 +204,7 @@ def kernel_ms(fn, keys: tuple[str, ...], iters: int = 6) -> dict[str, float]:
 def launch_forward(kernel, ref, src, rot, trans, dview, flags, out, valid) -> None:
     """One cooperative-layout forward launch (kernels.sweep's coop or texel forward) on flat
     channels-last rows ref (B*F, P, C), src (B*V*F, P, C), outside the op."""
-    outputs = [sweep_ops._wp_arg(out.reshape(-1)), sweep_ops._wp_arg(valid)]
-    sweep_ops._coop_launch(kernel, ref, src, None, rot, trans, dview, flags, outputs)
+    sweep_ops._coop_launch(kernel, ref, src, None, rot, trans, dview, flags, [out.reshape(-1), valid])
 
 
 def load_sweep_copy(source: str, name: str = "sweep_baseline"):
@@ -334,8 +333,8 @@ def variant_study(failures: list[str], texel_only: bool = False, baseline=None) 
                     trans,
                     dview,
                     flags,
-                    [sweep_ops._wp_arg(gr.reshape(-1)), sweep_ops._wp_arg(gs.reshape(-1))],
-                    extra=(sweep_ops._wp_arg(gout.reshape(-1)),),
+                    [gr.reshape(-1), gs.reshape(-1)],
+                    extra=(gout.reshape(-1),),
                 )
                 return gr, gs
 

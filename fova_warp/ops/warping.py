@@ -15,7 +15,7 @@ from typing import Any
 import torch
 import warp as wp
 
-from fova_warp._warp import cpu_parts, launch_parallel, part_bounds, to_wp, torch_stream, wp_device
+from fova_warp._warp import cpu_parts, launch_parallel, launch_tensors, part_bounds, torch_stream, wp_device
 from fova_warp.cameras import Camera, Cube, Equirect
 from fova_warp.kernels import cameras as _kcam
 from fova_warp.kernels import warping as _k
@@ -116,16 +116,8 @@ def _warp_image(
     valid = torch.empty((planes, dst_height, dst_width), dtype=torch.bool, device=src.device)
     if valid.numel() == 0:
         return out, valid
-    inputs = [
-        to_wp(src),
-        src_model,
-        to_wp(src_prm),
-        dst_model,
-        to_wp(dst_prm),
-        to_wp(dst_to_src, _MAT33[src.dtype]),
-        nearest,
-    ]
-    outputs = [to_wp(out), to_wp(valid)]
+    inputs = [src, src_model, src_prm, dst_model, dst_prm, (dst_to_src, _MAT33[src.dtype]), nearest]
+    outputs = [out, valid]
     # on the CPU, bands of destination rows in parallel on torch's threads (each writes its own)
     bands = cpu_parts(src.device, valid.numel(), CPU_MIN_PIXELS, dst_height)
     rows = part_bounds(dst_height, bands)
@@ -162,20 +154,11 @@ def _warp_image_backward(
     if grad_out.numel() == 0:
         return grad
     with torch_stream(grad_out):
-        wp.launch(
+        launch_tensors(
             _k.warp_image_bwd,
-            dim=(grad_out.shape[0], grad_out.shape[2], grad_out.shape[3]),
-            inputs=[
-                to_wp(grad_out),
-                src_model,
-                to_wp(src_prm),
-                dst_model,
-                to_wp(dst_prm),
-                to_wp(dst_to_src, _MAT33[grad_out.dtype]),
-                nearest,
-            ],
-            outputs=[to_wp(grad)],
-            device=wp_device(grad_out),
+            (grad_out.shape[0], grad_out.shape[2], grad_out.shape[3]),
+            [grad_out, src_model, src_prm, dst_model, dst_prm, (dst_to_src, _MAT33[grad_out.dtype]), nearest, grad],
+            wp_device(grad_out),
         )
     return grad
 
