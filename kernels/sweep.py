@@ -2139,6 +2139,33 @@ def texel_keys(
     return so, sc
 
 
+@wp.func
+def texel_block(blk: int, tiles: int, big: int, small_quads: int):
+    """(row, first quad, quads) of block `blk` of the texel forward: a row is one (sample, face,
+    hypothesis chunk) of `tiles` tiles of 4 quads of 4 pixels. Blocks below `big` (all of them
+    where `small_quads` is 0) sweep a tile each; the rest sweep `small_quads` quads each, row by
+    row from quad 4 * big on, so that the last wave's blocks are shorter
+    (ops.sweep.texel_schedule)."""
+    row = blk / tiles
+    q0 = (blk % tiles) * 4
+    nq = 4
+    if small_quads > 0 and blk >= big:
+        row_quads = 4 * tiles
+        row = (4 * big) / row_quads
+        first = (4 * big) % row_quads  # where the small blocks start in that row
+        j = blk - big
+        in_first = (row_quads - first + small_quads - 1) / small_quads
+        if j < in_first:
+            q0 = first + small_quads * j
+        else:
+            j = j - in_first
+            per_row = (row_quads + small_quads - 1) / small_quads
+            row = row + 1 + j / per_row
+            q0 = (j % per_row) * small_quads
+        nq = wp.min(small_quads, row_quads - q0)
+    return row, q0, nq
+
+
 @functools.cache
 def texel_forward(
     feat_dtype: type,
@@ -2202,6 +2229,8 @@ def texel_forward(
         tiles: int,
         chunks: int,
         d_chunk: int,
+        big: int,
+        small_quads: int,
         # outputs
         out: wp.array(dtype=feat_dtype),
         valid: wp.array3d(dtype=wp.uint8),
@@ -2210,11 +2239,11 @@ def texel_forward(
         lane = tid % 32
         in_block = tid % COOP_BLOCK
         warp_id = in_block / 32
-        t = tid / COOP_BLOCK
-        tile_i = t % tiles
-        t = t / tiles
-        chunk = t % chunks
-        t = t / chunks
+        # the block's pixels: a tile, or fewer quads of 4 pixels (one a warp) in the blocks that
+        # balance the last wave (`big`, `small_quads`: ops.sweep.texel_schedule)
+        row, q0, nq = texel_block(tid / COOP_BLOCK, tiles, big, small_quads)
+        chunk = row % chunks
+        t = row / chunks
         # the representation is fixed per kernel, so the other's projection code is not compiled in
         rep = wp.static(1 if cube_map else 0)
         num_faces = wp.static(6 if cube_map else 1)
@@ -2222,7 +2251,8 @@ def texel_forward(
         b = t / num_faces
         npix = distances.shape[3]
         num_d = distances.shape[2]
-        p0 = tile_i * TEX_TILE
+        p0 = q0 * 4
+        p_end = wp.min(npix, p0 + 4 * nq)
         d0 = chunk * d_chunk
         nd = wp.min(d_chunk, num_d - d0)
         rrow = b * num_faces + f
@@ -2252,10 +2282,10 @@ def texel_forward(
                 for i in range(in_block, nd * TEX_TILE, COOP_BLOCK):
                     texel_counts(1, i, 0)
             block_sync()
-            for jj in range(TEX_TILE / COOP_WARPS):  # a dynamic loop: unrolled, it spills
+            for jj in range(nq):  # a dynamic loop: unrolled, it spills
                 j = warp_id + jj * COOP_WARPS
                 p = p0 + j
-                if p < npix:
+                if p < p_end:
                     r = wp.static(load)(ref, (rrow * npix + p) * wp.static(chans) + e)
                     ray = wp.vec3f(
                         shfl_float(ray_lane[0], jj), shfl_float(ray_lane[1], jj), shfl_float(ray_lane[2], jj)
@@ -2345,7 +2375,7 @@ def texel_forward(
             # at once, lane = pixel (no index division per element)
             pix = lane % TEX_TILE
             p = p0 + pix
-            if p < npix:
+            if p < p_end:
                 d_first = warp_id * wp.static(rows_per_warp) + lane / TEX_TILE
                 for dd in range(d_first, nd, COOP_WARPS * wp.static(rows_per_warp)):
                     n = texel_counts(0, tile_slot(dd, pix), 0)
@@ -2360,6 +2390,7 @@ def texel_forward(
     texel_fwd.module.options["block_dim"] = COOP_BLOCK
     texel_fwd.module.options["fast_math"] = fast_math
     texel_fwd.tile_pixels = TEX_TILE  # read by `tile_pixels`
+    texel_fwd.balanced = True  # takes `big` and `small_quads` (ops.sweep.texel_schedule)
     return texel_fwd
 
 

@@ -8,6 +8,7 @@ same implementations through a plain autograd Function (`_dispatch`), which cost
 
 from __future__ import annotations
 
+import functools
 import math
 import weakref
 
@@ -19,17 +20,13 @@ from fova_warp._warp import (
     cpu_parts,
     launch_parallel,
     launch_stream,
+    launch_tensors,
     part_bounds,
-    to_wp,
+    resident_blocks,
     torch_stream,
     wp_device,
 )
 from fova_warp.kernels import sweep as _k
-
-try:  # the descriptor wp.from_torch(return_ctype=True) builds (Warp 1.19's layout)
-    from warp._src.types import array_t as _ArrayDesc
-except ImportError:  # another Warp: its own from_torch builds the descriptors
-    _ArrayDesc = None
 
 __all__ = ["build_cost_volume", "reciprocal_tangent_distances", "inverse_distances", "normalise_baseline"]
 
@@ -98,38 +95,13 @@ def _dummy_valid(device: torch.device) -> torch.Tensor:
     return dummy
 
 
-def _wp_arg(t: torch.Tensor, dtype=None, ctype: bool = True):
-    """Zero-copy launch argument. The ctype form is a bare array descriptor built from the tensor's
-    pointer, shape and strides: no wp.array, none of `wp.from_torch`'s checks (about 22 per forward
-    and backward, a large share of the op's host time); it suits kernels that need no overload
-    resolution, with `t`'s dtype the kernel's (`dtype`: a Warp vector or matrix type whose trailing
-    dimensions fold into the element). The caller keeps `t` alive until the launch is queued."""
-    if not ctype:
-        if dtype is None:
-            return wp.from_torch(t.detach(), requires_grad=False)
-        return wp.from_torch(t.detach(), dtype=dtype, requires_grad=False)
-    if _ArrayDesc is None:
-        kwargs = {} if dtype is None else {"dtype": dtype}
-        return wp.from_torch(t.detach(), requires_grad=False, return_ctype=True, **kwargs)
-    ndim = t.ndim - (len(dtype._shape_) if dtype is not None else 0)
-    size = t.element_size()
-    return _ArrayDesc(t.data_ptr(), 0, ndim, t.shape[:ndim], tuple(s * size for s in t.stride()[:ndim]))
-
-
 def _geometry_args(
-    src_valid: torch.Tensor | None,
-    rot: torch.Tensor,
-    trans: torch.Tensor,
-    distances: torch.Tensor,
-    ctype: bool = False,
+    src_valid: torch.Tensor | None, rot: torch.Tensor, trans: torch.Tensor, distances: torch.Tensor
 ) -> list:
+    """Launch arguments (`launch_tensors`) of the mask, rotations, translations and distances;
+    the rotations and translations name their Warp types, for the generic kernels."""
     valid = src_valid if src_valid is not None else _dummy_valid(rot.device)
-    return [
-        _wp_arg(valid, ctype=ctype),
-        _wp_arg(rot, _MAT33[rot.dtype], ctype),
-        _wp_arg(trans, _VEC3[trans.dtype], ctype),
-        _wp_arg(distances, ctype=ctype),
-    ]
+    return [valid, (rot, _MAT33[rot.dtype]), (trans, _VEC3[trans.dtype]), distances]
 
 
 # ---------------------------------------------------------------------------- the custom ops
@@ -149,7 +121,7 @@ def _fake_sweep(ref, src, src_valid, rot, trans, distances, cube, width, height,
 def _faces_args(ref_faces: torch.Tensor | None, device: torch.device) -> list:
     """Launch arguments of the optional per-(B*6) face mask of the reference (cube culling)."""
     faces = ref_faces if ref_faces is not None else _dummy_valid(device).reshape(-1)
-    return [to_wp(faces), int(ref_faces is not None)]
+    return [faces, int(ref_faces is not None)]
 
 
 def _sweep_impl(
@@ -176,14 +148,14 @@ def _sweep_impl(
     if out.numel() == 0:
         return out, valid
     total = bf * npix * (1 if by_pixel else d)
-    outputs = [to_wp(out), to_wp(valid)]
+    outputs = [out, valid]
     with torch_stream(ref):
         _launch_parts(
             fwd,
             total,
             [
-                to_wp(ref),
-                to_wp(src),
+                ref,
+                src,
                 *_geometry_args(src_valid, rot, trans, distances),
                 int(cube),
                 width,
@@ -239,8 +211,8 @@ def _sweep_backward_impl(
                 bwd,
                 total,
                 [
-                    to_wp(ref),
-                    to_wp(src),
+                    ref,
+                    src,
                     *_geometry_args(src_valid, rot, trans, distances),
                     int(cube),
                     width,
@@ -251,9 +223,9 @@ def _sweep_backward_impl(
                     int(src_valid is not None),
                     *_faces_args(ref_faces, ref.device),
                 ],
-                [[to_wp(grad_ref[w % grad_ref.shape[0]]), to_wp(grad_src[w])] for w in range(workers)],
+                [[grad_ref[w % grad_ref.shape[0]], grad_src[w]] for w in range(workers)],
                 wp_device(ref),
-                after=[to_wp(grad_out)],
+                after=[grad_out],
             )
     grad_ref = grad_ref[0] if grad_ref.shape[0] == 1 else grad_ref.sum(0)
     grad_src = grad_src[0] if workers == 1 else grad_src.sum(0)
@@ -312,6 +284,34 @@ TEXEL_OPTIONS: dict[tuple[torch.dtype, bool], tuple[int, int, bool]] = {
     (torch.float16, True): (0, 4, False),
 }
 TEXEL_FAST_MATH = False  # approximate trigonometry: within 0-4 % of exact on an H100, so exact
+# The texel forward's blocks run in waves of (multiprocessors x resident blocks); at the paper's
+# ERP B=1 that is 4.65 waves of whole tiles on an H100, the last one two-thirds full. With
+# `TEXEL_BALANCE` the blocks of the last wave sweep fewer pixels (`texel_schedule`); off until
+# bench/tail_study.py has timed it on a GPU.
+TEXEL_BALANCE = False
+
+
+@functools.lru_cache(maxsize=256)
+def texel_schedule(rows: int, tiles: int, slots: int) -> tuple[int, int, int]:
+    """(blocks, big, small_quads) of a texel forward over `rows` rows of `tiles` tiles (16 pixels,
+    4 quads of 4) when `slots` blocks run at once. In a wave model (blocks start in order as
+    slots free up; a block takes as long as its quads a warp), `big` whole-tile blocks fill all but
+    the last wave or two and blocks of `small_quads` quads (one to three) the rest, row by row
+    (kernels.sweep.texel_block), where that ends sooner than whole tiles alone; else
+    (rows * tiles, rows * tiles, 0), every block a tile. Ties go to fewer, larger blocks."""
+    uniform = rows * tiles
+    waves = -(-uniform // slots)
+    best = (4 * waves, uniform, uniform, 0)  # (span in quads a warp, blocks, big, small_quads)
+    row_quads = 4 * tiles
+    for full in range(waves - 1, max(-1, waves - 3), -1):
+        big = full * slots
+        row, first = divmod(4 * big, row_quads)
+        for quads in (3, 2, 1):
+            small = -(-(row_quads - first) // quads) + (rows - row - 1) * -(-row_quads // quads)
+            span = 4 * full + quads * -(-small // slots)
+            if (span, big + small) < best[:2]:
+                best = (span, big + small, big, quads)
+    return best[1:]
 
 
 def _coop_kernels(dtype: torch.dtype, c: int, groups: int, fusion: int = 0, cube: bool = False, npix: int = 0):
@@ -344,20 +344,29 @@ def _coop_config(c: int, groups: int, dtype: torch.dtype) -> tuple[int, int] | N
 
 
 def _coop_launch(kernel, ref, src, src_valid, rot, trans, distances, flags, outputs, extra=()):
-    """Launch a cooperative kernel over (B, F, hypothesis chunks, pixel tiles) blocks."""
+    """Launch a cooperative kernel over (B, F, hypothesis chunks, pixel tiles) blocks; `outputs`
+    and `extra`: flat tensors."""
     cube, width, height, groups, fusion, per_view = flags
     b, f, d, npix = distances.shape
     chunk_max = min(_k.COOP_MAX_CHUNK, _k.COOP_SMEM_FLOATS // (groups * _k.COOP_TILE))
     chunks = -(-d // chunk_max)
     d_chunk = -(-d // chunks)
     tiles = -(-npix // _k.tile_pixels(kernel))
-    wp.launch(
+    blocks = b * f * chunks * tiles
+    schedule = ()
+    if getattr(kernel, "balanced", False):  # the texel forward: the blocks of its last wave
+        big, small = blocks, 0
+        slots = resident_blocks(kernel, ref.device, _k.COOP_BLOCK) if TEXEL_BALANCE else None
+        if slots:
+            blocks, big, small = texel_schedule(b * f * chunks, tiles, slots)
+        schedule = (big, small)
+    launch_tensors(
         kernel,
-        dim=_k.COOP_BLOCK * b * f * chunks * tiles,
-        inputs=[
-            _wp_arg(ref.reshape(-1)),
-            _wp_arg(src.reshape(-1)),
-            *_geometry_args(src_valid, rot, trans, distances, ctype=True),
+        _k.COOP_BLOCK * blocks,
+        [
+            ref.reshape(-1),
+            src.reshape(-1),
+            *_geometry_args(src_valid, rot, trans, distances),
             int(cube),
             width,
             height,
@@ -369,12 +378,13 @@ def _coop_launch(kernel, ref, src, src_valid, rot, trans, distances, flags, outp
             tiles,
             chunks,
             d_chunk,
+            *schedule,
+            *outputs,
             *extra,
         ],
-        outputs=outputs,
-        block_dim=_k.COOP_BLOCK,
-        device=wp_device(ref),
-        stream=launch_stream(ref),
+        wp_device(ref),
+        launch_stream(ref),
+        _k.COOP_BLOCK,
     )
 
 
@@ -398,7 +408,7 @@ def _sweep_coop_impl(
         return out, valid
     fwd, _ = _coop_kernels(ref.dtype, ref.shape[2], groups, fusion, cube, ref.shape[1])
     flags = (cube, width, height, groups, fusion, per_view)
-    _coop_launch(fwd, ref, src, src_valid, rot, trans, distances, flags, [_wp_arg(out.reshape(-1)), _wp_arg(valid)])
+    _coop_launch(fwd, ref, src, src_valid, rot, trans, distances, flags, [out.reshape(-1), valid])
     return out, valid
 
 
@@ -435,8 +445,8 @@ def _sweep_coop_backward_impl(
             trans,
             distances,
             flags,
-            [_wp_arg(grad_ref.reshape(-1)), _wp_arg(grad_src.reshape(-1))],
-            extra=(_wp_arg(grad_out.reshape(-1)),),
+            [grad_ref.reshape(-1), grad_src.reshape(-1)],
+            extra=(grad_out.reshape(-1),),
         )
     return grad_ref.to(ref.dtype), grad_src.to(ref.dtype)
 
@@ -551,13 +561,12 @@ def _prepare_geometry(
     rot = torch.empty((b * v, 3, 3), dtype=comp, device=device)
     trans = torch.empty((b * v, 3), dtype=comp, device=device)
     bad = torch.zeros(2, dtype=torch.int32, device=device)
-    wp.launch(
+    launch_tensors(
         _k.geometry_kernel(WP_DTYPE[pose.dtype], WP_DTYPE[comp]),
-        dim=max(b * v, flat.numel()),
-        inputs=[_wp_arg(pose), _wp_arg(flat), _wp_arg(rot, _MAT33[comp]), _wp_arg(trans, _VEC3[comp])],
-        outputs=[_wp_arg(bad)],
-        device=wp_device(pose),
-        stream=launch_stream(pose),
+        max(b * v, flat.numel()),
+        [pose, flat, rot, trans, bad],
+        wp_device(pose),
+        launch_stream(pose),
     )
     return rot, trans, bad
 

@@ -1,0 +1,74 @@
+"""The texel forward's block schedule (ops.sweep.texel_schedule, kernels.sweep.texel_block), on the CPU:
+every pixel quad of every row swept exactly once, and the last wave no later than whole tiles'."""
+
+from __future__ import annotations
+
+import heapq
+import random
+
+import pytest
+import torch
+import warp as wp
+
+from fova_warp.kernels.sweep import texel_block
+from fova_warp.ops.sweep import texel_schedule
+
+
+@wp.kernel
+def _blocks(tiles: int, big: int, small_quads: int, out: wp.array2d(dtype=wp.int32)):
+    i = wp.tid()
+    row, q0, nq = texel_block(i, tiles, big, small_quads)
+    out[i, 0] = row
+    out[i, 1] = q0
+    out[i, 2] = nq
+
+
+def _layout(blocks: int, tiles: int, big: int, small: int) -> list[tuple[int, int, int]]:
+    out = torch.full((blocks, 3), -1, dtype=torch.int32)
+    wp.launch(_blocks, dim=blocks, inputs=[tiles, big, small], outputs=[wp.from_torch(out)], device="cpu")
+    return [tuple(r) for r in out.tolist()]
+
+
+def _span(quads: list[int], slots: int) -> int:
+    """The wave model: blocks start in order on the first free slot, each taking its quads."""
+    free = [0] * slots
+    end = 0
+    for q in quads:
+        t = heapq.heappop(free) + q
+        end = max(end, t)
+        heapq.heappush(free, t)
+    return end
+
+
+CASES = [(2, 1536, 660), (8, 1536, 660), (8, 1536, 528), (4, 1536, 792), (12, 256, 660), (3, 7, 5), (1, 1, 1)]
+CASES += [(r.randint(1, 6), r.randint(1, 40), r.randint(1, 50)) for r in [random.Random(s) for s in range(12)]]
+
+
+@pytest.mark.parametrize("rows, tiles, slots", CASES)
+def test_schedule_sweeps_every_quad_once_and_ends_no_later(rows, tiles, slots):
+    blocks, big, small = texel_schedule(rows, tiles, slots)
+    layout = _layout(blocks, tiles, big, small)
+    seen = torch.zeros((rows, 4 * tiles), dtype=torch.int64)
+    for i, (row, q0, nq) in enumerate(layout):
+        assert 0 <= row < rows and 1 <= nq <= 4 and 0 <= q0 and q0 + nq <= 4 * tiles, (i, row, q0, nq)
+        if small == 0 or i < big:
+            assert nq == 4 and q0 % 4 == 0  # a whole tile
+        seen[row, q0 : q0 + nq] += 1
+    assert bool((seen == 1).all()), "a quad swept twice or never"
+    uniform = _span([4] * (rows * tiles), slots)
+    assert _span([nq for _, _, nq in layout], slots) <= uniform
+
+
+def test_the_paper_size_ends_a_quad_sooner():
+    """ERP 96x256 at B=1, D=48 in two chunks of 24 on an H100 (132 multiprocessors, 5 blocks each):
+    4.65 waves of whole tiles take 5 tiles' time a slot; the balanced schedule takes 19 quads, not 20."""
+    blocks, big, small = texel_schedule(2, 1536, 660)
+    assert (big, small) == (2640, 3)
+    layout = _layout(blocks, 1536, big, small)
+    assert _span([nq for _, _, nq in layout], 660) == 19
+    assert _span([4] * 3072, 660) == 20
+
+
+def test_uniform_schedule_is_the_plain_tile_order():
+    layout = _layout(6, 3, 6, 0)
+    assert layout == [(0, 0, 4), (0, 4, 4), (0, 8, 4), (1, 0, 4), (1, 4, 4), (1, 8, 4)]
