@@ -40,7 +40,7 @@ def main() -> None:
     def fb(i):
         sweep_with(sets[i][0], sets[i][1], pose, dist, groups=8, impl="coop")[0].backward(seed)
 
-    print(f"variant {sweep_ops.COOP_VARIANT}", flush=True)
+    print(f"variant {sweep_ops.COOP_VARIANT} ({sweep_ops.__file__})", flush=True)
     for _ in range(3):
         torch.cuda.synchronize()
         t0 = time.perf_counter()

@@ -123,3 +123,33 @@ def test_other_arguments_launch_as_given():
     torch.testing.assert_close(y, 2.0 * x)
     with pytest.raises(RuntimeError):  # Warp's own checks still apply: a float64 tensor
         launch_tensors(_affine, (3, 3), [x.double(), 2.0, 0, y], "cpu")
+
+
+@pytest.mark.parametrize("impl", ["pixel", "generic"])
+def test_the_sweep_replayed_equals_the_sweep_recorded(impl):
+    """The op's forward and backward, replayed for other inputs of the same layout, give what
+    a first (recorded) launch gives for them."""
+    from fova_warp.ops.sweep import sweep_with
+
+    gen = torch.Generator().manual_seed(5)
+    pose = torch.eye(4, dtype=torch.float64).repeat(1, 1, 1, 1)
+    pose[..., :3, 3] = torch.tensor([0.2, -0.1, 0.05], dtype=torch.float64)
+    dist = torch.tensor([0.7, 1.5, 4.0], dtype=torch.float64)
+    inputs = [
+        (torch.randn((1, 16, 6, 12), generator=gen), torch.randn((1, 1, 16, 6, 12), generator=gen)) for _ in range(2)
+    ]
+
+    def run(ref, src):
+        ref, src = ref.clone().requires_grad_(), src.clone().requires_grad_()
+        out, valid = sweep_with(ref, src, pose.float(), dist.float(), groups=4, impl=impl)
+        out.backward(torch.ones_like(out))
+        return out.detach(), valid, ref.grad, src.grad
+
+    _warp._RECORDS.table = {}
+    run(*inputs[0])  # records the layout
+    replayed = run(*inputs[1])
+    _warp._RECORDS.table = {}
+    recorded = run(*inputs[1])
+    for a, b in zip(replayed, recorded, strict=True):
+        assert torch.equal(a, b)
+    assert not torch.equal(replayed[0], run(*inputs[0])[0])
