@@ -379,8 +379,8 @@ def _coop_launch(kernel, ref, src, src_valid, rot, trans, distances, flags, outp
             chunks,
             d_chunk,
             *schedule,
+            *extra,  # the backward's incoming gradient comes before the outputs
             *outputs,
-            *extra,
         ],
         wp_device(ref),
         launch_stream(ref),
