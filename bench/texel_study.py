@@ -11,8 +11,6 @@ CUPTI), next to the op's texel forward in the same run. The alterations:
             table: 3 KB less shared memory a block, so 5 blocks fit a 132 KB carveout
   lockstep  a block barrier before each pixel of a warp, so the block's warps sweep neighbouring
             pixels together and share their texels through L1
-  swizzle   consecutive tiles for the blocks that share an SM in a wave (132 SMs x 5 blocks
-            assumed, block i of a wave on SM i % 132)
 VARIANTS holds the last run's list; bench/RESULTS.md (2026-12-14, 04:28 UTC) has the earlier ones.
 """
 
@@ -57,19 +55,8 @@ def altered(text: str, what: tuple[str, ...]) -> str:
         sub("TEX_LIST = 8 * TEX_MAX_D", "TEX_LIST = 4 * TEX_MAX_D")
         sub("TEX_ROWS = TEX_ROUND + 8", "TEX_ROWS = TEX_ROUND")
     if "lockstep" in what:
-        anchor = "            for jj in range(TEX_TILE / COOP_WARPS):  # a dynamic loop: unrolled, it spills\n"
+        anchor = "            for jj in range(nq):  # a dynamic loop: unrolled, it spills\n"
         sub(anchor, anchor + "                block_sync()\n")
-    if "swizzle" in what:
-        anchor = "        t = tid / COOP_BLOCK\n        tile_i = t % tiles\n"
-        sub(
-            anchor,
-            "        t = tid / COOP_BLOCK\n"
-            "        nblk = tiles * chunks * wp.static(6 if cube_map else 1) * distances.shape[0]\n"
-            "        if t < (nblk / 660) * 660:\n"
-            "            gi = t % 660\n"
-            "            t = t - gi + (gi % 132) * 5 + gi / 132\n"
-            "        tile_i = t % tiles\n",
-        )
     return text
 
 

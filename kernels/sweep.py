@@ -2179,7 +2179,8 @@ def texel_forward(
     """The texel-correlation forward, gwc with G = 8, C = 32 * cpl (cpl in 1, 2, 4), float16 or
     float32 channels-last features; arguments, layouts and launch as `coop_kernels`' forward
     (`fusion` must be 0; launch with d_chunk <= TEX_MAX_D, TEX_TILE = `tile_pixels(kernel)` pixels
-    a block and faces * pixels < TEX_MAX_KEYS).
+    a block and faces * pixels < TEX_MAX_KEYS), plus `big` and `small_quads` after `d_chunk`: the
+    block schedule (`texel_block`; `small_quads` = 0 and one block a tile for the plain one).
     `batch`: distinct texels the forward loads per step (4 or 8: more loads in flight, more registers);
     `min_blocks` as `coop_kernels`'; `fast_math`: the forward's projection with the GPU's approximate
     trigonometry and division (errors of a few float32 ulps on the directions, far below a texel);

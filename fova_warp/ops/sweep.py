@@ -286,9 +286,10 @@ TEXEL_OPTIONS: dict[tuple[torch.dtype, bool], tuple[int, int, bool]] = {
 TEXEL_FAST_MATH = False  # approximate trigonometry: within 0-4 % of exact on an H100, so exact
 # The texel forward's blocks run in waves of (multiprocessors x resident blocks); at the paper's
 # ERP B=1 that is 4.65 waves of whole tiles on an H100, the last one two-thirds full. With
-# `TEXEL_BALANCE` the blocks of the last wave sweep fewer pixels (`texel_schedule`); off until
-# bench/tail_study.py has timed it on a GPU.
-TEXEL_BALANCE = False
+# `TEXEL_BALANCE` the blocks of the last wave sweep fewer pixels (`texel_schedule`): on an H100
+# (2026-12-14, bench/tail_study.py) 1.054x in float32 and 1.033x in float16 at ERP 96x256, within
+# 0.5 % at heights whose blocks fill whole waves, with the same volume bit for bit.
+TEXEL_BALANCE = True
 
 
 @functools.lru_cache(maxsize=256)
