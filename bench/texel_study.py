@@ -36,7 +36,7 @@ from gpu_sweep import (  # noqa: E402
 )
 from precompile import cubin_resources  # noqa: E402
 
-from fova_warp._warp import WP_DTYPE  # noqa: E402
+from fova_warp._warp import WP_DTYPE, cuda_driver  # noqa: E402
 from fova_warp.kernels import sweep as sweep_kernels  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -62,8 +62,7 @@ def altered(text: str, what: tuple[str, ...]) -> str:
 
 def set_carveout(kernel, percent: int) -> int:
     hooks = kernel.module.get_kernel_hooks(kernel, wp.get_device("cuda:0"))
-    cuda = ctypes.CDLL("libcuda.so.1")
-    return cuda.cuFuncSetAttribute(ctypes.c_void_p(hooks.forward), CARVEOUT, ctypes.c_int(percent))
+    return cuda_driver().cuFuncSetAttribute(ctypes.c_void_p(hooks.forward), CARVEOUT, ctypes.c_int(percent))
 
 
 # (alterations, min_blocks, batch, loads_first, carveout percent or None: the driver's choice);

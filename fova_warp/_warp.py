@@ -78,7 +78,13 @@ def torch_stream(t: torch.Tensor) -> Iterator[None]:
         yield
 
 
-_CUDA_LIB: list = []  # the driver library, once loaded (None where it cannot be)
+@functools.cache
+def cuda_driver() -> ctypes.CDLL | None:
+    """The CUDA driver library (libcuda.so.1), or None where it cannot be loaded."""
+    try:
+        return ctypes.CDLL("libcuda.so.1")
+    except OSError:
+        return None
 
 
 @functools.cache
@@ -88,12 +94,7 @@ def _multiprocessors(index: int) -> int:
 
 @functools.cache
 def _resident_blocks(kernel: wp.Kernel, index: int, block_dim: int) -> int | None:
-    if not _CUDA_LIB:
-        try:
-            _CUDA_LIB.append(ctypes.CDLL("libcuda.so.1"))
-        except OSError:
-            _CUDA_LIB.append(None)
-    lib = _CUDA_LIB[0]
+    lib = cuda_driver()
     if lib is None:
         return None
     device = wp.get_device(f"cuda:{index}")
@@ -240,9 +241,10 @@ RECORDS_MAX = 256  # a thread's table starts over past this many layouts
 def launch_tensors(kernel: wp.Kernel, dim: int | tuple, args: list, device, stream=None, block_dim=None) -> None:
     """wp.launch(kernel, dim, inputs=args) with zero-copy arrays: each torch.Tensor in `args`
     becomes an array of the kernel's declared dtype (a vector or matrix dtype takes its trailing
-    dimensions); a (tensor, Warp dtype) pair names the dtype (a generic kernel's arrays); other
-    entries pass unchanged. The first launch of a layout is recorded, later ones replay the record
-    (`_RECORDS`). The caller keeps the tensors alive until the launch is queued."""
+    dimensions); a (tensor, Warp dtype) pair names the dtype (a generic kernel's arrays); int
+    and float entries pass as they are, anything else raises TypeError. The first launch of a layout
+    is recorded, later ones replay the record (`_RECORDS`). The caller keeps the tensors alive until
+    the launch is queued."""
     table = getattr(_RECORDS, "table", None)
     if table is None:
         table = _RECORDS.table = {}
@@ -257,10 +259,13 @@ def launch_tensors(kernel: wp.Kernel, dim: int | tuple, args: list, device, stre
             tensors.append((i + 1, a[0]))
         elif isinstance(a, (int, float)):
             key.append((type(a), a))
-        else:  # another kind of argument (a wp.array, a struct): launched as given, not recorded
-            key = None
-            break
-    record = None if key is None else table.get(key := tuple(key))
+        else:
+            raise TypeError(
+                f"launch_tensors({kernel.key}): argument {i} must be a torch.Tensor, a (tensor, Warp dtype) "
+                f"pair, an int or a float, got {type(a).__name__}"
+            )
+    key = tuple(key)
+    record = table.get(key)
     if record is not None:
         params = record.params
         for i, t in tensors:
@@ -275,9 +280,6 @@ def launch_tensors(kernel: wp.Kernel, dim: int | tuple, args: list, device, stre
         elif type(a) is tuple:
             a = to_wp(*a)
         wp_args.append(a)
-    if key is None:
-        wp.launch(kernel, dim=dim, inputs=wp_args, device=device, stream=stream, block_dim=block_dim)
-        return
     record = wp.launch(kernel, dim=dim, inputs=wp_args, device=device, block_dim=block_dim, record_cmd=True)
     if record is None:  # nothing to launch (no threads)
         return

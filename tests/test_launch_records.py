@@ -116,11 +116,14 @@ def test_a_full_table_starts_over_and_zero_threads_launch_nothing(monkeypatch):
     _run(torch.empty((0, 2)), 1.0, 0, y)  # no threads: nothing launched, nothing raised
 
 
-def test_other_arguments_launch_as_given():
+def test_other_arguments_are_refused_by_position():
     x = torch.randn((3, 3))
-    y = torch.empty((3, 3))
-    launch_tensors(_affine, (3, 3), [wp.from_torch(x), 2.0, 0, y], "cpu")  # a wp.array: not recorded
-    torch.testing.assert_close(y, 2.0 * x)
+    y = torch.full((3, 3), -7.0)
+    with pytest.raises(TypeError, match="argument 0 must be a torch.Tensor"):
+        launch_tensors(_affine, (3, 3), [wp.from_torch(x), 2.0, 0, y], "cpu")
+    with pytest.raises(TypeError, match="argument 1 .* got str"):
+        launch_tensors(_affine, (3, 3), [x, "2", 0, y], "cpu")
+    assert bool((y == -7.0).all())  # nothing launched
     with pytest.raises(RuntimeError):  # Warp's own checks still apply: a float64 tensor
         launch_tensors(_affine, (3, 3), [x.double(), 2.0, 0, y], "cpu")
 

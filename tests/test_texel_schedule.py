@@ -72,3 +72,9 @@ def test_the_paper_size_ends_a_quad_sooner():
 def test_uniform_schedule_is_the_plain_tile_order():
     layout = _layout(6, 3, 6, 0)
     assert layout == [(0, 0, 4), (0, 4, 4), (0, 8, 4), (1, 0, 4), (1, 4, 4), (1, 8, 4)]
+
+
+@pytest.mark.parametrize("args", [(0, 4, 10), (2, -1, 10), (2, 4, 0), (2.0, 4, 10)])
+def test_schedule_rejects_non_positive_counts(args):
+    with pytest.raises(ValueError, match="must be a positive integer"):
+        texel_schedule(*args)

@@ -300,6 +300,9 @@ def texel_schedule(rows: int, tiles: int, slots: int) -> tuple[int, int, int]:
     the last wave or two and blocks of `small_quads` quads (one to three) the rest, row by row
     (kernels.sweep.texel_block), where that ends sooner than whole tiles alone; else
     (rows * tiles, rows * tiles, 0), every block a tile. Ties go to fewer, larger blocks."""
+    for name, n in (("rows", rows), ("tiles", tiles), ("slots", slots)):
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"texel_schedule: {name} must be a positive integer, got {n!r}")
     uniform = rows * tiles
     waves = -(-uniform // slots)
     best = (4 * waves, uniform, uniform, 0)  # (span in quads a warp, blocks, big, small_quads)
