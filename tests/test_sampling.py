@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from fova_warp.ops import sampling as ops
-from fova_warp.ops.sampling import cube_wp_views, erp_wp_views, sample_cube, sample_erp
+from fova_warp.ops.sampling import cube_args, erp_args, sample_cube, sample_erp
 
 FACE_AXES = np.array(
     [  # rows: image x, image y, optical axis (DESIGN.md)
@@ -214,10 +214,15 @@ def test_sample_cube_float16_is_upcast_and_returned_as_float16():
 def test_cube_views_are_zero_copy():
     cube = torch.rand(2, 6, 3, 4, 4)
     dirs = torch.randn(2, 5, 3)
-    wcube, wdirs = cube_wp_views(cube, dirs)
-    assert wcube.ptr == cube.data_ptr() and wdirs.ptr == dirs.data_ptr()
-    wcube, wdirs = cube_wp_views(cube[:, :, 1:], dirs)  # a channel slice stays a view
-    assert wcube.ptr == cube[:, :, 1:].data_ptr()
+    wcube, (wdirs, _) = cube_args(cube, dirs)
+    assert wcube.data_ptr() == cube.data_ptr() and wdirs.data_ptr() == dirs.data_ptr()
+    wcube, _ = cube_args(cube[:, :, 1:], dirs)  # a channel slice stays a view
+    assert wcube.data_ptr() == cube[:, :, 1:].data_ptr()
+    # and a replayed launch reads the new tensors: two cubes, same layout, each its own samples
+    other = torch.rand(2, 6, 3, 4, 4)
+    a, b = sample_cube(cube, dirs), sample_cube(other, dirs)
+    torch.testing.assert_close(b, sample_cube(other.clone(), dirs))
+    assert not torch.equal(a, b)
 
 
 def test_sample_cube_rejects_bad_inputs_naming_the_argument():
@@ -292,8 +297,8 @@ def test_erp_gradcheck_float64_tiny_erp(rng, mode):
 def test_erp_views_are_zero_copy_and_nan_for_non_finite_uv():
     erp = torch.rand(1, 3, 4, 8)
     uv = torch.tensor([[[0.1, 0.2], [float("nan"), 0.0], [0.0, float("inf")]]])
-    werp, wuv = erp_wp_views(erp, uv)
-    assert werp.ptr == erp.data_ptr() and wuv.ptr == uv.data_ptr()
+    werp, (wuv, _) = erp_args(erp, uv)
+    assert werp.data_ptr() == erp.data_ptr() and wuv.data_ptr() == uv.data_ptr()
     out = sample_erp(erp, uv)
     assert torch.isfinite(out[..., 0]).all() and torch.isnan(out[..., 1:]).all()
 

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from fova_warp._warp import to_wp, torch_stream, wp_device
+from fova_warp._warp import launch_stream, launch_tensors, wp_device
 from fova_warp.kernels import cameras as K
 
 _FLOAT_DTYPES = (torch.float32, torch.float64)
@@ -106,14 +106,13 @@ def launch_project(model_id: int, prm: torch.Tensor, points: torch.Tensor, point
     iterations = torch.empty(n, dtype=torch.int32, device=points.device)
     if n:
         v2, v3 = _VEC[points.dtype]
-        with torch_stream(points):
-            wp.launch(
-                K.project_kernel,
-                dim=n,
-                inputs=[model_id, to_wp(prm), points_per_camera, to_wp(points, v3)],
-                outputs=[to_wp(pixels, v2), to_wp(distance), to_wp(valid), to_wp(iterations)],
-                device=wp_device(points),
-            )
+        launch_tensors(
+            K.project_kernel,
+            n,
+            [model_id, prm, points_per_camera, (points, v3), (pixels, v2), distance, valid, iterations],
+            wp_device(points),
+            launch_stream(points),
+        )
     return pixels, distance, valid, iterations
 
 
@@ -125,14 +124,13 @@ def launch_unproject(model_id: int, prm: torch.Tensor, pixels: torch.Tensor, poi
     iterations = torch.empty(n, dtype=torch.int32, device=pixels.device)
     if n:
         v2, v3 = _VEC[pixels.dtype]
-        with torch_stream(pixels):
-            wp.launch(
-                K.unproject_kernel,
-                dim=n,
-                inputs=[model_id, to_wp(prm), points_per_camera, to_wp(pixels, v2)],
-                outputs=[to_wp(dirs, v3), to_wp(valid), to_wp(iterations)],
-                device=wp_device(pixels),
-            )
+        launch_tensors(
+            K.unproject_kernel,
+            n,
+            [model_id, prm, points_per_camera, (pixels, v2), (dirs, v3), valid, iterations],
+            wp_device(pixels),
+            launch_stream(pixels),
+        )
     return dirs, valid, iterations
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 import warp as wp
 
-from fova_warp._warp import to_wp, torch_stream, wp_device
+from fova_warp._warp import launch_stream, launch_tensors, wp_device
 from fova_warp.kernels import sampling as _k
 
 __all__ = ["sample_cube", "sample_erp"]
@@ -47,11 +47,11 @@ def mode_flag(mode: str) -> int:
     return _MODES[mode]
 
 
-def _vec_view(t: torch.Tensor, table: dict) -> wp.array:
+def _vec_arg(t: torch.Tensor, table: dict) -> tuple[torch.Tensor, type]:
     # vec dtypes need a contiguous trailing axis; everything else keeps torch's strides.
     if t.stride(-1) != 1:
         t = t.contiguous()
-    return to_wp(t, dtype=table[t.dtype])
+    return t, table[t.dtype]
 
 
 def _cube_view(cube: torch.Tensor) -> torch.Tensor:
@@ -59,14 +59,15 @@ def _cube_view(cube: torch.Tensor) -> torch.Tensor:
     return cube.reshape(b * f, c, w, w)  # a view whenever (B, 6) merge, which they do for any slice of C
 
 
-def cube_wp_views(cube: torch.Tensor, dirs: torch.Tensor) -> tuple[wp.array, wp.array]:
-    """Zero-copy Warp views of a (B, 6, C, W, W) cube and (B, N, 3) directions, as the op uses them."""
-    return to_wp(_cube_view(cube)), _vec_view(dirs, _VEC3)
+def cube_args(cube: torch.Tensor, dirs: torch.Tensor) -> list:
+    """The cube op's launch arguments (`launch_tensors`) for a (B, 6, C, W, W) cube and (B, N, 3)
+    directions: views of both wherever their strides allow (they cross into Warp uncopied)."""
+    return [_cube_view(cube), _vec_arg(dirs, _VEC3)]
 
 
-def erp_wp_views(erp: torch.Tensor, uv: torch.Tensor) -> tuple[wp.array, wp.array]:
-    """Zero-copy Warp views of a (B, C, H, W) ERP and (B, N, 2) coordinates, as the op uses them."""
-    return to_wp(erp), _vec_view(uv, _VEC2)
+def erp_args(erp: torch.Tensor, uv: torch.Tensor) -> list:
+    """The ERP op's launch arguments for a (B, C, H, W) ERP and (B, N, 2) coordinates, as views."""
+    return [erp, _vec_arg(uv, _VEC2)]
 
 
 # --------------------------------------------------------------------------------- cube op
@@ -78,15 +79,13 @@ def _sample_cube(cube: torch.Tensor, dirs: torch.Tensor, nearest: int) -> torch.
     out = torch.empty((b, c, dirs.shape[1]), dtype=cube.dtype, device=cube.device)
     if out.numel() == 0:
         return out
-    wcube, wdirs = cube_wp_views(cube, dirs)
-    with torch_stream(cube):
-        wp.launch(
-            _k.sample_cube_fwd,
-            dim=(b, dirs.shape[1]),
-            inputs=[wcube, wdirs, nearest],
-            outputs=[to_wp(out)],
-            device=wp_device(cube),
-        )
+    launch_tensors(
+        _k.sample_cube_fwd,
+        (b, dirs.shape[1]),
+        [*cube_args(cube, dirs), nearest, out],
+        wp_device(cube),
+        launch_stream(cube),
+    )
     return out
 
 
@@ -101,14 +100,13 @@ def _sample_cube_backward(grad_out: torch.Tensor, dirs: torch.Tensor, width: int
     grad = torch.zeros((b, 6, c, width, width), dtype=grad_out.dtype, device=grad_out.device)
     if grad_out.numel() == 0:
         return grad
-    with torch_stream(grad_out):
-        wp.launch(
-            _k.sample_cube_bwd,
-            dim=(b, n),
-            inputs=[to_wp(grad_out), _vec_view(dirs, _VEC3), nearest],
-            outputs=[to_wp(_cube_view(grad))],
-            device=wp_device(grad_out),
-        )
+    launch_tensors(
+        _k.sample_cube_bwd,
+        (b, n),
+        [grad_out, _vec_arg(dirs, _VEC3), nearest, _cube_view(grad)],
+        wp_device(grad_out),
+        launch_stream(grad_out),
+    )
     return grad
 
 
@@ -162,15 +160,9 @@ def _sample_erp(erp: torch.Tensor, uv: torch.Tensor, nearest: int) -> torch.Tens
     out = torch.empty((b, c, uv.shape[1]), dtype=erp.dtype, device=erp.device)
     if out.numel() == 0:
         return out
-    werp, wuv = erp_wp_views(erp, uv)
-    with torch_stream(erp):
-        wp.launch(
-            _k.sample_erp_fwd,
-            dim=(b, uv.shape[1]),
-            inputs=[werp, wuv, nearest],
-            outputs=[to_wp(out)],
-            device=wp_device(erp),
-        )
+    launch_tensors(
+        _k.sample_erp_fwd, (b, uv.shape[1]), [*erp_args(erp, uv), nearest, out], wp_device(erp), launch_stream(erp)
+    )
     return out
 
 
@@ -187,14 +179,13 @@ def _sample_erp_backward(
     grad = torch.zeros((b, c, height, width), dtype=grad_out.dtype, device=grad_out.device)
     if grad_out.numel() == 0:
         return grad
-    with torch_stream(grad_out):
-        wp.launch(
-            _k.sample_erp_bwd,
-            dim=(b, n),
-            inputs=[to_wp(grad_out), _vec_view(uv, _VEC2), nearest],
-            outputs=[to_wp(grad)],
-            device=wp_device(grad_out),
-        )
+    launch_tensors(
+        _k.sample_erp_bwd,
+        (b, n),
+        [grad_out, _vec_arg(uv, _VEC2), nearest, grad],
+        wp_device(grad_out),
+        launch_stream(grad_out),
+    )
     return grad
 
 
