@@ -8,7 +8,12 @@ last wave nearly empty (a wave: the blocks the driver's occupancy calculator say
 `fova_warp._warp.resident_blocks`), each with whole-tile blocks and with the op's balanced
 schedule (`ops.sweep.texel_schedule`, `TEXEL_BALANCE`), alternating in the same run; the two
 schedules' volumes and masks must be identical (each pixel's arithmetic does not depend on which
-block sweeps it)."""
+block sweeps it).
+
+    python bench/tail_study.py --schedules
+
+instead times other schedules at H = 96: whole tiles for the first `full` waves, blocks of 1-3
+quads for the rest (full = 0: every block short), against the op's, alternating."""
 
 from __future__ import annotations
 
@@ -29,6 +34,50 @@ from fova_warp.ops.sweep import reciprocal_tangent_distances, sweep_with  # noqa
 HEIGHTS = (82, 83, 96, 103, 124, 165)
 
 
+def schedule_study(pose, dist, gen, chunks: int) -> None:
+    """Forced (big, small_quads) schedules at ERP 96x256 against the op's, same inputs."""
+    h = 96
+    tiles = math.ceil(h * 256 / sweep_kernels.TEX_TILE)
+    own = sweep_ops.texel_schedule
+    for dtype in (torch.float32, torch.float16):
+        kernel = sweep_ops._coop_kernels(dtype, 128, 8, 0, False, h * 256)[0]
+        slots = resident_blocks(kernel, torch.device("cuda", 0), sweep_kernels.COOP_BLOCK)
+        ref, src = features(False, 1, 1, 128, h, 256, dtype, gen, channels_last=True)
+
+        def fwd(_set, ref=ref, src=src):
+            with torch.no_grad():
+                return sweep_with(ref, src, pose, dist, groups=8, impl="coop")
+
+        plans = {"op": own(chunks, tiles, slots)}
+        for full in range(0, chunks * tiles // slots + 1):
+            big = min(full * slots, chunks * tiles)
+            for quads in (1, 2, 3):
+                rest = 4 * (chunks * tiles - big)
+                if rest:
+                    plans[f"{full} waves + {quads}q"] = (big + -(-rest // quads), big, quads)
+        times = {k: [] for k in plans}
+        first = None
+        for _ in range(2):
+            for name, plan in plans.items():
+                sweep_ops.texel_schedule = lambda *a, plan=plan: plan
+                out = fwd(0)
+                if first is None:
+                    first = out
+                elif not (torch.equal(out[0], first[0]) and torch.equal(out[1], first[1])):
+                    raise SystemExit(f"schedule {name} changed the volume")
+                times[name].append(kernel_ms(fwd, ("texel_fwd",), iters=20)["texel_fwd"] * 1e3)
+        sweep_ops.texel_schedule = own
+        base = min(times["op"])
+        for name, ts in times.items():
+            print(
+                f"| {dtype} | {name} | {plans[name]} | "
+                + " / ".join(f"{t:.1f}" for t in ts)
+                + f" | {base / min(ts):.3f} |",
+                flush=True,
+            )
+        first = None
+
+
 def main() -> None:
     if not torch.cuda.is_available():
         raise SystemExit("tail_study.py needs a CUDA device")
@@ -37,6 +86,9 @@ def main() -> None:
     pose = random_pose(1, 1, gen)
     dist = reciprocal_tangent_distances(0.5, 100.0, 48).cuda()
     chunks = 2  # D = 48 in chunks of 24 (TEX_MAX_D)
+    if "--schedules" in sys.argv[1:]:
+        schedule_study(pose, dist, gen, chunks)
+        return
     rows = []
     for dtype in (torch.float32, torch.float16):
         kernel = sweep_ops._coop_kernels(dtype, 128, 8, 0, False, 96 * 256)[0]
