@@ -225,6 +225,19 @@ def test_cube_views_are_zero_copy():
     assert not torch.equal(a, b)
 
 
+def test_strided_inputs_sample_as_their_contiguous_copies():
+    # a channel slice and a transposed ERP cross uncopied with their own strides, each layout
+    # its own recorded launch, and directions with a strided last axis are made contiguous
+    gen = torch.Generator().manual_seed(4)
+    cube = torch.rand(2, 6, 5, 4, 4, generator=gen, dtype=torch.float64)
+    dirs = torch.randn(2, 3, 7, generator=gen, dtype=torch.float64).transpose(1, 2)
+    for c in (cube, cube[:, :, 1:4]):
+        torch.testing.assert_close(sample_cube(c, dirs), sample_cube(c.contiguous(), dirs.contiguous()), rtol=0, atol=0)
+    erp = torch.rand(1, 3, 8, 4, generator=gen, dtype=torch.float64).transpose(2, 3)
+    uv = torch.rand(1, 2, 9, generator=gen, dtype=torch.float64).transpose(1, 2) * 2 - 1
+    torch.testing.assert_close(sample_erp(erp, uv), sample_erp(erp.contiguous(), uv.contiguous()), rtol=0, atol=0)
+
+
 def test_sample_cube_rejects_bad_inputs_naming_the_argument():
     cube = torch.rand(1, 6, 2, 4, 4)
     dirs = torch.randn(1, 5, 3)
