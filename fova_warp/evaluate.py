@@ -23,13 +23,11 @@ from fova_warp.checkpoint import load_checkpoint
 from fova_warp.config import ConfigError, from_dict
 from fova_warp.data.sample import collate_samples
 from fova_warp.datasets import open_dataset
-from fova_warp.metrics import depth_metrics
+from fova_warp.metrics import METRIC_KEYS, depth_metrics
 from fova_warp.model import FovaDepth
 from fova_warp.pipeline import canonical_camera, full_size_prediction, to_canonical, to_reference_camera
 from fova_warp.settings import EvalConfig, RunConfig, run_config_from_dict
 from fova_warp.train import pick_device
-
-METRIC_KEYS = ("abs_rel", "sq_rel", "rmse", "log_rmse", "delta1", "delta2", "delta3")
 
 
 def best_constant(gts: list[np.ndarray], candidates: int = 400) -> float:
@@ -120,6 +118,22 @@ def format_table(results: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+def constant_verdicts(results: dict[str, dict]) -> list[str]:
+    """A line for each test set where the refined prediction does not beat the best constant
+    distance on AbsRel: a model that has not learned yet (too few steps, most often), which a
+    reader of the table alone could miss."""
+    lines = []
+    for spec, summary in results.items():
+        model, constant = summary["refined"]["abs_rel"], summary["constant"]["abs_rel"]
+        if not model < constant:
+            lines.append(
+                f"note: on {spec} the model's AbsRel {model:.3f} does not beat the best constant "
+                f"distance's {constant:.3f}; it has not learned enough yet (more steps: "
+                "--set train.max_minutes=30, or train.steps with train.max_minutes=null)"
+            )
+    return lines
+
+
 def write_results(results: dict[str, dict], out_dir: Path, title: str) -> None:
     """metrics.json, per-image CSVs, report.md and figure PNGs into `out_dir`."""
     from fova_warp.figures import write_sample_figures
@@ -139,6 +153,8 @@ def write_results(results: dict[str, dict], out_dir: Path, title: str) -> None:
     table = format_table(summaries)
     report = [f"# {title}", "", "Zero-shot metrics (distance along the ray, metres; per image, then mean):", ""]
     report += [table, ""]
+    report += [f"> {line}" for line in constant_verdicts(summaries)]
+    report += [""] if constant_verdicts(summaries) else []
     report += [f"![{p.stem}](figures/{p.name})" for p in figure_paths]
     (out_dir / "report.md").write_text("\n".join(report) + "\n")
 
@@ -149,7 +165,10 @@ def evaluate_run(cfg: RunConfig, checkpoint: Path, run_dir: Path) -> dict:
     device = next(model.parameters()).device
     results = {spec: evaluate_dataset(model, cfg, spec, device) for spec in cfg.data.test}
     write_results(results, run_dir, f"Run {run_dir.name}")
-    print(format_table({s: r["summary"] for s, r in results.items()}))
+    summaries = {s: r["summary"] for s, r in results.items()}
+    print(format_table(summaries))
+    for line in constant_verdicts(summaries):
+        print(line)
     return results
 
 
@@ -190,7 +209,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     write_results(results, out, f"Evaluation of {args.checkpoint}")
-    print(format_table({s: r["summary"] for s, r in results.items()}))
+    summaries = {s: r["summary"] for s, r in results.items()}
+    print(format_table(summaries))
+    for line in constant_verdicts(summaries):
+        print(line)
     print(f"results: {out}")
     return 0
 

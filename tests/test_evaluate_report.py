@@ -1,0 +1,41 @@
+"""The evaluation report's verdict against the best constant distance (fova_warp.evaluate)."""
+
+from __future__ import annotations
+
+import math
+
+from fova_warp.evaluate import constant_verdicts, write_results
+from fova_warp.metrics import METRIC_KEYS
+
+
+def _summary(model_abs_rel: float, constant_abs_rel: float) -> dict:
+    def metrics(abs_rel):
+        return {k: (abs_rel if k == "abs_rel" else 0.5) for k in METRIC_KEYS}
+
+    return {
+        "refined": metrics(model_abs_rel),
+        "coarse": metrics(model_abs_rel),
+        "constant": metrics(constant_abs_rel),
+        "constant_distance_m": 2.0,
+        "num_images": 1,
+    }
+
+
+def test_a_model_behind_the_constant_gets_a_note_naming_the_set_and_both_figures():
+    lines = constant_verdicts({"erp-test": _summary(0.552, 0.346), "fisheye-test": _summary(0.2, 0.397)})
+    assert len(lines) == 1
+    assert "erp-test" in lines[0] and "0.552" in lines[0] and "0.346" in lines[0]
+    assert "train.max_minutes" in lines[0]
+    assert constant_verdicts({"a": _summary(0.2, 0.3)}) == []
+    assert len(constant_verdicts({"a": _summary(0.3, 0.3), "b": _summary(math.nan, 0.3)})) == 2
+
+
+def test_the_report_carries_the_note(tmp_path):
+    rows = [{"name": "x", **{k: 0.5 for k in METRIC_KEYS}}]
+    results = {"erp-test": {"summary": _summary(0.6, 0.3), "rows": rows, "figures": []}}
+    write_results(results, tmp_path, "Run t")
+    report = (tmp_path / "report.md").read_text()
+    assert "> note: on erp-test" in report
+    results["erp-test"]["summary"] = _summary(0.1, 0.3)
+    write_results(results, tmp_path, "Run t")
+    assert "note:" not in (tmp_path / "report.md").read_text()
