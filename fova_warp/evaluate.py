@@ -118,19 +118,32 @@ def format_table(results: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+_HIGHER_BETTER = ("delta1", "delta2", "delta3")
+_LABELS = {"abs_rel": "AbsRel", "sq_rel": "SqRel", "rmse": "RMSE", "log_rmse": "log-RMSE"}
+_LABELS.update({f"delta{i}": f"delta{i}" for i in (1, 2, 3)})
+
+
 def constant_verdicts(results: dict[str, dict]) -> list[str]:
     """A line for each test set where the refined prediction does not beat the best constant
-    distance on AbsRel: a model that has not learned yet (too few steps, most often), which a
-    reader of the table alone could miss."""
+    distance on AbsRel, naming the metrics on which each is ahead. The constant is an oracle
+    chosen on the set's own ground truth to minimise AbsRel, so a short run often trails it
+    there while leading on the others; a reader of the table alone could miss either."""
     lines = []
     for spec, summary in results.items():
-        model, constant = summary["refined"]["abs_rel"], summary["constant"]["abs_rel"]
-        if not model < constant:
-            lines.append(
-                f"note: on {spec} the model's AbsRel {model:.3f} does not beat the best constant "
-                f"distance's {constant:.3f}; it has not learned enough yet (more steps: "
-                "--set train.max_minutes=30, or train.steps with train.max_minutes=null)"
-            )
+        model, constant = summary["refined"], summary["constant"]
+        if model["abs_rel"] < constant["abs_rel"]:
+            continue
+        ahead = [
+            _LABELS[k]
+            for k in METRIC_KEYS
+            if (model[k] > constant[k] if k in _HIGHER_BETTER else model[k] < constant[k])
+        ]
+        lines.append(
+            f"note: on {spec} the best constant distance (an oracle: the one distance minimising this "
+            f"set's AbsRel) is ahead on AbsRel, {constant['abs_rel']:.3f} against the model's "
+            f"{model['abs_rel']:.3f}; the model is ahead on {', '.join(ahead) if ahead else 'no metric'}. "
+            "More training helps: --set train.max_minutes=30, or train.steps with train.max_minutes=null"
+        )
     return lines
 
 
