@@ -113,13 +113,19 @@ def poison() -> None:
 # ------------------------------------------------------------------------------- checks
 
 
-def check_all(failures: list[str]) -> list[str]:
+def check_all(failures: list[str], grads_only: bool = False) -> list[str]:
+    """The op against float64 references on the GPU: forwards (every impl, dtype and layout)
+    against the naive sweep, then masked forwards with both gradients against the generic
+    kernel; `grads_only` runs the second part alone (a short lease's check of the backward)."""
     lines = []
     gen = torch.Generator().manual_seed(1)
     dist = reciprocal_tangent_distances(0.5, 50.0, 40, dtype=torch.float64).to(DEV)
     for cube in (False, True):
         h, w = (16, 16) if cube else (32, 64)
-        for v, fusion, per_view in ((1, "gwc", False), (2, "gwc", False), (1, "variance", False), (2, "gwc", True)):
+        fwd_cases = (
+            () if grads_only else ((1, "gwc", False), (2, "gwc", False), (1, "variance", False), (2, "gwc", True))
+        )
+        for v, fusion, per_view in fwd_cases:
             pose = random_pose(2, v, gen)
             ref64, src64 = features(cube, 2, v, 128, h, w, torch.float64, gen)
             if not per_view:
@@ -144,6 +150,7 @@ def check_all(failures: list[str]) -> list[str]:
                             f"{str(dtype)[6:]} {impl}{' channels-last' if cl else ''}"
                         )
                         lines.append(f"check fwd {name}: rel err {e:.2e} {'ok' if ok else 'FAIL'}")
+                        print(lines[-1], flush=True)
                         if not ok:
                             failures.append(name)
         # masks, corners, gradients: against the generic kernel in float64
@@ -173,6 +180,7 @@ def check_all(failures: list[str]) -> list[str]:
                     f"check fwd+grad {name} coop: vol {errs[0]:.2e} d_ref {errs[1]:.2e} d_src {errs[2]:.2e} "
                     f"valid {'equal' if torch.equal(valid, want_valid) else 'DIFFER'} {'ok' if ok else 'FAIL'}"
                 )
+                print(lines[-1], flush=True)
                 if not ok:
                     failures.append(name + " grad")
     return lines
@@ -473,6 +481,11 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--skip-checks", action="store_true")
     ap.add_argument("--quick", action="store_true", help="only ERP 96x256 B=1 V=1 float32")
+    ap.add_argument(
+        "--grads-only",
+        action="store_true",
+        help="only the masked forward+gradient checks against float64 (a short run; no table)",
+    )
     ap.add_argument("--variants", action="store_true", help="also time cooperative-kernel variants")
     ap.add_argument("--texel-only", action="store_true", help="with --variants: the texel forwards alone")
     ap.add_argument("--no-table", action="store_true", help="skip the fused-against-naive table")
@@ -519,8 +532,10 @@ def main() -> int:
     print(f"torch {torch.__version__}  warp {wp.__version__}  cuda {torch.version.cuda}")
     failures: list[str] = []
     if not args.skip_checks:
-        for line in check_all(failures):
-            print(line, flush=True)
+        check_all(failures, args.grads_only)  # prints each check as it ends
+    if args.grads_only:
+        print("checks:", "all passed" if not failures else f"FAILED {failures}")
+        return 1 if failures else 0
     variants = []
     if args.variants:
         try:
