@@ -505,6 +505,8 @@ def main() -> int:
     ap.add_argument("--texel-batch", type=int, default=None, help="texels per step of the op's texel forward")
     ap.add_argument("--texel-fast-math", type=int, choices=[0, 1], default=None, help="its approximate trigonometry")
     args = ap.parse_args()
+    if args.grads_only and args.skip_checks:
+        ap.error("--grads-only runs checks only; it cannot be combined with --skip-checks")
     if args.texel_min_blocks is not None or args.texel_batch is not None:
         sweep_ops.TEXEL_OPTIONS = {
             key: (

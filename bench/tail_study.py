@@ -42,6 +42,8 @@ def schedule_study(pose, dist, gen, chunks: int) -> None:
     for dtype in (torch.float32, torch.float16):
         kernel = sweep_ops._coop_kernels(dtype, 128, 8, 0, False, h * 256)[0]
         slots = resident_blocks(kernel, torch.device("cuda", 0), sweep_kernels.COOP_BLOCK)
+        if slots is None:
+            raise SystemExit("the driver's occupancy calculator did not answer (libcuda.so.1)")
         ref, src = features(False, 1, 1, 128, h, 256, dtype, gen, channels_last=True)
 
         def fwd(_set, ref=ref, src=src):
@@ -49,12 +51,16 @@ def schedule_study(pose, dist, gen, chunks: int) -> None:
                 return sweep_with(ref, src, pose, dist, groups=8, impl="coop")
 
         plans = {"op": own(chunks, tiles, slots)}
+        row_quads = 4 * tiles
         for full in range(0, chunks * tiles // slots + 1):
-            big = min(full * slots, chunks * tiles)
+            big = full * slots
+            if big >= chunks * tiles:
+                continue
+            row, first = divmod(4 * big, row_quads)
             for quads in (1, 2, 3):
-                rest = 4 * (chunks * tiles - big)
-                if rest:
-                    plans[f"{full} waves + {quads}q"] = (big + -(-rest // quads), big, quads)
+                # as texel_block lays them out: the rest of big's row, then whole rows
+                small = -(-(row_quads - first) // quads) + (chunks - row - 1) * -(-row_quads // quads)
+                plans[f"{full} waves + {quads}q"] = (big + small, big, quads)
         times = {k: [] for k in plans}
         first = None
         for _ in range(2):

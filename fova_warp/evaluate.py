@@ -125,24 +125,25 @@ _LABELS.update({f"delta{i}": f"delta{i}" for i in (1, 2, 3)})
 
 def constant_verdicts(results: dict[str, dict]) -> list[str]:
     """A line for each test set where the refined prediction does not beat the best constant
-    distance on AbsRel, naming the metrics on which each is ahead. The constant is an oracle
-    chosen on the set's own ground truth to minimise AbsRel, so a short run often trails it
-    there while leading on the others; a reader of the table alone could miss either."""
+    distance on AbsRel, naming the metrics on which each leads. The constant is an oracle chosen
+    on the set's own ground truth to minimise AbsRel, so a short run often trails it there while
+    leading on others; a reader of the table alone could miss either."""
     lines = []
     for spec, summary in results.items():
         model, constant = summary["refined"], summary["constant"]
         if model["abs_rel"] < constant["abs_rel"]:
             continue
-        ahead = [
-            _LABELS[k]
-            for k in METRIC_KEYS
-            if (model[k] > constant[k] if k in _HIGHER_BETTER else model[k] < constant[k])
-        ]
+
+        def leads(a: dict, b: dict) -> str:
+            keys = [k for k in METRIC_KEYS if (a[k] > b[k] if k in _HIGHER_BETTER else a[k] < b[k])]
+            return ", ".join(_LABELS[k] for k in keys) or "no metric"
+
         lines.append(
-            f"note: on {spec} the best constant distance (an oracle: the one distance minimising this "
-            f"set's AbsRel) is ahead on AbsRel, {constant['abs_rel']:.3f} against the model's "
-            f"{model['abs_rel']:.3f}; the model is ahead on {', '.join(ahead) if ahead else 'no metric'}. "
-            "More training helps: --set train.max_minutes=30, or train.steps with train.max_minutes=null"
+            f"note: on {spec} the model's AbsRel ({model['abs_rel']:.3f}) does not beat the best constant "
+            f"distance's ({constant['abs_rel']:.3f}), an oracle: the one distance minimising this set's "
+            f"AbsRel. The model leads on {leads(model, constant)}; the constant on {leads(constant, model)}. "
+            "More training helps: python -m fova_warp.train --set train.max_minutes=30 (or train.steps "
+            "with train.max_minutes=null)."
         )
     return lines
 
@@ -166,8 +167,8 @@ def write_results(results: dict[str, dict], out_dir: Path, title: str) -> None:
     table = format_table(summaries)
     report = [f"# {title}", "", "Zero-shot metrics (distance along the ray, metres; per image, then mean):", ""]
     report += [table, ""]
-    report += [f"> {line}" for line in constant_verdicts(summaries)]
-    report += [""] if constant_verdicts(summaries) else []
+    for line in constant_verdicts(summaries):
+        report += [f"> {line}", ""]
     report += [f"![{p.stem}](figures/{p.name})" for p in figure_paths]
     (out_dir / "report.md").write_text("\n".join(report) + "\n")
 

@@ -26,7 +26,7 @@ def test_a_model_behind_the_constant_gets_a_note_naming_the_set_and_both_figures
     assert len(lines) == 1
     assert "erp-test" in lines[0] and "0.552" in lines[0] and "0.346" in lines[0]
     assert "train.max_minutes" in lines[0]
-    assert "the model is ahead on no metric" in lines[0]  # every other metric is equal
+    assert "The model leads on no metric; the constant on AbsRel." in lines[0]  # the others equal
     assert constant_verdicts({"a": _summary(0.2, 0.3)}) == []
     assert len(constant_verdicts({"a": _summary(0.3, 0.3), "b": _summary(math.nan, 0.3)})) == 2
 
@@ -36,7 +36,7 @@ def test_the_note_names_the_metrics_on_which_the_model_leads():
     summary["refined"].update(rmse=0.3, delta3=0.83)  # ahead of the constant's 0.5 (lower, higher is better)
     summary["refined"].update(log_rmse=0.9, delta1=0.1)  # behind its 0.5
     (line,) = constant_verdicts({"s": summary})
-    assert "the model is ahead on RMSE, delta3." in line
+    assert "The model leads on RMSE, delta3; the constant on AbsRel, log-RMSE, delta1." in line
 
 
 def test_the_report_carries_the_note(tmp_path):
