@@ -251,11 +251,13 @@ def launch_tensors(kernel: wp.Kernel, dim: int | tuple, args: list, device, stre
     key = [kernel, dim, block_dim, getattr(device, "alias", device)]  # (a Warp device is unhashable)
     tensors = []  # (the launch parameter's index, tensor)
     for i, a in enumerate(args):
+        # a tensor's device is in the key, so that one on another device than the record's is
+        # converted (and refused by wp.launch) instead of its pointer replayed into the kernel
         if isinstance(a, torch.Tensor):
-            key.append((a.dtype, a.shape, a.stride()))
+            key.append((a.dtype, a.shape, a.stride(), a.device))
             tensors.append((i + 1, a))  # parameter 0 is the launch bounds
         elif type(a) is tuple:
-            key.append((a[1], a[0].dtype, a[0].shape, a[0].stride()))
+            key.append((a[1], a[0].dtype, a[0].shape, a[0].stride(), a[0].device))
             tensors.append((i + 1, a[0]))
         elif isinstance(a, (int, float)):
             key.append((type(a), a))

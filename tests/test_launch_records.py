@@ -62,6 +62,20 @@ def test_scalars_shapes_and_strides_each_get_their_own_record():
     torch.testing.assert_close(y, 0.5 * view)
 
 
+def test_a_tensor_on_another_device_is_refused_not_replayed():
+    # the same layout on another device makes its own record, whose conversion refuses it (a
+    # replay would hand the kernel that tensor's pointer: here a null one)
+    x, y = torch.randn((2, 3)), torch.empty((2, 3))
+    _run(x, 1.0, 0, y)
+    with pytest.raises(RuntimeError, match="meta"):
+        _run(torch.empty((2, 3), device="meta"), 1.0, 0, y)
+    v, out = torch.ones(2, 3), torch.empty(2, 3)
+    launch_tensors(_apply, 2, [(torch.eye(3).repeat(2, 1, 1), wp.mat33f), v, out], "cpu")  # (a pair)
+    torch.testing.assert_close(out, v)
+    with pytest.raises(RuntimeError, match="meta"):
+        launch_tensors(_apply, 2, [(torch.empty((2, 3, 3), device="meta"), wp.mat33f), v, out], "cpu")
+
+
 def test_vector_and_matrix_arrays_take_trailing_dimensions():
     gen = torch.Generator().manual_seed(2)
     for _ in range(2):  # a record, then a replay
