@@ -51,15 +51,12 @@ def schedule_study(pose, dist, gen, chunks: int) -> None:
                 return sweep_with(ref, src, pose, dist, groups=8, impl="coop")
 
         plans = {"op": own(chunks, tiles, slots)}
-        row_quads = 4 * tiles
         for full in range(0, chunks * tiles // slots + 1):
             big = full * slots
             if big >= chunks * tiles:
                 continue
-            row, first = divmod(4 * big, row_quads)
             for quads in (1, 2, 3):
-                # as texel_block lays them out: the rest of big's row, then whole rows
-                small = -(-(row_quads - first) // quads) + (chunks - row - 1) * -(-row_quads // quads)
+                small = sweep_ops.texel_small_blocks(chunks, tiles, big, quads)
                 plans[f"{full} waves + {quads}q"] = (big + small, big, quads)
         times = {k: [] for k in plans}
         first = None
@@ -81,7 +78,6 @@ def schedule_study(pose, dist, gen, chunks: int) -> None:
                 + f" | {base / min(ts):.3f} |",
                 flush=True,
             )
-        first = None
 
 
 def main() -> None:

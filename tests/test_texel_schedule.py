@@ -11,7 +11,7 @@ import torch
 import warp as wp
 
 from fova_warp.kernels.sweep import texel_block
-from fova_warp.ops.sweep import texel_schedule
+from fova_warp.ops.sweep import texel_schedule, texel_small_blocks
 
 
 @wp.kernel
@@ -67,6 +67,17 @@ def test_the_paper_size_ends_a_quad_sooner():
     layout = _layout(blocks, 1536, big, small)
     assert _span([nq for _, _, nq in layout], 660) == 19
     assert _span([4] * 3072, 660) == 20
+
+
+@pytest.mark.parametrize("rows, tiles, slots", [(2, 1536, 660), (2, 1328, 1000), (2, 1297, 528), (3, 7, 5)])
+def test_small_block_count_covers_every_quad_once_for_any_split(rows, tiles, slots):
+    # every (big, quads) a schedule may force (bench/tail_study.py --schedules), not only the
+    # op's choice: the count is exactly the blocks that sweep what the big blocks leave
+    for big in range(0, rows * tiles, slots):
+        for quads in (1, 2, 3):
+            blocks = big + texel_small_blocks(rows, tiles, big, quads)
+            swept = [(r, q) for r, q0, nq in _layout(blocks, tiles, big, quads) for q in range(q0, q0 + nq)]
+            assert sorted(swept) == [(r, q) for r in range(rows) for q in range(4 * tiles)]
 
 
 def test_uniform_schedule_is_the_plain_tile_order():

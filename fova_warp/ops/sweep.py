@@ -292,6 +292,15 @@ TEXEL_FAST_MATH = False  # approximate trigonometry: within 0-4 % of exact on an
 TEXEL_BALANCE = True
 
 
+def texel_small_blocks(rows: int, tiles: int, big: int, quads: int) -> int:
+    """How many blocks of `quads` quads cover what `big` whole-tile blocks leave of `rows` rows of
+    `tiles` tiles, laid out as kernels.sweep.texel_block does: the rest of big's row, then whole
+    rows, each row's last block shorter where `quads` does not divide it."""
+    row_quads = 4 * tiles
+    row, first = divmod(4 * big, row_quads)
+    return -(-(row_quads - first) // quads) + (rows - row - 1) * -(-row_quads // quads)
+
+
 @functools.lru_cache(maxsize=256)
 def texel_schedule(rows: int, tiles: int, slots: int) -> tuple[int, int, int]:
     """(blocks, big, small_quads) of a texel forward over `rows` rows of `tiles` tiles (16 pixels,
@@ -306,12 +315,10 @@ def texel_schedule(rows: int, tiles: int, slots: int) -> tuple[int, int, int]:
     uniform = rows * tiles
     waves = -(-uniform // slots)
     best = (4 * waves, uniform, uniform, 0)  # (span in quads a warp, blocks, big, small_quads)
-    row_quads = 4 * tiles
     for full in range(waves - 1, max(-1, waves - 3), -1):
         big = full * slots
-        row, first = divmod(4 * big, row_quads)
         for quads in (3, 2, 1):
-            small = -(-(row_quads - first) // quads) + (rows - row - 1) * -(-row_quads // quads)
+            small = texel_small_blocks(rows, tiles, big, quads)
             span = 4 * full + quads * -(-small // slots)
             if (span, big + small) < best[:2]:
                 best = (span, big + small, big, quads)
