@@ -113,11 +113,11 @@ def poison() -> None:
 # ------------------------------------------------------------------------------- checks
 
 
-def check_all(failures: list[str], grads_only: bool = False) -> list[str]:
+def check_all(failures: list[str], grads_only: bool = False) -> None:
     """The op against float64 references on the GPU: forwards (every impl, dtype and layout)
     against the naive sweep, then masked forwards with both gradients against the generic
-    kernel; `grads_only` runs the second part alone (a short lease's check of the backward)."""
-    lines = []
+    kernel; `grads_only` runs the second part alone (a short lease's check of the backward).
+    Each check prints as it ends; the failed ones' names go into `failures`."""
     gen = torch.Generator().manual_seed(1)
     dist = reciprocal_tangent_distances(0.5, 50.0, 40, dtype=torch.float64).to(DEV)
     for cube in (False, True):
@@ -149,8 +149,7 @@ def check_all(failures: list[str], grads_only: bool = False) -> list[str]:
                             f"{'cube' if cube else 'erp'} V={v} {fusion}{' per_view' if per_view else ''} "
                             f"{str(dtype)[6:]} {impl}{' channels-last' if cl else ''}"
                         )
-                        lines.append(f"check fwd {name}: rel err {e:.2e} {'ok' if ok else 'FAIL'}")
-                        print(lines[-1], flush=True)
+                        print(f"check fwd {name}: rel err {e:.2e} {'ok' if ok else 'FAIL'}", flush=True)
                         if not ok:
                             failures.append(name)
         # masks, corners, gradients: against the generic kernel in float64
@@ -176,14 +175,13 @@ def check_all(failures: list[str], grads_only: bool = False) -> list[str]:
                 ok = all(x < tol * 3 for x in errs) and torch.equal(valid, want_valid)
                 kind = f"{'cube' if cube else 'erp'} V={v} {fusion}{' per_view' if per_view else ''}"
                 name = f"{kind} masked {str(dtype)[6:]}"
-                lines.append(
+                print(
                     f"check fwd+grad {name} coop: vol {errs[0]:.2e} d_ref {errs[1]:.2e} d_src {errs[2]:.2e} "
-                    f"valid {'equal' if torch.equal(valid, want_valid) else 'DIFFER'} {'ok' if ok else 'FAIL'}"
+                    f"valid {'equal' if torch.equal(valid, want_valid) else 'DIFFER'} {'ok' if ok else 'FAIL'}",
+                    flush=True,
                 )
-                print(lines[-1], flush=True)
                 if not ok:
                     failures.append(name + " grad")
-    return lines
 
 
 # ------------------------------------------------------------------------------- timing
@@ -534,7 +532,7 @@ def main() -> int:
     print(f"torch {torch.__version__}  warp {wp.__version__}  cuda {torch.version.cuda}")
     failures: list[str] = []
     if not args.skip_checks:
-        check_all(failures, args.grads_only)  # prints each check as it ends
+        check_all(failures, args.grads_only)
     if args.grads_only:
         print("checks:", "all passed" if not failures else f"FAILED {failures}")
         return 1 if failures else 0

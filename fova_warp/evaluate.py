@@ -120,7 +120,12 @@ def format_table(results: dict[str, dict]) -> str:
 
 _HIGHER_BETTER = ("delta1", "delta2", "delta3")
 _LABELS = {"abs_rel": "AbsRel", "sq_rel": "SqRel", "rmse": "RMSE", "log_rmse": "log-RMSE"}
-_LABELS.update({f"delta{i}": f"delta{i}" for i in (1, 2, 3)})
+
+
+def _leads(a: dict, b: dict) -> str:
+    """The metrics on which predictor `a` is better than `b`, by name."""
+    keys = [k for k in METRIC_KEYS if (a[k] > b[k] if k in _HIGHER_BETTER else a[k] < b[k])]
+    return ", ".join(_LABELS.get(k, k) for k in keys) or "no metric"
 
 
 def constant_verdicts(results: dict[str, dict]) -> list[str]:
@@ -133,19 +138,20 @@ def constant_verdicts(results: dict[str, dict]) -> list[str]:
         model, constant = summary["refined"], summary["constant"]
         if model["abs_rel"] < constant["abs_rel"]:
             continue
-
-        def leads(a: dict, b: dict) -> str:
-            keys = [k for k in METRIC_KEYS if (a[k] > b[k] if k in _HIGHER_BETTER else a[k] < b[k])]
-            return ", ".join(_LABELS[k] for k in keys) or "no metric"
-
         lines.append(
             f"note: on {spec} the model's AbsRel ({model['abs_rel']:.3f}) does not beat the best constant "
             f"distance's ({constant['abs_rel']:.3f}), an oracle: the one distance minimising this set's "
-            f"AbsRel. The model leads on {leads(model, constant)}; the constant on {leads(constant, model)}. "
+            f"AbsRel. The model leads on {_leads(model, constant)}; the constant on {_leads(constant, model)}. "
             "More training helps: python -m fova_warp.train --set train.max_minutes=30 (or train.steps "
             "with train.max_minutes=null)."
         )
     return lines
+
+
+def format_results(results: dict[str, dict]) -> str:
+    """The metrics table, then each `constant_verdicts` note as its own Markdown quote: what the
+    report holds and the commands print."""
+    return "\n\n".join([format_table(results), *(f"> {line}" for line in constant_verdicts(results))])
 
 
 def write_results(results: dict[str, dict], out_dir: Path, title: str) -> None:
@@ -164,11 +170,8 @@ def write_results(results: dict[str, dict], out_dir: Path, title: str) -> None:
             writer.writerows(r["rows"])
         for k, fig in enumerate(r["figures"]):
             figure_paths += write_sample_figures(fig, out_dir / "figures", f"{safe}_{k}")
-    table = format_table(summaries)
     report = [f"# {title}", "", "Zero-shot metrics (distance along the ray, metres; per image, then mean):", ""]
-    report += [table, ""]
-    for line in constant_verdicts(summaries):
-        report += [f"> {line}", ""]
+    report += [format_results(summaries), ""]
     report += [f"![{p.stem}](figures/{p.name})" for p in figure_paths]
     (out_dir / "report.md").write_text("\n".join(report) + "\n")
 
@@ -179,10 +182,7 @@ def evaluate_run(cfg: RunConfig, checkpoint: Path, run_dir: Path) -> dict:
     device = next(model.parameters()).device
     results = {spec: evaluate_dataset(model, cfg, spec, device) for spec in cfg.data.test}
     write_results(results, run_dir, f"Run {run_dir.name}")
-    summaries = {s: r["summary"] for s, r in results.items()}
-    print(format_table(summaries))
-    for line in constant_verdicts(summaries):
-        print(line)
+    print(format_results({s: r["summary"] for s, r in results.items()}))
     return results
 
 
@@ -223,10 +223,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     write_results(results, out, f"Evaluation of {args.checkpoint}")
-    summaries = {s: r["summary"] for s, r in results.items()}
-    print(format_table(summaries))
-    for line in constant_verdicts(summaries):
-        print(line)
+    print(format_results({s: r["summary"] for s, r in results.items()}))
     print(f"results: {out}")
     return 0
 
