@@ -89,3 +89,18 @@ def test_uniform_schedule_is_the_plain_tile_order():
 def test_schedule_rejects_non_positive_counts(args):
     with pytest.raises(ValueError, match="must be a positive integer"):
         texel_schedule(*args)
+
+
+@pytest.mark.parametrize(
+    "args, what",
+    [
+        ((0, 4, 0, 1), "rows"),
+        ((2, 4, 8, 1), "big"),
+        ((2, 4, -1, 1), "big"),
+        ((2, 4, 0, 4), "quads"),
+        ((2, 4, 1.0, 2), "big"),
+    ],
+)
+def test_small_block_count_rejects_bad_arguments_by_name(args, what):
+    with pytest.raises(ValueError, match=f"texel_small_blocks: {what} must be"):
+        texel_small_blocks(*args)

@@ -292,10 +292,22 @@ TEXEL_FAST_MATH = False  # approximate trigonometry: within 0-4 % of exact on an
 TEXEL_BALANCE = True
 
 
+def _check_counts(fn: str, **counts: int) -> None:
+    for name, n in counts.items():
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"{fn}: {name} must be a positive integer, got {n!r}")
+
+
 def texel_small_blocks(rows: int, tiles: int, big: int, quads: int) -> int:
-    """How many blocks of `quads` quads cover what `big` whole-tile blocks leave of `rows` rows of
-    `tiles` tiles, laid out as kernels.sweep.texel_block does: the rest of big's row, then whole
-    rows, each row's last block shorter where `quads` does not divide it."""
+    """How many blocks of `quads` quads (1 to 3) cover what `big` whole-tile blocks (0 <= big <
+    rows * tiles) leave of `rows` rows of `tiles` tiles, laid out as kernels.sweep.texel_block
+    does: the rest of big's row, then whole rows, each row's last block shorter where `quads` does
+    not divide it."""
+    _check_counts("texel_small_blocks", rows=rows, tiles=tiles)
+    if quads not in (1, 2, 3):
+        raise ValueError(f"texel_small_blocks: quads must be 1, 2 or 3, got {quads!r}")
+    if isinstance(big, bool) or not isinstance(big, int) or not 0 <= big < rows * tiles:
+        raise ValueError(f"texel_small_blocks: big must be an integer in [0, {rows * tiles}), got {big!r}")
     row_quads = 4 * tiles
     row, first = divmod(4 * big, row_quads)
     return -(-(row_quads - first) // quads) + (rows - row - 1) * -(-row_quads // quads)
@@ -309,9 +321,7 @@ def texel_schedule(rows: int, tiles: int, slots: int) -> tuple[int, int, int]:
     the last wave or two and blocks of `small_quads` quads (one to three) the rest, row by row
     (kernels.sweep.texel_block), where that ends sooner than whole tiles alone; else
     (rows * tiles, rows * tiles, 0), every block a tile. Ties go to fewer, larger blocks."""
-    for name, n in (("rows", rows), ("tiles", tiles), ("slots", slots)):
-        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-            raise ValueError(f"texel_schedule: {name} must be a positive integer, got {n!r}")
+    _check_counts("texel_schedule", rows=rows, tiles=tiles, slots=slots)
     uniform = rows * tiles
     waves = -(-uniform // slots)
     best = (4 * waves, uniform, uniform, 0)  # (span in quads a warp, blocks, big, small_quads)
