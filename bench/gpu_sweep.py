@@ -32,7 +32,14 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from naive_sweep import cube_pad_index, naive_cost_volume, sampling_grid  # noqa: E402
+from naive_sweep import (  # noqa: E402
+    cube_pad_index,
+    naive_cost_volume,
+    ref_rays,
+    sampling_grid,
+    source_pixels,
+    source_points,
+)
 
 from fova_warp._warp import WP_DTYPE  # noqa: E402
 from fova_warp.kernels import sweep as sweep_kernels  # noqa: E402
@@ -154,34 +161,74 @@ def check_all(failures: list[str], grads_only: bool = False) -> None:
                             failures.append(name)
         # masks, corners, gradients: against the generic kernel in float64
         for v, fusion, per_view in ((2, "gwc", False), (1, "variance", False), (2, "variance", True)):
-            pose = random_pose(2, v, gen)
-            ref64, src64 = features(cube, 2, v, 128, h, w, torch.float64, gen)
-            mshape = (2, v, 6, w, w) if cube else (2, v, h, w)
-            mask = torch.rand(mshape, generator=gen).to(DEV) > 0.2
-            ref64.requires_grad_(True)
-            src64.requires_grad_(True)
-            want, want_valid = sweep_with(
-                ref64, src64, pose, dist, fusion=fusion, src_valid=mask, per_view=per_view, impl="generic"
-            )
-            seed = torch.randn(want.shape, generator=gen).to(DEV, torch.float64)
-            g_ref, g_src = torch.autograd.grad((want * seed).sum(), (ref64, src64))
-            for dtype, tol in ((torch.float32, 1e-5), (torch.float16, 3e-3)):
-                r = ref64.detach().to(dtype).requires_grad_(True)
-                s = src64.detach().to(dtype).requires_grad_(True)
-                poison()
-                vol, valid = sweep_with(r, s, pose, dist, fusion=fusion, src_valid=mask, per_view=per_view, impl="coop")
-                gr, gs = torch.autograd.grad((vol.double() * seed).sum(), (r, s))
-                errs = (rel(vol, want), rel(gr, g_ref), rel(gs, g_src))
-                ok = all(x < tol * 3 for x in errs) and torch.equal(valid, want_valid)
-                kind = f"{'cube' if cube else 'erp'} V={v} {fusion}{' per_view' if per_view else ''}"
-                name = f"{kind} masked {str(dtype)[6:]}"
-                print(
-                    f"check fwd+grad {name} coop: vol {errs[0]:.2e} d_ref {errs[1]:.2e} d_src {errs[2]:.2e} "
-                    f"valid {'equal' if torch.equal(valid, want_valid) else 'DIFFER'} {'ok' if ok else 'FAIL'}",
-                    flush=True,
-                )
-                if not ok:
-                    failures.append(name + " grad")
+            failures += check_masked(cube, v, fusion, per_view, gen, dist)
+
+
+# A masked source's tap set flips where a projected coordinate crosses a texel centre or the cube's
+# face choice flips: there float32 and float64 geometry may both be right yet see a point
+# differently. Points this close to a flip (in texels, and in the face axes' lead over the point's
+# norm) are left out of the masked checks; float32 geometry is off by about 1e-6 texel.
+TIE_TEXELS = 1e-4
+TIE_FACE = 1e-5
+
+
+def stable_points(cube: bool, h: int, w: int, pose: torch.Tensor, dist: torch.Tensor, per_view: bool) -> torch.Tensor:
+    """Bool mask, broadcastable to the volume, of the (pixel, hypothesis) points that no source
+    sees near a flip of its taps (TIE_TEXELS, TIE_FACE)."""
+    b, v = pose.shape[:2]
+    q = source_points(pose, ref_rays(cube, h, w, pose.dtype, pose.device), dist)  # (B*V, D*N, 3)
+    px, py, _ = source_pixels(cube, h, w, q)
+    ok = ((px - px.round()).abs() > TIE_TEXELS) & ((py - py.round()).abs() > TIE_TEXELS)
+    if cube:
+        lead = torch.topk(q.abs(), 2, dim=-1).values  # the face is the largest |component|'s axis
+        ok &= (lead[..., 0] - lead[..., 1]) / q.norm(dim=-1) > TIE_FACE
+    ok = ok.reshape(b, v, len(dist), -1).all(dim=1)  # (B, D, N)
+    if cube:  # the volume is (B, [V,] 6, G, D, W, W)
+        ok = ok.reshape(b, -1, 6, w, w).permute(0, 2, 1, 3, 4)[:, :, None]
+    else:  # (B, [V,] G, D, H, W)
+        ok = ok.reshape(b, -1, h, w)[:, None]
+    return ok[:, None] if per_view else ok
+
+
+def check_masked(cube: bool, v: int, fusion: str, per_view: bool, gen: torch.Generator, dist, impl: str = "coop"):
+    """Masked forward, valid and both gradients of `impl` in float32 and float16 against the
+    generic kernel in float64, at the points away from a tap flip; prints each check and
+    returns the failed ones' names."""
+    h, w = (16, 16) if cube else (32, 64)
+    pose = random_pose(2, v, gen)
+    ref64, src64 = features(cube, 2, v, 128, h, w, torch.float64, gen)
+    mshape = (2, v, 6, w, w) if cube else (2, v, h, w)
+    mask = torch.rand(mshape, generator=gen).to(DEV) > 0.2
+    ref64.requires_grad_(True)
+    src64.requires_grad_(True)
+    want, want_valid = sweep_with(
+        ref64, src64, pose, dist, fusion=fusion, src_valid=mask, per_view=per_view, impl="generic"
+    )
+    stable = stable_points(cube, h, w, pose, dist, per_view)
+    seed = torch.randn(want.shape, generator=gen).to(DEV, torch.float64) * stable
+    g_ref, g_src = torch.autograd.grad((want * seed).sum(), (ref64, src64))
+    vstable = stable.squeeze(-4)  # valid has no group axis
+    failed = []
+    for dtype, tol in ((torch.float32, 1e-5), (torch.float16, 3e-3)):
+        r = ref64.detach().to(dtype).requires_grad_(True)
+        s = src64.detach().to(dtype).requires_grad_(True)
+        poison()
+        vol, valid = sweep_with(r, s, pose, dist, fusion=fusion, src_valid=mask, per_view=per_view, impl=impl)
+        gr, gs = torch.autograd.grad((vol.double() * seed).sum(), (r, s))
+        errs = (rel(vol * stable, want * stable), rel(gr, g_ref), rel(gs, g_src))
+        same = torch.equal(valid & vstable, want_valid & vstable)
+        ok = all(x < tol * 3 for x in errs) and same
+        kind = f"{'cube' if cube else 'erp'} V={v} {fusion}{' per_view' if per_view else ''}"
+        name = f"{kind} masked {str(dtype)[6:]}"
+        print(
+            f"check fwd+grad {name} {impl}: vol {errs[0]:.2e} d_ref {errs[1]:.2e} d_src {errs[2]:.2e} "
+            f"valid {'equal' if same else 'DIFFER'} ({int((~stable).sum())} points by a tap flip left out) "
+            f"{'ok' if ok else 'FAIL'}",
+            flush=True,
+        )
+        if not ok:
+            failed.append(name + " grad")
+    return failed
 
 
 # ------------------------------------------------------------------------------- timing

@@ -43,31 +43,43 @@ def ref_rays(cube: bool, h: int, w: int, dtype=torch.float64, device="cpu") -> t
     return d.reshape(-1, 3)
 
 
-def sampling_grid(cube: bool, h: int, w: int, src_from_ref: torch.Tensor, distances: torch.Tensor) -> torch.Tensor:
-    """grid_sample coordinates into the padded sources: (B*V, D*N, 1, 3) cube (x, y, face) or
-    (B*V, D*N, 1, 2) ERP, align_corners=True; distances (D,) or (B, D)."""
+def source_points(src_from_ref: torch.Tensor, rays: torch.Tensor, distances: torch.Tensor) -> torch.Tensor:
+    """Every reference ray (N, 3) at every distance ((D,) or (B, D)), in each source's frame:
+    (B*V, D*N, 3)."""
     b, v = src_from_ref.shape[:2]
-    dtype, device = src_from_ref.dtype, src_from_ref.device
-    rays = ref_rays(cube, h, w, dtype, device)
-    dist = distances.to(dtype).expand(b, -1)  # (B, D)
+    dist = distances.to(src_from_ref.dtype).expand(b, -1)  # (B, D)
     pts = dist[:, :, None, None] * rays  # (B, D, N, 3)
     rot, t = src_from_ref[..., :3, :3], src_from_ref[..., :3, 3]
     q = torch.einsum("bvij,bdnj->bvdni", rot, pts) + t[:, :, None, None]
-    q = q.reshape(b * v, -1, 3)
+    return q.reshape(b * v, -1, 3)
+
+
+def source_pixels(cube: bool, h: int, w: int, q: torch.Tensor):
+    """Points (..., 3) -> (px, py, face) in a source's grid, texel centres at integers (ERP: face 0)."""
     if cube:
-        ax = _axes(dtype, device)
+        ax = _axes(q.dtype, q.device)
         face = torch.argmax(q @ ax[:, 2].T, dim=-1)
         fa = ax[face]
         z = (q * fa[..., 2, :]).sum(-1)
         px = ((q * fa[..., 0, :]).sum(-1) / z + 1) * w / 2 - 0.5
         py = ((q * fa[..., 1, :]).sum(-1) / z + 1) * w / 2 - 0.5
+        return px, py, face
+    lon = torch.atan2(q[..., 0], q[..., 2])
+    theta = torch.acos((-q[..., 1] / q.norm(dim=-1)).clamp(-1, 1))
+    px = (lon / math.pi + 1) * w / 2 - 0.5
+    py = theta / math.pi * h - 0.5
+    return px, py, torch.zeros_like(px, dtype=torch.long)
+
+
+def sampling_grid(cube: bool, h: int, w: int, src_from_ref: torch.Tensor, distances: torch.Tensor) -> torch.Tensor:
+    """grid_sample coordinates into the padded sources: (B*V, D*N, 1, 3) cube (x, y, face) or
+    (B*V, D*N, 1, 2) ERP, align_corners=True; distances (D,) or (B, D)."""
+    rays = ref_rays(cube, h, w, src_from_ref.dtype, src_from_ref.device)
+    px, py, face = source_pixels(cube, h, w, source_points(src_from_ref, rays, distances))
+    if cube:
         size = w + 1  # padded width - 1
-        g = torch.stack([2 * (px + 1) / size - 1, 2 * (py + 1) / size - 1, 2 * face.to(dtype) / 5 - 1], -1)
+        g = torch.stack([2 * (px + 1) / size - 1, 2 * (py + 1) / size - 1, 2 * face.to(px.dtype) / 5 - 1], -1)
     else:
-        lon = torch.atan2(q[..., 0], q[..., 2])
-        theta = torch.acos((-q[..., 1] / q.norm(dim=-1)).clamp(-1, 1))
-        px = (lon / math.pi + 1) * w / 2 - 0.5
-        py = theta / math.pi * h - 0.5
         g = torch.stack([2 * (px + 1) / (w + 1) - 1, 2 * (py + 1) / (h + 1) - 1], -1)
     return g[:, :, None, :]
 

@@ -1,5 +1,6 @@
 """The texel forward's block schedule (ops.sweep.texel_schedule, kernels.sweep.texel_block), on the CPU:
-every pixel quad of every row swept exactly once, and the last wave no later than whole tiles'."""
+every pixel quad of every row swept exactly once, and the last wave no later than whole tiles'
+(in the wave model)."""
 
 from __future__ import annotations
 
@@ -59,14 +60,20 @@ def test_schedule_sweeps_every_quad_once_and_ends_no_later(rows, tiles, slots):
     assert _span([nq for _, _, nq in layout], slots) <= uniform
 
 
-def test_the_paper_size_ends_a_quad_sooner():
+def test_the_paper_size_keeps_four_whole_waves_then_half_tiles():
     """ERP 96x256 at B=1, D=48 in two chunks of 24 on an H100 (132 multiprocessors, 5 blocks each):
-    4.65 waves of whole tiles take 5 tiles' time a slot; the balanced schedule takes 19 quads, not 20."""
+    4.65 waves of whole tiles; the schedule keeps four whole waves (2640 tiles) and sweeps the
+    other 432 tiles in 864 blocks of 2 quads, the fastest of bench/tail_study.py --schedules."""
     blocks, big, small = texel_schedule(2, 1536, 660)
-    assert (big, small) == (2640, 3)
+    assert (blocks, big, small) == (2640 + 864, 2640, 2)
     layout = _layout(blocks, 1536, big, small)
-    assert _span([nq for _, _, nq in layout], 660) == 19
-    assert _span([4] * 3072, 660) == 20
+    assert [nq for _, _, nq in layout[big:]] == [2] * 864
+    assert _span([nq for _, _, nq in layout], 660) == _span([4] * 3072, 660) == 20
+
+
+def test_whole_waves_of_tiles_stay_whole():
+    assert texel_schedule(2, 1320, 660) == (2640, 2640, 0)
+    assert texel_schedule(1, 5, 5) == (5, 5, 0)
 
 
 @pytest.mark.parametrize("rows, tiles, slots", [(2, 1536, 660), (2, 1328, 1000), (2, 1297, 528), (3, 7, 5)])

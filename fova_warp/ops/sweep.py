@@ -287,8 +287,9 @@ TEXEL_FAST_MATH = False  # approximate trigonometry: within 0-4 % of exact on an
 # The texel forward's blocks run in waves of (multiprocessors x resident blocks); at the paper's
 # ERP B=1 that is 4.65 waves of whole tiles on an H100, the last one two-thirds full. With
 # `TEXEL_BALANCE` the blocks of the last wave sweep fewer pixels (`texel_schedule`): on an H100
-# (2026-12-14, bench/tail_study.py) 1.054x in float32 and 1.033x in float16 at ERP 96x256, within
-# 0.5 % at heights whose blocks fill whole waves, with the same volume bit for bit.
+# (2026-12-14, bench/tail_study.py) 1.054x in float32 and 1.033x in float16 at ERP 96x256 with
+# 3-quad blocks (2-quad ones since: TEXEL_TAIL_QUADS), within 0.5 % at heights whose blocks fill
+# whole waves, with the same volume bit for bit.
 TEXEL_BALANCE = True
 
 
@@ -313,26 +314,29 @@ def texel_small_blocks(rows: int, tiles: int, big: int, quads: int) -> int:
     return -(-(row_quads - first) // quads) + (rows - row - 1) * -(-row_quads // quads)
 
 
+# The short blocks' size in quads. A wave model (blocks start in order as slots free up; a block
+# takes as long as its quads a warp) prefers 3 (19 quad-times a slot against 20 at the paper's
+# size) but on an H100 (2026-12-14, bench/tail_study.py --schedules, 15 schedules at ERP 96x256)
+# four whole waves then 2-quad blocks was the fastest in both dtypes: 1.035x float32 and 1.023x
+# float16 against 3-quad blocks, which beat whole tiles by 1.054x / 1.033x; blocks of 1 quad,
+# or short blocks over more than the last wave, lost (bench/RESULTS.md).
+TEXEL_TAIL_QUADS = 2
+
+
 @functools.lru_cache(maxsize=256)
 def texel_schedule(rows: int, tiles: int, slots: int) -> tuple[int, int, int]:
     """(blocks, big, small_quads) of a texel forward over `rows` rows of `tiles` tiles (16 pixels,
-    4 quads of 4) when `slots` blocks run at once. In a wave model (blocks start in order as
-    slots free up; a block takes as long as its quads a warp), `big` whole-tile blocks fill all but
-    the last wave or two and blocks of `small_quads` quads (one to three) the rest, row by row
-    (kernels.sweep.texel_block), where that ends sooner than whole tiles alone; else
-    (rows * tiles, rows * tiles, 0), every block a tile. Ties go to fewer, larger blocks."""
+    4 quads of 4) when `slots` blocks run at once: `big` whole-tile blocks fill all but the last
+    wave and blocks of `small_quads` (TEXEL_TAIL_QUADS) quads the rest, row by row
+    (kernels.sweep.texel_block). Where whole tiles fill whole waves, (rows * tiles, rows * tiles,
+    0): every block a tile. In the wave model this never ends later than whole tiles: the tail's
+    2 x its tiles blocks of half a tile take at most two half-tile waves."""
     _check_counts("texel_schedule", rows=rows, tiles=tiles, slots=slots)
     uniform = rows * tiles
-    waves = -(-uniform // slots)
-    best = (4 * waves, uniform, uniform, 0)  # (span in quads a warp, blocks, big, small_quads)
-    for full in range(waves - 1, max(-1, waves - 3), -1):
-        big = full * slots
-        for quads in (3, 2, 1):
-            small = texel_small_blocks(rows, tiles, big, quads)
-            span = 4 * full + quads * -(-small // slots)
-            if (span, big + small) < best[:2]:
-                best = (span, big + small, big, quads)
-    return best[1:]
+    if uniform % slots == 0:
+        return uniform, uniform, 0
+    big = (uniform // slots) * slots
+    return big + texel_small_blocks(rows, tiles, big, TEXEL_TAIL_QUADS), big, TEXEL_TAIL_QUADS
 
 
 def _coop_kernels(dtype: torch.dtype, c: int, groups: int, fusion: int = 0, cube: bool = False, npix: int = 0):
