@@ -646,7 +646,10 @@ def main() -> int:
         )
     for line in variants:
         print(line)
-    print("checks:", "all passed" if not failures else f"FAILED {failures}")
+    if failures:
+        print(f"checks: FAILED {failures}")
+    else:
+        print("checks:", "skipped (--skip-checks)" if args.skip_checks else "all passed")
     return 1 if failures else 0
 
 
