@@ -182,7 +182,7 @@ def stable_points(cube: bool, h: int, w: int, pose: torch.Tensor, dist: torch.Te
     if cube:
         lead = torch.topk(q.abs(), 2, dim=-1).values  # the face is the largest |component|'s axis
         ok &= (lead[..., 0] - lead[..., 1]) / q.norm(dim=-1) > TIE_FACE
-    ok = ok.reshape(b, v, len(dist), -1).all(dim=1)  # (B, D, N)
+    ok = ok.reshape(b, v, dist.shape[-1], -1).all(dim=1)  # (B, D, N)
     if cube:  # the volume is (B, [V,] 6, G, D, W, W)
         ok = ok.reshape(b, -1, 6, w, w).permute(0, 2, 1, 3, 4)[:, :, None]
     else:  # (B, [V,] G, D, H, W)

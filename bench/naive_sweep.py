@@ -55,7 +55,8 @@ def source_points(src_from_ref: torch.Tensor, rays: torch.Tensor, distances: tor
 
 
 def source_pixels(cube: bool, h: int, w: int, q: torch.Tensor):
-    """Points (..., 3) -> (px, py, face) in a source's grid, texel centres at integers (ERP: face 0)."""
+    """Points (..., 3) -> (px, py, face) in a source's grid, texel centres at integers (ERP: face
+    None, so that the timed naive projection does no more work than it needs)."""
     if cube:
         ax = _axes(q.dtype, q.device)
         face = torch.argmax(q @ ax[:, 2].T, dim=-1)
@@ -68,7 +69,7 @@ def source_pixels(cube: bool, h: int, w: int, q: torch.Tensor):
     theta = torch.acos((-q[..., 1] / q.norm(dim=-1)).clamp(-1, 1))
     px = (lon / math.pi + 1) * w / 2 - 0.5
     py = theta / math.pi * h - 0.5
-    return px, py, torch.zeros_like(px, dtype=torch.long)
+    return px, py, None
 
 
 def sampling_grid(cube: bool, h: int, w: int, src_from_ref: torch.Tensor, distances: torch.Tensor) -> torch.Tensor:

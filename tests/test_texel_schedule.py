@@ -94,6 +94,7 @@ def test_uniform_schedule_is_the_plain_tile_order():
 
 @pytest.mark.parametrize("args", [(0, 4, 10), (2, -1, 10), (2, 4, 0), (2.0, 4, 10)])
 def test_schedule_rejects_non_positive_counts(args):
+    texel_schedule(2, 4, 10)  # a cached good answer must not stand in for a float count
     with pytest.raises(ValueError, match="must be a positive integer"):
         texel_schedule(*args)
 

@@ -323,15 +323,20 @@ def texel_small_blocks(rows: int, tiles: int, big: int, quads: int) -> int:
 TEXEL_TAIL_QUADS = 2
 
 
-@functools.lru_cache(maxsize=256)
 def texel_schedule(rows: int, tiles: int, slots: int) -> tuple[int, int, int]:
     """(blocks, big, small_quads) of a texel forward over `rows` rows of `tiles` tiles (16 pixels,
     4 quads of 4) when `slots` blocks run at once: `big` whole-tile blocks fill all but the last
     wave and blocks of `small_quads` (TEXEL_TAIL_QUADS) quads the rest, row by row
     (kernels.sweep.texel_block). Where whole tiles fill whole waves, (rows * tiles, rows * tiles,
     0): every block a tile. In the wave model this never ends later than whole tiles: the tail's
-    2 x its tiles blocks of half a tile take at most two half-tile waves."""
+    2 x its tiles blocks of half a tile take at most two half-tile waves (true of 1-quad blocks
+    too, not of 3-quad ones)."""
     _check_counts("texel_schedule", rows=rows, tiles=tiles, slots=slots)
+    return _texel_schedule(rows, tiles, slots)
+
+
+@functools.lru_cache(maxsize=256)  # checked first: the cache would take 2.0 for 2
+def _texel_schedule(rows: int, tiles: int, slots: int) -> tuple[int, int, int]:
     uniform = rows * tiles
     if uniform % slots == 0:
         return uniform, uniform, 0
