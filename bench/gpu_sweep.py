@@ -119,6 +119,8 @@ def poison() -> None:
 
 # ------------------------------------------------------------------------------- checks
 
+CHECK_HW = {False: (32, 64), True: (16, 16)}  # the checks' ERP (H, W) and cube (W, W), keyed by `cube`
+
 
 def check_all(failures: list[str], grads_only: bool = False) -> None:
     """The op against float64 references on the GPU: forwards (every impl, dtype and layout)
@@ -128,7 +130,7 @@ def check_all(failures: list[str], grads_only: bool = False) -> None:
     gen = torch.Generator().manual_seed(1)
     dist = reciprocal_tangent_distances(0.5, 50.0, 40, dtype=torch.float64).to(DEV)
     for cube in (False, True):
-        h, w = (16, 16) if cube else (32, 64)
+        h, w = CHECK_HW[cube]
         fwd_cases = (
             () if grads_only else ((1, "gwc", False), (2, "gwc", False), (1, "variance", False), (2, "gwc", True))
         )
@@ -194,7 +196,7 @@ def check_masked(cube: bool, v: int, fusion: str, per_view: bool, gen: torch.Gen
     """Masked forward, valid and both gradients of `impl` in float32 and float16 against the
     generic kernel in float64, at the points away from a tap flip; prints each check and
     returns the failed ones' names."""
-    h, w = (16, 16) if cube else (32, 64)
+    h, w = CHECK_HW[cube]
     pose = random_pose(2, v, gen)
     ref64, src64 = features(cube, 2, v, 128, h, w, torch.float64, gen)
     mshape = (2, v, 6, w, w) if cube else (2, v, h, w)

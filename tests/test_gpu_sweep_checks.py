@@ -21,13 +21,16 @@ def on_cpu(monkeypatch):
 
 def _first_cube_case_inputs() -> torch.Generator:
     """The generator as check_all leaves it before its first masked cube case (--grads-only): the
-    draw on which the H100 run of 2026-12-14 met a point whose source row was 8.999999981 texels."""
+    draw on which the H100 run of 2026-12-14 met a point whose source row was 8.999999981 texels.
+    (It repeats check_masked's ERP draws; were they to change, the test below that the draw holds
+    a flip would fail rather than pass on other inputs.)"""
     gen = torch.Generator().manual_seed(1)
+    h, w = gpu_sweep.CHECK_HW[False]
     for v, per_view in ((2, False), (1, False), (2, True)):  # the ERP cases' draws
         gpu_sweep.random_pose(2, v, gen)
-        gpu_sweep.features(False, 2, v, 128, 32, 64, torch.float64, gen)
-        torch.rand((2, v, 32, 64), generator=gen)
-        torch.randn(((2, v) if per_view else (2,)) + (8, 40, 32, 64), generator=gen)
+        gpu_sweep.features(False, 2, v, 128, h, w, torch.float64, gen)
+        torch.rand((2, v, h, w), generator=gen)
+        torch.randn(((2, v) if per_view else (2,)) + (8, 40, h, w), generator=gen)
     return gen
 
 

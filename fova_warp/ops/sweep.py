@@ -318,8 +318,8 @@ def texel_small_blocks(rows: int, tiles: int, big: int, quads: int) -> int:
 # takes as long as its quads a warp) prefers 3 (19 quad-times a slot against 20 at the paper's
 # size) but on an H100 (2026-12-14, bench/tail_study.py --schedules, 15 schedules at ERP 96x256)
 # four whole waves then 2-quad blocks was the fastest in both dtypes: 1.035x float32 and 1.023x
-# float16 against 3-quad blocks, which beat whole tiles by 1.054x / 1.033x; blocks of 1 quad,
-# or short blocks over more than the last wave, lost (bench/RESULTS.md).
+# float16 against 3-quad blocks; blocks of 1 quad, or short blocks over more than the last wave,
+# lost (bench/RESULTS.md).
 TEXEL_TAIL_QUADS = 2
 
 
