@@ -107,19 +107,14 @@ def set_carveout(kernel, percent: int) -> int:
 VARIANTS = [
     ((), 5, 8, True, None),
     (("half",), 5, 8, True, None),
-    (("round48",), 5, 8, True, None),
-    (("half", "round48"), 5, 8, True, None),
-    ((), 6, 8, True, None),
-    (("half",), 6, 8, True, None),
-    ((), 0, 8, False, None),
-    (("half",), 0, 8, False, None),
-    (("half", "round48"), 0, 8, False, None),
     (("lazyclear",), 5, 8, True, None),
     (("half", "lazyclear"), 5, 8, True, None),
     (("half", "lazyclear", "round48"), 5, 8, True, None),
-    (("half", "lazyclear"), 0, 8, False, None),
     (("half", "lazyclear"), 6, 8, True, None),
     (("fastmath", "half", "lazyclear"), 5, 8, True, None),
+    ((), 0, 8, False, None),
+    (("half",), 0, 8, False, None),
+    (("half", "lazyclear"), 0, 8, False, None),
     (("fastmath", "half", "lazyclear"), 0, 8, False, None),
 ]
 
