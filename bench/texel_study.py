@@ -12,13 +12,12 @@ CUPTI), next to the op's texel forward in the same run. The alterations:
   lockstep  a block barrier before each pixel of a warp, so the block's warps sweep neighbouring
             pixels together and share their texels through L1
   half      a step of 8 texels skips its second 4 where they lie past the round's end (the list's
-            padding): 7 % fewer texel loads at the benchmark's pose (27.4 against 29.4 a unit)
+            padding): 7 % fewer texel loads at the benchmark's pose (27.4 against 29.4 a unit),
+            but 1.03-1.07x slower on an H100 (2026-12-14, bench/RESULTS.md)
   round48   48 distinct texels a round instead of 32: 23 % of the rotated pose's units (43 %
             aligned) list more than 32 and take a second blend round
-  lazyclear a warp clears its hash table once, then after each unit only the slots its lanes' keys
-            took (4 predicated stores a lane instead of the 256-slot sweep and its two warp syncs)
   fastmath  the GPU's approximate trigonometry and division (the op's TEXEL_FAST_MATH)
-VARIANTS holds the last run's list; bench/RESULTS.md (2026-12-14, 04:28 UTC) has the earlier ones.
+VARIANTS holds the next run's list; bench/RESULTS.md (2026-12-14, 04:28 and 16:30 UTC) has the earlier ones.
 """
 
 from __future__ import annotations
@@ -70,26 +69,6 @@ def altered(text: str, what: tuple[str, ...]) -> str:
         end = text.index("                                if wp.static(loads_first):\n", start)
         body = "".join("    " + line for line in text[start:end].splitlines(True))
         sub(anchor + text[start:end], anchor + "                                    if u0 + 4 < top:\n" + body)
-    if "lazyclear" in what:
-        sub(
-            "const int4 k = reinterpret_cast<const int4*>(tlist[warp])[a >> 2];  // mode 4",
-            "if (mode == 5) {{\n#pragma unroll\n    for (int k = 0; k < 4; ++k) if (a4[k] >= 0) h[a4[k]] = -1;\n"
-            "    if (a == 0) tcount[warp] = 0;\n    return wp::vec_t<4, wp::int32>(0, 0, 0, 0);\n}}\n"
-            "const int4 k = reinterpret_cast<const int4*>(tlist[warp])[a >> 2];  // mode 4",
-        )
-        sub(
-            "        val = wp.float32(0.0)\n        vlo = wp.vec4f(0.0)\n",
-            "        texel_table(0, warp_id, lane)[0]\n        val = wp.float32(0.0)\n        vlo = wp.vec4f(0.0)\n",
-        )
-        sub("                        texel_table(0, warp_id, lane)[0]\n", "                        warp_sync()\n")
-        anchor = "                        n_u = texel_table(3, warp_id, lane)[0]  # and the list padded past its end\n"
-        sub(
-            anchor,
-            anchor
-            + "                        texel_table_native(5, warp_id, lane, so)\n"
-            + "                        if wp.static(cube_map):\n"
-            + "                            texel_table_native(5, warp_id, lane, sc)\n",
-        )
     if "fastmath" in what:
         sub('texel_fwd.module.options["fast_math"] = fast_math', 'texel_fwd.module.options["fast_math"] = True')
     if "round48" in what:
@@ -106,16 +85,11 @@ def set_carveout(kernel, percent: int) -> int:
 # "base": the texel forward of the kernels/sweep.py given with --base (another revision), unaltered
 VARIANTS = [
     ((), 5, 8, True, None),
-    (("half",), 5, 8, True, None),
-    (("lazyclear",), 5, 8, True, None),
-    (("half", "lazyclear"), 5, 8, True, None),
-    (("half", "lazyclear", "round48"), 5, 8, True, None),
-    (("half", "lazyclear"), 6, 8, True, None),
-    (("fastmath", "half", "lazyclear"), 5, 8, True, None),
+    (("round48",), 5, 8, True, None),
+    (("fastmath",), 5, 8, True, None),
+    (("fastmath", "round48"), 5, 8, True, None),
     ((), 0, 8, False, None),
-    (("half",), 0, 8, False, None),
-    (("half", "lazyclear"), 0, 8, False, None),
-    (("fastmath", "half", "lazyclear"), 0, 8, False, None),
+    (("round48",), 0, 8, False, None),
 ]
 
 

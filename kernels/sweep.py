@@ -1948,6 +1948,14 @@ if (mode == 3) {{
     __syncwarp();
     return wp::vec_t<4, wp::int32>(n, 0, 0, 0);
 }}
+if (mode == 5) {{
+    // every slot a unit filled is some lane's won or found slot, so clearing the lanes' own slots
+    // empties the table (after mode 3's __syncwarp: every lane has done its lookups)
+#pragma unroll
+    for (int k = 0; k < 4; ++k) if (a4[k] >= 0) h[a4[k]] = -1;
+    if (a == 0) tcount[warp] = 0;
+    return wp::vec_t<4, wp::int32>(0, 0, 0, 0);
+}}
 const int4 k = reinterpret_cast<const int4*>(tlist[warp])[a >> 2];  // mode 4
 return wp::vec_t<4, wp::int32>(k.x, k.y, k.z, k.w);""",
         cpu="return wp::vec_t<4, wp::int32>(-1, -1, -1, -1);",
@@ -1955,11 +1963,13 @@ return wp::vec_t<4, wp::int32>(k.x, k.y, k.z, k.w);""",
 )
 def texel_table_native(mode: int, warp: int, a: int, a4: wp.vec4i) -> wp.vec4i:
     """A warp's table of the distinct texels its hypotheses tap; element 0 of the result holds a
-    mode's answer. Modes: 0 clears it (every lane, a = lane); 1 inserts the four keys a4 (each
-    skipped when < 0; every lane of the warp calling at once) and returns their slots; after a
-    warp_sync, 2 turns a slot into the texel's dense index (-1 for a skipped key), 3 returns the
-    number n of distinct texels after padding the list's entries n .. n + 7 with a valid key
-    (every lane, a = lane), 4 returns the keys of dense indices a .. a + 3 (a a multiple of 4)."""
+    mode's answer. Modes: 0 clears it (every lane, a = lane; once, before a warp's first unit);
+    1 inserts the four keys a4 (each skipped when < 0; every lane of the warp calling at once) and
+    returns their slots; after a warp_sync, 2 turns a slot into the texel's dense index (-1 for a
+    skipped key), 3 returns the number n of distinct texels after padding the list's entries
+    n .. n + 7 with a valid key (every lane, a = lane), 4 returns the keys of dense indices
+    a .. a + 3 (a a multiple of 4), 5 empties the slots a4 that mode 1 returned and resets the
+    count (every lane, a = lane, after mode 3; a warp_sync before the next insert)."""
     ...
 
 
@@ -2195,8 +2205,8 @@ def texel_forward(
     (TEX_TILE); a warp inserts a hypothesis' four taps in one pass and numbers its new texels by
     ballots instead of an atomic counter, loads a batch's four keys in one 16-byte read, and
     addresses texels and output with compile-time element sizes (with the op's settings another
-    1.32-1.36x, then 1.06-1.10x), and in float32 issues a step's loads first (1.07x;
-    bench/RESULTS.md)."""
+    1.32-1.36x, then 1.06-1.10x), in float32 issues a step's loads first (1.07x), and after a unit
+    clears only the hash slots its keys took (1.034x in float32; bench/RESULTS.md)."""
     if batch not in (4, 8):
         raise ValueError(f"batch must be 4 or 8, got {batch}")
     if (feat_dtype, cpl) not in _LOADS:
@@ -2273,6 +2283,9 @@ def texel_forward(
         # compute the same ray for each
         pr = wp.min(p0 + warp_id + (lane % wp.static(per_warp)) * COOP_WARPS, npix - 1)
         ray_lane = ref_ray(rep, f, pr % width, pr / width, width, height, wp.float32(0.0))
+        # the hash table is cleared once here; after each unit its lanes empty only the slots their
+        # keys took (mode 5): 4 stores a lane instead of the 256-slot sweep (1.034x on an H100)
+        texel_table(0, warp_id, lane)[0]
         val = wp.float32(0.0)
         vlo = wp.vec4f(0.0)
         vhi = wp.vec4f(0.0)
@@ -2307,7 +2320,7 @@ def texel_forward(
                         live = seen and lane < nd
                         if lane < nd:
                             texel_counts(acc_mode, tile_slot(lane, j), wp.where(live, 1, 0))
-                        texel_table(0, warp_id, lane)[0]
+                        warp_sync()  # the last unit's mode-5 clears and count reset
                         so, sc = texel_keys(live, corner, faces, texels, w, npix, warp_id, wp.static(rep))
                         warp_sync()
                         io = wp.vec4i(
@@ -2323,6 +2336,9 @@ def texel_forward(
                             texel_table(2, warp_id, sc[3])[0],
                         )
                         n_u = texel_table(3, warp_id, lane)[0]  # and the list padded past its end
+                        texel_table_native(5, warp_id, lane, so)
+                        if wp.static(cube_map):
+                            texel_table_native(5, warp_id, lane, sc)
                         wo = w * wp.where(corner, 0.5, 1.0)  # past a corner, a tap is the mean of two texels
                         wc = w * 0.5
                         lane0 = srow * npix * wp.static(chans) + e  # this lane's channels of texel 0
