@@ -16,7 +16,8 @@ CUPTI), next to the op's texel forward in the same run. The alterations:
             but 1.03-1.07x slower on an H100 (2026-12-14, bench/RESULTS.md)
   round48   48 distinct texels a round instead of 32: 23 % of the rotated pose's units (43 %
             aligned) list more than 32 and take a second blend round
-  fastmath  the GPU's approximate trigonometry and division (the op's TEXEL_FAST_MATH)
+  fastmath  not an alteration: the kernel's fast_math option (the op's TEXEL_FAST_MATH), the GPU's
+            approximate trigonometry and division
 VARIANTS holds the next run's list; bench/RESULTS.md (2026-12-14, 04:28 and 16:30 UTC) has the earlier ones.
 """
 
@@ -50,7 +51,14 @@ SOURCE = os.path.join(HERE, "..", "kernels", "sweep.py")
 CARVEOUT = 9  # CU_FUNC_ATTRIBUTE_PREFERRED_SHARED_MEMORY_CARVEOUT (percent of the maximum)
 
 
+ALTERATIONS = ("trim", "lockstep", "half", "round48", "fastmath")
+
+
 def altered(text: str, what: tuple[str, ...]) -> str:
+    unknown = set(what) - set(ALTERATIONS)
+    if unknown:
+        raise ValueError(f"unknown texel-study alterations {sorted(unknown)}; known: {ALTERATIONS}")
+
     def sub(old: str, new: str) -> None:
         nonlocal text
         if text.count(old) != 1:
@@ -69,8 +77,6 @@ def altered(text: str, what: tuple[str, ...]) -> str:
         end = text.index("                                if wp.static(loads_first):\n", start)
         body = "".join("    " + line for line in text[start:end].splitlines(True))
         sub(anchor + text[start:end], anchor + "                                    if u0 + 4 < top:\n" + body)
-    if "fastmath" in what:
-        sub('texel_fwd.module.options["fast_math"] = fast_math', 'texel_fwd.module.options["fast_math"] = True')
     if "round48" in what:
         sub("TEX_ROUND = 32  #", "TEX_ROUND = 48  #")
     return text
@@ -101,15 +107,17 @@ def load_copies(base: str | None = None) -> dict:
             if base is not None:
                 copies[what] = load_sweep_copy(open(base).read(), "sweep_base")
             continue
-        copies[what] = load_sweep_copy(altered(text, what), "sweep_" + "_".join(what))
+        copy = altered(text, what)  # "fastmath" alone alters nothing: the op's module serves
+        copies[what] = None if copy == text else load_sweep_copy(copy, "sweep_" + "_".join(what))
     return copies
 
 
 def forward(mod, what: tuple, dtype, min_blocks: int, batch: int, loads_first: bool):
-    """A variant's ERP texel forward (C = 128); an earlier revision ("base") lacks `loads_first`."""
+    """A variant's ERP texel forward (C = 128); an earlier revision ("base") lacks `loads_first`.
+    "fastmath" is the kernel's own `fast_math` option, not a text alteration."""
     if what == ("base",):
         return mod.texel_forward(dtype, 4, False, min_blocks, batch)
-    return mod.texel_forward(dtype, 4, False, min_blocks, batch, loads_first=loads_first)
+    return mod.texel_forward(dtype, 4, False, min_blocks, batch, "fastmath" in what, loads_first)
 
 
 def precompile(base: str | None) -> None:

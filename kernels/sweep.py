@@ -2284,7 +2284,7 @@ def texel_forward(
         pr = wp.min(p0 + warp_id + (lane % wp.static(per_warp)) * COOP_WARPS, npix - 1)
         ray_lane = ref_ray(rep, f, pr % width, pr / width, width, height, wp.float32(0.0))
         # the hash table is cleared once here; after each unit its lanes empty only the slots their
-        # keys took (mode 5): 4 stores a lane instead of the 256-slot sweep (1.034x on an H100)
+        # keys took (mode 5): 4 stores a lane instead of the 256-slot sweep and its warp syncs
         texel_table(0, warp_id, lane)[0]
         val = wp.float32(0.0)
         vlo = wp.vec4f(0.0)
