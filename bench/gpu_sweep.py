@@ -68,14 +68,14 @@ VARIANTS = {
 # The texel-correlation forward (kernels.sweep.texel_forward, ERP): (min_blocks, batch, fast_math,
 # loads_first), the register cap (0: none), the distinct texels loaded per step, the forward's
 # approximate trigonometry and the order of a step's loads; timed and checked like the others. The
-# op runs (5, 8, False, True) in float32 and (0, 8, False, False) in float16 (ERP).
+# op runs (5, 8, True, True) in float32 and (0, 8, True, False) in float16 (ERP).
 TEXEL_VARIANTS = (
-    (0, 8, False, False),
-    (5, 8, False, False),
+    (0, 8, True, False),
+    (5, 8, True, True),
     (5, 8, False, True),
-    (6, 8, False, True),
-    (0, 4, False, False),
-    (6, 4, True, False),
+    (0, 8, False, False),
+    (0, 4, True, False),
+    (6, 8, True, True),
 )
 
 

@@ -14,11 +14,13 @@ CUPTI), next to the op's texel forward in the same run. The alterations:
   half      a step of 8 texels skips its second 4 where they lie past the round's end (the list's
             padding): 7 % fewer texel loads at the benchmark's pose (27.4 against 29.4 a unit),
             but 1.03-1.07x slower on an H100 (2026-12-14, bench/RESULTS.md)
-  round48   48 distinct texels a round instead of 32: 23 % of the rotated pose's units (43 %
-            aligned) list more than 32 and take a second blend round
-  fastmath  not an alteration: the kernel's fast_math option (the op's TEXEL_FAST_MATH), the GPU's
-            approximate trigonometry and division
-VARIANTS holds the next run's list; bench/RESULTS.md (2026-12-14, 04:28 and 16:30 UTC) has the earlier ones.
+  round32   32 distinct texels a round instead of the op's 64 (TEX_ROUND); round48: 48. At the
+            benchmark's rotated pose 23 % of the units list more than 32 texels, 2.7 % more than
+            48 and 1.1 % more than 64 (aligned: 43, 19 and 9 %), and take another blend round
+  exact     not an alteration: the kernel's `fast_math` option off (the op's TEXEL_FAST_MATH is
+            on: the GPU's approximate trigonometry and division)
+VARIANTS holds the next run's list; bench/RESULTS.md (2026-12-14, 04:28, 16:30 and 17:45 UTC) has
+the earlier ones.
 """
 
 from __future__ import annotations
@@ -45,13 +47,14 @@ from precompile import cubin_resources  # noqa: E402
 
 from fova_warp._warp import WP_DTYPE, cuda_driver  # noqa: E402
 from fova_warp.kernels import sweep as sweep_kernels  # noqa: E402
+from fova_warp.ops import sweep as sweep_ops  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 SOURCE = os.path.join(HERE, "..", "kernels", "sweep.py")
 CARVEOUT = 9  # CU_FUNC_ATTRIBUTE_PREFERRED_SHARED_MEMORY_CARVEOUT (percent of the maximum)
 
 
-ALTERATIONS = ("trim", "lockstep", "half", "round48", "fastmath")
+ALTERATIONS = ("trim", "lockstep", "half", "round32", "round48", "exact")
 
 
 def altered(text: str, what: tuple[str, ...]) -> str:
@@ -77,8 +80,9 @@ def altered(text: str, what: tuple[str, ...]) -> str:
         end = text.index("                                if wp.static(loads_first):\n", start)
         body = "".join("    " + line for line in text[start:end].splitlines(True))
         sub(anchor + text[start:end], anchor + "                                    if u0 + 4 < top:\n" + body)
-    if "round48" in what:
-        sub("TEX_ROUND = 32  #", "TEX_ROUND = 48  #")
+    for rows in (32, 48):
+        if f"round{rows}" in what:
+            sub("TEX_ROUND = 64\n", f"TEX_ROUND = {rows}\n")
     return text
 
 
@@ -91,11 +95,11 @@ def set_carveout(kernel, percent: int) -> int:
 # "base": the texel forward of the kernels/sweep.py given with --base (another revision), unaltered
 VARIANTS = [
     ((), 5, 8, True, None),
-    (("round48",), 5, 8, True, None),
-    (("fastmath",), 5, 8, True, None),
-    (("fastmath", "round48"), 5, 8, True, None),
+    (("exact",), 5, 8, True, None),
+    (("round32",), 5, 8, True, None),
+    (("exact", "round32"), 5, 8, True, None),
     ((), 0, 8, False, None),
-    (("round48",), 0, 8, False, None),
+    (("exact", "round32"), 0, 8, False, None),
 ]
 
 
@@ -107,17 +111,19 @@ def load_copies(base: str | None = None) -> dict:
             if base is not None:
                 copies[what] = load_sweep_copy(open(base).read(), "sweep_base")
             continue
-        copy = altered(text, what)  # "fastmath" alone alters nothing: the op's module serves
+        copy = altered(text, what)  # "exact" alone alters nothing: the op's module serves
         copies[what] = None if copy == text else load_sweep_copy(copy, "sweep_" + "_".join(what))
     return copies
 
 
 def forward(mod, what: tuple, dtype, min_blocks: int, batch: int, loads_first: bool):
     """A variant's ERP texel forward (C = 128); an earlier revision ("base") lacks `loads_first`.
-    "fastmath" is the kernel's own `fast_math` option, not a text alteration."""
+    "exact" turns off the kernel's own `fast_math` option (the op's setting otherwise), not a text
+    alteration."""
     if what == ("base",):
         return mod.texel_forward(dtype, 4, False, min_blocks, batch)
-    return mod.texel_forward(dtype, 4, False, min_blocks, batch, "fastmath" in what, loads_first)
+    fast_math = sweep_ops.TEXEL_FAST_MATH and "exact" not in what
+    return mod.texel_forward(dtype, 4, False, min_blocks, batch, fast_math, loads_first)
 
 
 def precompile(base: str | None) -> None:

@@ -1874,7 +1874,11 @@ TEX_MAX_D = COOP_SMEM_FLOATS // (TEX_GROUPS * COOP_TILE)  # hypotheses a pass sw
 TEX_LIST = 8 * TEX_MAX_D  # distinct texels a pass can meet: 8 taps (4 + 4 past a cube corner) each
 TEX_HASH_BITS = 8
 TEX_HASH = 1 << TEX_HASH_BITS  # open-addressing slots, more than TEX_LIST so probing ends
-TEX_ROUND = 32  # distinct texels whose correlations are held at once; more take several rounds
+# Distinct texels whose correlations a warp holds at once; a unit that lists more takes another
+# round of blends. At the benchmark's rotated pose 23 % of the units list more than 32, 1.1 % more
+# than 64 (43 and 9 % aligned); 64 against 32: 1.01-1.02x in the op's float32 ERP forward on an
+# H100, for 4 KB more shared memory a block (bench/RESULTS.md, 2026-12-14 17:50 UTC).
+TEX_ROUND = 64
 TEX_MAX_KEYS = 1 << 23  # texel keys (face * pixels + texel) are stored as key << 8 | index
 # Pixels a texel-forward block sweeps: half the cooperative kernels' tile, so a launch has twice
 # the blocks (3.9 waves on an H100 at ERP 96x256, B=1, instead of 2.3, whose last third-full wave
@@ -2205,8 +2209,9 @@ def texel_forward(
     (TEX_TILE); a warp inserts a hypothesis' four taps in one pass and numbers its new texels by
     ballots instead of an atomic counter, loads a batch's four keys in one 16-byte read, and
     addresses texels and output with compile-time element sizes (with the op's settings another
-    1.32-1.36x, then 1.06-1.10x), in float32 issues a step's loads first (1.07x), and after a unit
-    clears only the hash slots its keys took (1.034x in float32; bench/RESULTS.md)."""
+    1.32-1.36x, then 1.06-1.10x), in float32 issues a step's loads first (1.07x), after a unit
+    clears only the hash slots its keys took (1.034x in float32), and holds 64 texels' correlations
+    a round (TEX_ROUND; bench/RESULTS.md)."""
     if batch not in (4, 8):
         raise ValueError(f"batch must be 4 or 8, got {batch}")
     if (feat_dtype, cpl) not in _LOADS:

@@ -283,7 +283,11 @@ TEXEL_OPTIONS: dict[tuple[torch.dtype, bool], tuple[int, int, bool]] = {
     (torch.float32, True): (0, 4, False),
     (torch.float16, True): (0, 4, False),
 }
-TEXEL_FAST_MATH = False  # approximate trigonometry: within 0-4 % of exact on an H100, so exact
+# The texel forward's projection with the GPU's approximate trigonometry and division: on an H100
+# (2026-12-14, 17:50 UTC) 1.02x on top of 64 texels a round (kernels.sweep.TEX_ROUND) in the
+# float32 ERP 96x256 forward, both together 1.03-1.04x (ERP) and 1.08-1.14x (cube) against neither;
+# the float64 checks pass as with exact arithmetic.
+TEXEL_FAST_MATH = True
 # The texel forward's blocks run in waves of (multiprocessors x resident blocks); at the paper's
 # ERP B=1 that is 4.65 waves of whole tiles on an H100, the last one two-thirds full. With
 # `TEXEL_BALANCE` the blocks of the last wave sweep fewer pixels (`texel_schedule`): on an H100
