@@ -68,10 +68,13 @@ VARIANTS = {
 # The texel-correlation forward (kernels.sweep.texel_forward, ERP): (min_blocks, batch, fast_math,
 # loads_first), the register cap (0: none), the distinct texels loaded per step, the forward's
 # approximate trigonometry and the order of a step's loads; timed and checked like the others. The
-# op runs (5, 8, True, True) in float32 and (0, 8, True, False) in float16 (ERP).
+# first two are the op's ERP settings (float16's, then float32's), read from ops.sweep.
+OP_TEXEL_VARIANTS = tuple(
+    (mb, batch, sweep_ops.TEXEL_FAST_MATH, first)
+    for mb, batch, first in (sweep_ops.TEXEL_OPTIONS[(dt, False)] for dt in (torch.float16, torch.float32))
+)
 TEXEL_VARIANTS = (
-    (0, 8, True, False),
-    (5, 8, True, True),
+    *OP_TEXEL_VARIANTS,
     (5, 8, False, True),
     (0, 8, False, False),
     (0, 4, True, False),
@@ -362,7 +365,7 @@ def variant_study(failures: list[str], texel_only: bool = False, baseline=None) 
         kinds = [] if texel_only else [("coop", o) for o in VARIANTS[dtype]]
         kinds += [("texel", m) for m in TEXEL_VARIANTS]
         if baseline is not None:
-            kinds += [("texel-base", m) for m in TEXEL_VARIANTS[:2]]
+            kinds += [("texel-base", m) for m in OP_TEXEL_VARIANTS]
         for kind, opts in kinds:
             if kind == "coop":
                 fwd, bwd = sweep_kernels.coop_kernels(WP_DTYPE[dtype], 4, 4, *opts)

@@ -54,13 +54,17 @@ SOURCE = os.path.join(HERE, "..", "kernels", "sweep.py")
 CARVEOUT = 9  # CU_FUNC_ATTRIBUTE_PREFERRED_SHARED_MEMORY_CARVEOUT (percent of the maximum)
 
 
-ALTERATIONS = ("trim", "lockstep", "half", "round32", "round48", "exact")
+ROUNDS = (32, 48)  # the texels a round of the "roundN" alterations (the op holds TEX_ROUND)
+ALTERATIONS = ("trim", "lockstep", "half", *(f"round{n}" for n in ROUNDS), "exact")
 
 
 def altered(text: str, what: tuple[str, ...]) -> str:
     unknown = set(what) - set(ALTERATIONS)
     if unknown:
         raise ValueError(f"unknown texel-study alterations {sorted(unknown)}; known: {ALTERATIONS}")
+    rounds = [n for n in ROUNDS if f"round{n}" in what]
+    if len(rounds) > 1:
+        raise ValueError(f"one texel-study round size at a time, got {rounds}")
 
     def sub(old: str, new: str) -> None:
         nonlocal text
@@ -80,9 +84,8 @@ def altered(text: str, what: tuple[str, ...]) -> str:
         end = text.index("                                if wp.static(loads_first):\n", start)
         body = "".join("    " + line for line in text[start:end].splitlines(True))
         sub(anchor + text[start:end], anchor + "                                    if u0 + 4 < top:\n" + body)
-    for rows in (32, 48):
-        if f"round{rows}" in what:
-            sub("TEX_ROUND = 64\n", f"TEX_ROUND = {rows}\n")
+    if rounds:
+        sub(f"TEX_ROUND = {sweep_kernels.TEX_ROUND}\n", f"TEX_ROUND = {rounds[0]}\n")
     return text
 
 
