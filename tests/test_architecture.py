@@ -188,7 +188,7 @@ def _bench_uses(path: Path) -> list[str]:
         elif isinstance(node, ast.ImportFrom) and not node.level and _within(node.module or "", "bench"):
             found.append(f"line {node.lineno}: from {node.module} import ...")
         elif isinstance(node, ast.Attribute) and node.attr == "path":
-            # sys.path edits are how a file reaches bench/ (or anything else) without an import.
+            # Editing the module search path reaches bench/ (or anything else) without an import.
             if isinstance(node.value, ast.Name) and node.value.id == "sys":
                 found.append(f"line {node.lineno}: sys.path")
     return found
