@@ -145,22 +145,43 @@ def _where(imp: Import) -> str:
     return f"{imp.module} imports {imp.name} (line {imp.line})"
 
 
+def _reachable(module: str) -> set[str]:
+    """Product modules that `module` imports, directly or through others."""
+    seen, todo = set(), [module]
+    while todo:
+        for target in graph()[todo.pop()]:
+            if target not in seen:
+                seen.add(target)
+                todo.append(target)
+    return seen
+
+
+def _layer_breaches(layer: str, forbidden: tuple[str, ...]) -> list[str]:
+    """Imports of `forbidden` by the layer's modules, directly or through other product modules."""
+
+    def hits(i: Import) -> bool:
+        return any(_within(i.base, x) or _within(i.name, x) for x in forbidden)
+
+    by_module: dict[str, list[Import]] = {}
+    for i in all_imports():
+        by_module.setdefault(i.module, []).append(i)
+    bad = [_where(i) for i in all_imports() if _within(i.module, layer) and hits(i)]
+    for m in (m for m in product_files() if _within(m, layer)):
+        for r in sorted(_reachable(m)):
+            if not _within(r, layer) and any(hits(i) for i in by_module.get(r, [])):
+                bad.append(
+                    f"{m} reaches {r}, which imports {', '.join(sorted({i.name for i in by_module[r] if hits(i)}))}"
+                )
+    return bad
+
+
 def test_kernels_never_import_torch():
-    bad = [
-        _where(i)
-        for i in all_imports()
-        if _within(i.module, "fova_warp.kernels") and any(_within(i.base, x) for x in KERNELS_MAY_NOT_IMPORT)
-    ]
+    bad = _layer_breaches("fova_warp.kernels", KERNELS_MAY_NOT_IMPORT)
     assert not bad, "kernels/ is Warp only, torch lives in fova_warp/ops/: " + "; ".join(bad)
 
 
 def test_nets_never_import_warp_or_the_glue():
-    bad = [
-        _where(i)
-        for i in all_imports()
-        if _within(i.module, "fova_warp.nets")
-        and any(_within(i.base, x) or _within(i.name, x) for x in NETS_MAY_NOT_IMPORT)
-    ]
+    bad = _layer_breaches("fova_warp.nets", NETS_MAY_NOT_IMPORT)
     assert not bad, "nets/ is torch only, it gets sweeps and warps from its caller: " + "; ".join(bad)
 
 
