@@ -26,8 +26,10 @@ from fova_warp.cameras import (
     Sphere,
 )
 from fova_warp.cameras.base import launch_project, launch_unproject
+from fova_warp.cameras.cube import FACE_AXES as CUBE_FACE_AXES
 from fova_warp.kernels import cameras as K
 from fova_warp.kernels import spherical as sph
+from fova_warp.nets.padding import FACE_AXES as PADDING_FACE_AXES
 
 OCAM_SS = [-179.4, 0.0, 2.127e-3, -3.285e-6, 1.08e-8]  # made-up, shaped like a 185 degree lens
 
@@ -542,6 +544,11 @@ def test_cube_face_math_agrees_with_kernels_spherical_ties_included(rng):
     back, ok = cube.unproject(pix)
     assert ok.all()
     np.testing.assert_allclose(back.numpy(), d / np.linalg.norm(d, axis=1, keepdims=True), atol=1e-14)
+
+
+def test_cube_face_table_of_the_padding_nets_equals_the_cube_cameras():
+    assert np.array(CUBE_FACE_AXES).shape == (6, 3, 3)
+    np.testing.assert_array_equal(np.array(PADDING_FACE_AXES, np.float64), np.array(CUBE_FACE_AXES, np.float64))
 
 
 def test_cube_faces_follow_the_design_table():

@@ -13,8 +13,10 @@ import yaml
 from fova_warp.cameras import Equirect, Pinhole, load_camera
 from fova_warp.data import Batch, Sample, collate_samples, depth_to_distance
 from fova_warp.data.folder import DatasetFileError, FolderDataset, write_folder_dataset
-from fova_warp.data.synth import build_preset, main
-from fova_warp.data.synthetic import PRESETS, SyntheticDataset, get_preset
+from fova_warp.data.prerender import build_preset
+from fova_warp.data.presets import PRESETS, get_preset
+from fova_warp.data.synth import main
+from fova_warp.data.synthetic import SyntheticDataset
 from fova_warp.data.textures import fractal_noise, make_texture, mip_chain
 
 

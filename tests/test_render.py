@@ -11,7 +11,9 @@ import torch
 
 from fova_warp.cameras import Cube, Equirect, Mei, Pinhole
 from fova_warp.data.render import WarpWorld, camera_rays, pixel_spread, render_rays, render_view
-from fova_warp.data.scenes import FreeSpace, Light, Material, SceneBuilder, indoor_scene, street_scene
+from fova_warp.data.rooms import indoor_scene
+from fova_warp.data.scenes import FreeSpace, Light, Material, SceneBuilder
+from fova_warp.data.street import street_scene
 from fova_warp.data.synthetic import look_rotation, pose
 
 # ------------------------------------------------------------------ helpers (float64 references)

@@ -256,34 +256,26 @@ class AffineCamera(Camera):
             norm_centre(float(cy), self.height),
         )
 
-    @property
-    def fx(self) -> float:
-        return pixel_focal(self._k[0], self.width)
-
-    @property
-    def fy(self) -> float:
-        return pixel_focal(self._k[1], self.height)
-
-    @property
-    def cx(self) -> float:
-        return pixel_centre(self._k[2], self.width)
-
-    @property
-    def cy(self) -> float:
-        return pixel_centre(self._k[3], self.height)
-
-    def _scaled_intrinsics(self, width: int, height: int) -> dict[str, float]:
-        """Pixel intrinsics of the same normalised camera at another size."""
-        width, height = check_size("width", width), check_size("height", height)
+    def _pixel_intrinsics(self, width: int, height: int) -> dict[str, float]:
+        """fx, fy, cx, cy in pixels (OpenCV's convention) of this normalised camera at width x height."""
         fxn, fyn, cxn, cyn = self._k
         return {
             "fx": pixel_focal(fxn, width),
             "fy": pixel_focal(fyn, height),
             "cx": pixel_centre(cxn, width),
             "cy": pixel_centre(cyn, height),
-            "width": width,
-            "height": height,
         }
+
+    # read back from the normalised row, which is what the kernels see and `resized` keeps
+    fx = property(lambda self: self._pixel_intrinsics(self.width, self.height)["fx"], doc="Focal length in x (pixels).")
+    fy = property(lambda self: self._pixel_intrinsics(self.width, self.height)["fy"], doc="Focal length in y (pixels).")
+    cx = property(lambda self: self._pixel_intrinsics(self.width, self.height)["cx"], doc="Principal point column.")
+    cy = property(lambda self: self._pixel_intrinsics(self.width, self.height)["cy"], doc="Principal point row.")
+
+    def _scaled_intrinsics(self, width: int, height: int) -> dict[str, float]:
+        """Pixel intrinsics of the same normalised camera at another size."""
+        width, height = check_size("width", width), check_size("height", height)
+        return {**self._pixel_intrinsics(width, height), "width": width, "height": height}
 
     def resized(self, width: int, height: int) -> AffineCamera:
         kwargs = {k: getattr(self, k) for k in self.fields}

@@ -123,12 +123,8 @@ def load_camera(path: str | Path):
         return next(iter(cameras.values()))
     if _looks_like_matrix(text):
         return read_intrinsics_matrix(path)
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise _fail(path, f"not a calibration file we can read (YAML error: {err})") from None
-    if not isinstance(data, dict):
-        raise _fail(path, "not a calibration file we can read (expected a YAML mapping with a 'model' key)")
+    problem = "not a calibration file we can read"
+    data = _yaml_mapping(path, text, problem, "expected a YAML mapping with a 'model' key", error_label="YAML error: ")
     try:
         return camera_from_dict(data)
     except (ValueError, TypeError) as err:
@@ -140,6 +136,17 @@ def _read_text(path: Path) -> str:
         return path.read_text()
     except UnicodeDecodeError:
         raise _fail(path, "not a text file") from None
+
+
+def _yaml_mapping(path: Path, text: str, problem: str, expected: str, error_label: str = "") -> dict[str, Any]:
+    """`text` parsed as a YAML mapping; else CalibrationError "<problem> (<parser error or expected>)"."""
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise _fail(path, f"{problem} ({error_label}{err})") from None
+    if not isinstance(data, dict):
+        raise _fail(path, f"{problem} ({expected})")
+    return data
 
 
 # --------------------------------------------------------------------------- KITTI-360
@@ -158,12 +165,7 @@ def read_kitti360_fisheye(path: str | Path, use_tangential: bool = False, max_an
         raise _fail(path, "not an OpenCV YAML file (its first line should be '%YAML:1.0')")
     # PyYAML rejects OpenCV's '%YAML:1.0' directive and needs a space after each ':'
     body = re.sub(r":(?=\S)", ": ", "\n".join(lines[1:]))
-    try:
-        data = yaml.safe_load(body)
-    except yaml.YAMLError as err:
-        raise _fail(path, f"corrupt OpenCV YAML ({err})") from None
-    if not isinstance(data, dict):
-        raise _fail(path, "corrupt OpenCV YAML (expected a mapping)")
+    data = _yaml_mapping(path, body, "corrupt OpenCV YAML", "expected a mapping")
     if str(data.get("model_type", "")).upper() != "MEI":
         raise _fail(path, f"model_type must be MEI, got {data.get('model_type')!r}")
     try:

@@ -14,6 +14,7 @@ import torch
 from .base import check_keys, check_size, check_tensor, pixel_centres
 
 # rows: image x, image y, optical axis of each face, in camera coordinates (DESIGN.md)
+# The authority for the cube's faces; nets/padding.py copies it and tests/test_cameras.py pins them equal.
 FACE_AXES = (
     ((0, 0, -1), (0, 1, 0), (1, 0, 0)),
     ((0, 0, 1), (0, 1, 0), (-1, 0, 0)),

@@ -2,9 +2,13 @@
 
 - `sample`: `Sample`, `Batch`, `collate_samples`, `depth_to_distance`.
 - `folder`: the generic on-disk format (`FolderDataset`, `write_folder_dataset`).
-- `scenes`, `textures`, `render`: procedural worlds and the Warp ray caster's torch side.
-- `synthetic`, `synth`: presets, `SyntheticDataset`, `build_preset` and the CLI.
-- `scannet`, `ddad`, `matterport360`, `kitti360`: loaders for the real datasets; `pairs`: view selection.
+- `scenes` (what a world is, `SceneBuilder`), `rooms` and `street` (the indoor and outdoor
+  worlds), `textures`, `render`: procedural worlds and the Warp ray caster's torch side.
+- `presets`: the synthetic datasets' recipes (`PRESETS`); `synthetic`: `SyntheticDataset`, which
+  renders a preset on demand; `prerender`: `build_preset`, which writes one to the folder
+  format; `synth`: its command line, `python -m fova_warp.data.synth`.
+- `scannet`, `ddad`, `matterport360`, `kitti360`: loaders for the real datasets, sharing
+  `loading`; `pairs`: view selection.
 """
 
 from __future__ import annotations
@@ -28,9 +32,9 @@ __all__ = [
 _LAZY = {
     "FolderDataset": "fova_warp.data.folder",
     "write_folder_dataset": "fova_warp.data.folder",
-    "PRESETS": "fova_warp.data.synthetic",
+    "PRESETS": "fova_warp.data.presets",
     "SyntheticDataset": "fova_warp.data.synthetic",
-    "build_preset": "fova_warp.data.synth",
+    "build_preset": "fova_warp.data.prerender",
 }
 
 

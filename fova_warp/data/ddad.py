@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from fova_warp.data.folder import DatasetFileError, load_npy, read_image
-from fova_warp.data.loading import check_size_arg, check_split, check_views, expect_path, resize_view
+from fova_warp.data.loading import View, check_loader_args, resize_view, sample_from_views
 from fova_warp.data.pairs import quaternion_to_matrix, rigid, temporal_groups
 from fova_warp.data.sample import Sample, depth_to_distance
 
@@ -72,10 +72,9 @@ class DDADDataset(torch.utils.data.Dataset):
         nominal: float = 1.0,
         look_ahead: int = 5,
     ) -> None:
-        self.root = expect_path(Path(root), "DDAD root")
-        check_split(split, tuple(SPLITS))
-        self.views = check_views(views, (2, 3))
-        self.size = check_size_arg(size)
+        self.root, self.split, self.views, self.size = check_loader_args(
+            root, "DDAD root", split, tuple(SPLITS), views, (2, 3), size
+        )
         wanted = list(SPLITS[split]) if scenes is None else list(scenes)
         present = [s for s in wanted if (self.root / f"{s:06d}").is_dir()]
         if not present:
@@ -135,7 +134,7 @@ class DDADDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.samples)
 
-    def _view(self, seq: dict, stem: str, T: np.ndarray, sample: str):
+    def _view(self, seq: dict, stem: str, T: np.ndarray, sample: str) -> View:
         from fova_warp.cameras import Pinhole
 
         d = seq["dir"]
@@ -161,8 +160,7 @@ class DDADDataset(torch.utils.data.Dataset):
         np.minimum.at(depth, row[ok] * w + col[ok], values[ok])  # the nearest point per pixel
         depth = torch.from_numpy(np.where(np.isfinite(depth), depth, np.nan).reshape(h, w).astype(np.float32))
         distance = depth_to_distance(depth, cam)[None]
-        image, distance, cam = resize_view(image, distance, cam, self.size)
-        return image, distance, cam, T
+        return View(*resize_view(image, distance, cam, self.size), T)
 
     def __getitem__(self, index: int) -> Sample:
         k, group = self.samples[index]
@@ -170,10 +168,4 @@ class DDADDataset(torch.utils.data.Dataset):
         stems = [seq["frames"][i][0] for i in group]
         name = f"{seq['scene']}/{seq['camera']}/{stems[0]}"
         views = [self._view(seq, *seq["frames"][i], name) for i in group]
-        return Sample(
-            images=torch.stack([v[0] for v in views]),
-            distances=torch.stack([v[1] for v in views]),
-            cameras=[v[2] for v in views],
-            cam_to_world=torch.from_numpy(np.stack([v[3] for v in views])),
-            name=name,
-        )
+        return sample_from_views(views, name)

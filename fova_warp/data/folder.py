@@ -255,23 +255,21 @@ class FolderDataset(torch.utils.data.Dataset):
     def __getitem__(self, index: int) -> Sample:
         group = self.groups[index]
         name = group[0]
-        views = [self.load_frame(f, name) for f in group]
-        if any(v[1] is None for v in views) and not all(v[1] is None for v in views):
+        images, dists, cameras, poses = zip(*(self.load_frame(f, name) for f in group), strict=True)
+        distances = None
+        if any(d is not None for d in dists):  # frames without a map get an all-unknown one
+            nan = float("nan")
             distances = torch.stack(
-                [v[1] if v[1] is not None else torch.full((1, *v[0].shape[1:]), float("nan")) for v in views]
+                [torch.full((1, *im.shape[1:]), nan) if d is None else d for im, d in zip(images, dists, strict=True)]
             )
-        elif views[0][1] is None:
-            distances = None
-        else:
-            distances = torch.stack([v[1] for v in views])
-        shapes = {tuple(v[0].shape) for v in views}
+        shapes = {tuple(im.shape) for im in images}
         if len(shapes) > 1:
             raise DatasetFileError(f"sample {name!r}: views have different image sizes {sorted(shapes)}")
         return Sample(
-            images=torch.stack([v[0] for v in views]),
+            images=torch.stack(images),
             distances=distances,
-            cameras=[v[2] for v in views],
-            cam_to_world=torch.from_numpy(np.stack([v[3] for v in views])),
+            cameras=list(cameras),
+            cam_to_world=torch.from_numpy(np.stack(poses)),
             name=name,
         )
 

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from fova_warp.data.folder import DatasetFileError, read_image
-from fova_warp.data.loading import check_size_arg, check_split, check_views, expect_path, resize_view
+from fova_warp.data.loading import View, check_loader_args, expect_path, resize_view, sample_from_views
 from fova_warp.data.pairs import from_3x4, temporal_groups
 from fova_warp.data.sample import Sample
 
@@ -106,10 +106,9 @@ class Kitti360Dataset(torch.utils.data.Dataset):
     ) -> None:
         from fova_warp.cameras import read_kitti360_fisheye
 
-        self.root = expect_path(Path(root), "KITTI-360 root")
-        check_split(split, ("test", "all", "train", "val"))
-        self.views = check_views(views, (2, 3))
-        self.size = check_size_arg(size)
+        self.root, self.split, self.views, self.size = check_loader_args(
+            root, "KITTI-360 root", split, ("test", "all", "train", "val"), views, (2, 3), size
+        )
         if camera not in ("image_02", "image_03"):
             raise ValueError(f"camera: expected 'image_02' or 'image_03', got {camera!r}")
         self.cam_name = camera
@@ -157,7 +156,7 @@ class Kitti360Dataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.samples)
 
-    def _view(self, drive: str, frame: int, T: np.ndarray, sample: str):
+    def _view(self, drive: str, frame: int, T: np.ndarray, sample: str) -> View:
         image = read_image(self.image_dir(drive) / f"{frame:010d}.png", sample)
         cam = self.camera
         if tuple(image.shape[1:]) != (cam.height, cam.width):
@@ -173,17 +172,11 @@ class Kitti360Dataset(torch.utils.data.Dataset):
                 raise DatasetFileError(f"sample {sample!r}: corrupt scan {scan}: {len(raw)} bytes is not N x 4 float32")
             pts = np.frombuffer(raw, dtype="<f4").reshape(-1, 4)
             distance = torch.from_numpy(project_scan(pts, cam, self.cam_from_velo))[None]
-        return resize_view(image, distance, cam, self.size) + (T,)
+        return View(*resize_view(image, distance, cam, self.size), T)
 
     def __getitem__(self, index: int) -> Sample:
         k, group = self.samples[index]
         drive, frames = self.sequences[k]
         name = f"{drive}/{self.cam_name}/{frames[group[0]][0]:010d}"
         views = [self._view(drive, *frames[i], name) for i in group]
-        return Sample(
-            images=torch.stack([v[0] for v in views]),
-            distances=torch.stack([v[1] for v in views]),
-            cameras=[v[2] for v in views],
-            cam_to_world=torch.from_numpy(np.stack([v[3] for v in views])),
-            name=name,
-        )
+        return sample_from_views(views, name)

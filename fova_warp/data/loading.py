@@ -1,15 +1,63 @@
-"""Small pieces the real-dataset loaders share: layout checks, text matrices, resizing."""
+"""What the real-dataset loaders share: argument and layout checks, text matrices, resizing, and
+the last step of every `__getitem__` (loaded views -> `Sample`)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
 import torch
 
 from fova_warp.data.folder import DatasetFileError
+from fova_warp.data.sample import Sample
+
+
+class View(NamedTuple):
+    """One frame as a loader reads it, before the group's views are stacked into a `Sample`."""
+
+    image: torch.Tensor
+    """(3, H, W) float32 in [0, 1]."""
+    distance: torch.Tensor
+    """(1, H, W) float32 metres along the ray, NaN where unknown."""
+    camera: Any
+    cam_to_world: np.ndarray
+    """(4, 4) float64."""
+
+
+def sample_from_views(views: Sequence[View], name: str) -> Sample:
+    """Stack a group's views (reference first) into the `Sample` named `name`."""
+    return Sample(
+        images=torch.stack([v.image for v in views]),
+        distances=torch.stack([v.distance for v in views]),
+        cameras=[v.camera for v in views],
+        cam_to_world=torch.from_numpy(np.stack([v.cam_to_world for v in views])),
+        name=name,
+    )
+
+
+def check_loader_args(
+    root: str | Path,
+    what: str,
+    split: Any,
+    splits: tuple[str, ...],
+    views: Any,
+    allowed_views: tuple[int, ...],
+    size: Any,
+) -> tuple[Path, str, int, tuple[int, int] | None]:
+    """The arguments every loader takes, checked in this order -> (root, split, views, size).
+
+    what names the root in the FileNotFoundError (e.g. "DDAD root"); splits and allowed_views
+    are what this loader accepts.
+    """
+    return (
+        expect_path(Path(root), what),
+        check_split(split, splits),
+        check_views(views, allowed_views),
+        check_size_arg(size),
+    )
 
 
 def expect_path(path: Path, what: str) -> Path:

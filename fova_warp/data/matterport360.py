@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from fova_warp.data.folder import DatasetFileError, read_image
-from fova_warp.data.loading import check_pose, check_size_arg, check_split, check_views, expect_path, resize_view
+from fova_warp.data.loading import View, check_loader_args, check_pose, expect_path, resize_view, sample_from_views
 from fova_warp.data.pairs import pairs_within, quaternion_to_matrix, rigid
 from fova_warp.data.sample import Sample
 
@@ -95,10 +95,9 @@ class Matterport360Dataset(torch.utils.data.Dataset):
         pole_band_rows: int = POLE_BAND_ROWS,
         size: tuple[int, int] | None = None,
     ) -> None:
-        self.root = expect_path(Path(root), "Matterport360 root")
-        check_split(split, ("test", "train", "val", "all"))
-        self.views = check_views(views, (2, 3))
-        self.size = check_size_arg(size)
+        self.root, self.split, self.views, self.size = check_loader_args(
+            root, "Matterport360 root", split, ("test", "train", "val", "all"), views, (2, 3), size
+        )
         if not isinstance(pole_band_rows, int) or pole_band_rows < 0:
             raise ValueError(f"pole_band_rows: expected an int >= 0, got {pole_band_rows!r}")
         self.pole_band_rows = pole_band_rows
@@ -126,7 +125,7 @@ class Matterport360Dataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.groups)
 
-    def _view(self, scene: str, frame: str, sample: str):
+    def _view(self, scene: str, frame: str, sample: str) -> View:
         from fova_warp.cameras import Equirect
 
         d = self.root / scene
@@ -150,16 +149,10 @@ class Matterport360Dataset(torch.utils.data.Dataset):
             distance[:, :b] = float("nan")
             distance[:, h - b :] = float("nan")
         T = read_pose(d / f"{frame}_pose.txt", sample)
-        return resize_view(image, distance, Equirect(w, h), self.size) + (T,)
+        return View(*resize_view(image, distance, Equirect(w, h), self.size), T)
 
     def __getitem__(self, index: int) -> Sample:
         scene, frames = self.groups[index]
         name = f"{scene}/{frames[0]}-" + "-".join(frames[1:])
         views = [self._view(scene, f, name) for f in frames]
-        return Sample(
-            images=torch.stack([v[0] for v in views]),
-            distances=torch.stack([v[1] for v in views]),
-            cameras=[v[2] for v in views],
-            cam_to_world=torch.from_numpy(np.stack([v[3] for v in views])),
-            name=name,
-        )
+        return sample_from_views(views, name)

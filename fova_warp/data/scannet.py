@@ -26,13 +26,13 @@ import torch
 
 from fova_warp.data.folder import DatasetFileError, load_npy, read_image
 from fova_warp.data.loading import (
+    View,
+    check_loader_args,
     check_pose,
-    check_size_arg,
-    check_split,
-    check_views,
     expect_path,
     read_matrix,
     resize_view,
+    sample_from_views,
 )
 from fova_warp.data.sample import Sample, depth_to_distance
 
@@ -60,10 +60,9 @@ class ScanNetDataset(torch.utils.data.Dataset):
     """
 
     def __init__(self, root: str | Path, split: str = "train", views: int = 2, size: tuple[int, int] | None = None):
-        self.root = expect_path(Path(root), "ScanNet root")
-        self.split = check_split(split, tuple(SPLITS))
-        check_views(views, (2,))
-        self.size = check_size_arg(size)
+        self.root, self.split, self.views, self.size = check_loader_args(
+            root, "ScanNet root", split, tuple(SPLITS), views, (2,), size
+        )
         list_name, self.folder = SPLITS[split]
         lst = expect_path(self.root / "new_orders" / list_name / f"{list_name}new_orders_v.list", "ScanNet pair list")
         expect_path(self.root / self.folder, "ScanNet scene folder")
@@ -90,7 +89,7 @@ class ScanNetDataset(torch.utils.data.Dataset):
         K = self._intrinsics[scene]
         return Pinhole(K[0, 0], K[1, 1], K[0, 2], K[1, 2], w, h)
 
-    def _view(self, scene: str, frame: str, sample: str):
+    def _view(self, scene: str, frame: str, sample: str) -> View:
         d = self.scene_dir(scene)
         depth_mm = load_npy(d / "depth" / f"{frame}.npy", sample)
         if depth_mm.ndim != 2:
@@ -107,17 +106,10 @@ class ScanNetDataset(torch.utils.data.Dataset):
         distance = depth_to_distance(depth, cam)[None]
         pose_path = d / "pose" / f"{frame}.txt"
         T = check_pose(read_matrix(pose_path, (4, 4), sample), pose_path, sample)
-        image, distance, cam = resize_view(image, distance, cam, self.size)
-        return image, distance, cam, T
+        return View(*resize_view(image, distance, cam, self.size), T)
 
     def __getitem__(self, index: int) -> Sample:
         scene, ref, src = self.pairs[index]
         name = f"{scene}/{ref}"
         views = [self._view(scene, f, name) for f in (ref, src)]
-        return Sample(
-            images=torch.stack([v[0] for v in views]),
-            distances=torch.stack([v[1] for v in views]),
-            cameras=[v[2] for v in views],
-            cam_to_world=torch.from_numpy(np.stack([v[3] for v in views])),
-            name=name,
-        )
+        return sample_from_views(views, name)

@@ -1,155 +1,31 @@
-"""Synthetic multi-view datasets rendered from the procedural worlds, and their presets.
+"""Synthetic multi-view datasets rendered on demand from the procedural worlds.
 
-A preset fixes the world (indoor rooms or a street), the camera (pinhole, ERP, fisheye), the
-rig (how the views of one group are placed) and the sizes. `SyntheticDataset` renders group i
-deterministically from (preset, seed, i) on demand; `fova_warp.data.synth.build_preset` writes
-a dataset to the folder format. Rigs follow the paper's data: ScanNet/DDAD-like pinhole pairs
-for training (FoV 50-90 deg, baselines 0.1-1 m), Matterport360-like ERP pairs within 2 m, and
-KITTI-360-like side-looking fisheye sequences with ~1 m forward motion (third view 1 m back).
+A preset (fova_warp.data.presets) fixes the world (indoor rooms or a street), the camera
+(pinhole, ERP, fisheye), the rig (how the views of one group are placed) and the sizes.
+`SyntheticDataset` renders group i deterministically from (preset, seed, i) on demand;
+`fova_warp.data.prerender.build_preset` writes a dataset to the folder format. Rigs follow
+the paper's data: ScanNet/DDAD-like pinhole pairs for training (FoV 50-90 deg, baselines
+0.1-1 m), Matterport360-like ERP pairs within 2 m, and KITTI-360-like side-looking fisheye
+sequences with ~1 m forward motion (third view 1 m back).
 """
 
 from __future__ import annotations
 
 import math
 import zlib
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 import torch
 
+from fova_warp.cameras import Equirect, Mei, Pinhole
+from fova_warp.data.presets import PresetConfig, get_preset
 from fova_warp.data.render import WarpWorld, camera_rays, render_rays, render_view
+from fova_warp.data.rooms import indoor_scene
 from fova_warp.data.sample import Sample
-from fova_warp.data.scenes import UP, Scene, indoor_scene, street_scene
-
-WORLDS = ("indoor", "outdoor")
-CAMERAS = ("pinhole", "erp", "fisheye")
-RIGS = ("pair", "erp-pairs", "sequence")
-
-
-@dataclass(frozen=True)
-class PresetConfig:
-    """One synthetic dataset's recipe (sizes in pixels, lengths in metres, angles in degrees)."""
-
-    world: str
-    """"indoor" (rooms) or "outdoor" (a street)."""
-    camera: str
-    """"pinhole", "erp" or "fisheye" (KITTI-360-like unified/Mei model, ~190 deg)."""
-    rig: str
-    """"pair": reference + sources at random baselines looking at the same spot; "erp-pairs":
-    upright views within `max_separation`; "sequence": views `step` apart along a heading."""
-    num_samples: int
-    """Groups in the dataset (overridable with --num)."""
-    num_views: int = 2
-    """Views per group (reference first); 2 or 3."""
-    width: int = 128
-    height: int = 96
-    groups_per_scene: int = 8
-    """Groups rendered from one world before the next world is built."""
-    supersample: int = 2
-    """Colour is the mean of s x s sub-pixel rays (antialiasing); distance is the centre ray's."""
-    texture_size: int = 128
-    fov: tuple[float, float] = (50.0, 90.0)
-    """Pinhole horizontal field of view range."""
-    baseline: tuple[float, float] = (0.1, 1.0)
-    """"pair" rig: distance of each source from the reference."""
-    max_separation: float = 2.0
-    """"erp-pairs" rig: sources within this distance of the reference."""
-    step: float = 1.0
-    """"sequence" rig: nominal distance between consecutive views."""
-    look: str = "side"
-    """"sequence" rig: "side" (KITTI-360 fisheyes look sideways) or "forward" (DDAD front camera)."""
-    height_range: tuple[float, float] = (1.0, 1.8)
-    """Camera height above the floor/road."""
-    min_overlap: float = 0.3
-    """"pair" rig: fraction of reference pixels a source must see (else the pose is redrawn)."""
-
-    def __post_init__(self) -> None:
-        for key, allowed in (("world", WORLDS), ("camera", CAMERAS), ("rig", RIGS)):
-            if getattr(self, key) not in allowed:
-                raise ValueError(f"{key}: expected one of {allowed}, got {getattr(self, key)!r}")
-        if self.num_views not in (2, 3):
-            raise ValueError(f"num_views: expected 2 or 3, got {self.num_views}")
-        for key in ("num_samples", "width", "height", "groups_per_scene", "supersample", "texture_size"):
-            v = getattr(self, key)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"{key}: expected a positive int, got {v!r}")
-        if self.texture_size & (self.texture_size - 1):
-            raise ValueError(f"texture_size: expected a power of two, got {self.texture_size}")
-        if self.camera == "erp" and self.width != 2 * self.height:
-            raise ValueError(f"width, height: an ERP preset needs width = 2 * height, got {self.width}x{self.height}")
-        if self.look not in ("side", "forward"):
-            raise ValueError(f"look: expected 'side' or 'forward', got {self.look!r}")
-
-
-PRESETS: dict[str, PresetConfig] = {
-    # ~1-2 min together on a 2-core CPU: the default training set and both test sets
-    "indoor-pinhole-train": PresetConfig(
-        "indoor", "pinhole", "pair", num_samples=320, width=128, height=96, groups_per_scene=10
-    ),
-    "erp-test": PresetConfig(
-        "indoor", "erp", "erp-pairs", num_samples=30, width=256, height=128, groups_per_scene=3, height_range=(1.2, 1.7)
-    ),
-    "fisheye-test": PresetConfig(
-        "indoor",
-        "fisheye",
-        "sequence",
-        num_samples=30,
-        width=192,
-        height=192,
-        groups_per_scene=3,
-        height_range=(1.0, 1.6),
-    ),
-    # the outdoor counterparts (DDAD -> KITTI-360)
-    "outdoor-pinhole-train": PresetConfig(
-        "outdoor",
-        "pinhole",
-        "sequence",
-        num_samples=320,
-        width=160,
-        height=96,
-        groups_per_scene=10,
-        look="forward",
-        height_range=(1.4, 2.0),
-    ),
-    "outdoor-erp-test": PresetConfig(
-        "outdoor",
-        "erp",
-        "erp-pairs",
-        num_samples=30,
-        width=256,
-        height=128,
-        groups_per_scene=3,
-        height_range=(1.5, 2.2),
-    ),
-    "outdoor-fisheye-test": PresetConfig(
-        "outdoor",
-        "fisheye",
-        "sequence",
-        num_samples=30,
-        width=192,
-        height=192,
-        groups_per_scene=3,
-        height_range=(1.4, 2.0),
-    ),
-}
-
-
-def get_preset(name: str | PresetConfig, **overrides: Any) -> PresetConfig:
-    """A preset by name (or a config as is), with fields replaced by non-None `overrides`."""
-    if isinstance(name, PresetConfig):
-        cfg = name
-    elif name in PRESETS:
-        cfg = PRESETS[name]
-    else:
-        raise ValueError(f"preset: unknown name {name!r}; valid presets: {sorted(PRESETS)}")
-    valid = {f for f in PresetConfig.__dataclass_fields__}
-    unknown = sorted(set(overrides) - valid)
-    if unknown:
-        raise ValueError(f"unknown preset field(s) {unknown}; valid fields: {sorted(valid)}")
-    kw = {k: v for k, v in overrides.items() if v is not None}
-    return replace(cfg, **kw) if kw else cfg
-
+from fova_warp.data.scenes import UP, Scene
+from fova_warp.data.street import street_scene
 
 # ------------------------------------------------------------------------------ pose helpers
 
@@ -197,8 +73,6 @@ def _jitter(R: np.ndarray, rng: np.random.Generator, deg: float) -> np.ndarray:
 
 def make_camera(cfg: PresetConfig, rng: np.random.Generator):
     """The camera of one group (all its views share it, as in a real sequence)."""
-    from fova_warp.cameras import Equirect, Mei, Pinhole
-
     w, h = cfg.width, cfg.height
     if cfg.camera == "erp":
         return Equirect(w, h)
