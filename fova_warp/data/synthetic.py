@@ -284,46 +284,58 @@ def place_views(cfg: PresetConfig, world: WarpWorld, camera, rng: np.random.Gene
 def _draw(
     cfg: PresetConfig, scene: Scene, rng: np.random.Generator, probe: _Probe, margin: float
 ) -> list[np.ndarray] | None:
+    """One random draw of a group's poses for `cfg.rig` (reference first), or None if it found no place."""
+    height = rng.uniform(*cfg.height_range)
+    if cfg.rig == "sequence":
+        return _draw_sequence(cfg, scene, rng, margin, height)
+    p0 = _free_position(scene.free_space, rng, height, margin)
+    if p0 is None:
+        return None
+    return _draw_pair(cfg, p0, rng, probe) if cfg.rig == "pair" else _draw_erp_pairs(cfg, p0, rng)
+
+
+def _draw_pair(cfg: PresetConfig, p0: np.ndarray, rng: np.random.Generator, probe: _Probe) -> list[np.ndarray] | None:
+    """Reference at p0; sources at random baselines around it, all looking at the spot it looks at."""
+    yaw = rng.uniform(-math.pi, math.pi)
+    pitch = math.radians(float(np.clip(rng.normal(-5.0, 12.0), -40.0, 30.0)))
+    R0 = look_rotation(direction(yaw, pitch), math.radians(rng.normal(0.0, 3.0)))
+    T0 = pose(R0, p0)
+    dist = probe.distances(T0)
+    if dist.numel() == 0 or not bool(torch.isfinite(dist).any()):
+        return None
+    focus = p0 + R0[:, 2] * float(dist.nan_to_num(nan=float(dist.nanmedian())).median())
+    poses = [T0]
+    for _ in range(cfg.num_views - 1):
+        b = rng.uniform(*cfg.baseline)
+        v = rng.normal(0.0, 1.0, 3) * np.array([1.0, 0.35, 1.0])
+        p = p0 + b * v / np.linalg.norm(v)
+        R = look_rotation(focus - p, math.radians(rng.normal(0.0, 3.0)))
+        poses.append(pose(_jitter(R, rng, 4.0), p))
+    return poses
+
+
+def _draw_erp_pairs(cfg: PresetConfig, p0: np.ndarray, rng: np.random.Generator) -> list[np.ndarray]:
+    """Upright views at random headings: the reference at p0, the sources within `max_separation`."""
+    poses = [pose(look_rotation(direction(rng.uniform(-math.pi, math.pi), 0.0)), p0)]
+    for _ in range(cfg.num_views - 1):
+        sep = cfg.max_separation * math.sqrt(rng.uniform(0.02, 1.0))  # area-uniform within the disc
+        a = rng.uniform(-math.pi, math.pi)
+        p = p0 + np.array([sep * math.sin(a), rng.normal(0.0, 0.05), sep * math.cos(a)])
+        poses.append(pose(look_rotation(direction(rng.uniform(-math.pi, math.pi), 0.0)), p))
+    return poses
+
+
+def _draw_sequence(
+    cfg: PresetConfig, scene: Scene, rng: np.random.Generator, margin: float, height: float
+) -> list[np.ndarray] | None:
+    """A platform moving `step` per frame along a heading; view order ref, +1, -1."""
     fs = scene.free_space
-    hgt = rng.uniform(*cfg.height_range)
-    if cfg.rig == "pair":
-        p0 = _free_position(fs, rng, hgt, margin)
-        if p0 is None:
-            return None
-        yaw = rng.uniform(-math.pi, math.pi)
-        pitch = math.radians(float(np.clip(rng.normal(-5.0, 12.0), -40.0, 30.0)))
-        R0 = look_rotation(direction(yaw, pitch), math.radians(rng.normal(0.0, 3.0)))
-        T0 = pose(R0, p0)
-        dist = probe.distances(T0)
-        if dist.numel() == 0 or not bool(torch.isfinite(dist).any()):
-            return None
-        focus = p0 + R0[:, 2] * float(dist.nan_to_num(nan=float(dist.nanmedian())).median())
-        poses = [T0]
-        for _ in range(cfg.num_views - 1):
-            b = rng.uniform(*cfg.baseline)
-            v = rng.normal(0.0, 1.0, 3) * np.array([1.0, 0.35, 1.0])
-            p = p0 + b * v / np.linalg.norm(v)
-            R = look_rotation(focus - p, math.radians(rng.normal(0.0, 3.0)))
-            poses.append(pose(_jitter(R, rng, 4.0), p))
-        return poses
-    if cfg.rig == "erp-pairs":
-        p0 = _free_position(fs, rng, hgt, margin)
-        if p0 is None:
-            return None
-        poses = [pose(look_rotation(direction(rng.uniform(-math.pi, math.pi), 0.0)), p0)]
-        for _ in range(cfg.num_views - 1):
-            sep = cfg.max_separation * math.sqrt(rng.uniform(0.02, 1.0))  # area-uniform within the disc
-            a = rng.uniform(-math.pi, math.pi)
-            p = p0 + np.array([sep * math.sin(a), rng.normal(0.0, 0.05), sep * math.cos(a)])
-            poses.append(pose(look_rotation(direction(rng.uniform(-math.pi, math.pi), 0.0)), p))
-        return poses
-    # sequence: a platform moving `step` per frame along a heading; view order ref, +1, -1
     if scene.kind == "outdoor":
         x0, x1, _, _, z0, z1 = fs.bounds
-        p0 = np.array([rng.uniform(x0, x1), -hgt, rng.uniform(z0, z1)])
+        p0 = np.array([rng.uniform(x0, x1), -height, rng.uniform(z0, z1)])
         heading = rng.normal(0.0, math.radians(3.0))
     else:
-        p0 = _free_position(fs, rng, hgt, margin)
+        p0 = _free_position(fs, rng, height, margin)
         if p0 is None:
             return None
         heading = rng.uniform(-math.pi, math.pi)
