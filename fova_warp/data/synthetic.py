@@ -1,155 +1,31 @@
-"""Synthetic multi-view datasets rendered from the procedural worlds, and their presets.
+"""Synthetic multi-view datasets rendered on demand from the procedural worlds.
 
-A preset fixes the world (indoor rooms or a street), the camera (pinhole, ERP, fisheye), the
-rig (how the views of one group are placed) and the sizes. `SyntheticDataset` renders group i
-deterministically from (preset, seed, i) on demand; `fova_warp.data.synth.build_preset` writes
-a dataset to the folder format. Rigs follow the paper's data: ScanNet/DDAD-like pinhole pairs
-for training (FoV 50-90 deg, baselines 0.1-1 m), Matterport360-like ERP pairs within 2 m, and
-KITTI-360-like side-looking fisheye sequences with ~1 m forward motion (third view 1 m back).
+A preset (fova_warp.data.presets) fixes the world (indoor rooms or a street), the camera
+(pinhole, ERP, fisheye), the rig (how the views of one group are placed) and the sizes.
+`SyntheticDataset` renders group i deterministically from (preset, seed, i) on demand;
+`fova_warp.data.prerender.build_preset` writes a dataset to the folder format. Rigs follow
+the paper's data: ScanNet/DDAD-like pinhole pairs for training (FoV 50-90 deg, baselines
+0.1-1 m), Matterport360-like ERP pairs within 2 m, and KITTI-360-like side-looking fisheye
+sequences with ~1 m forward motion (third view 1 m back).
 """
 
 from __future__ import annotations
 
 import math
 import zlib
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 import torch
 
+from fova_warp.cameras import Equirect, Mei, Pinhole
+from fova_warp.data.presets import PresetConfig, get_preset
 from fova_warp.data.render import WarpWorld, camera_rays, render_rays, render_view
+from fova_warp.data.rooms import indoor_scene
 from fova_warp.data.sample import Sample
-from fova_warp.data.scenes import UP, Scene, indoor_scene, street_scene
-
-WORLDS = ("indoor", "outdoor")
-CAMERAS = ("pinhole", "erp", "fisheye")
-RIGS = ("pair", "erp-pairs", "sequence")
-
-
-@dataclass(frozen=True)
-class PresetConfig:
-    """One synthetic dataset's recipe (sizes in pixels, lengths in metres, angles in degrees)."""
-
-    world: str
-    """"indoor" (rooms) or "outdoor" (a street)."""
-    camera: str
-    """"pinhole", "erp" or "fisheye" (KITTI-360-like unified/Mei model, ~190 deg)."""
-    rig: str
-    """"pair": reference + sources at random baselines looking at the same spot; "erp-pairs":
-    upright views within `max_separation`; "sequence": views `step` apart along a heading."""
-    num_samples: int
-    """Groups in the dataset (overridable with --num)."""
-    num_views: int = 2
-    """Views per group (reference first); 2 or 3."""
-    width: int = 128
-    height: int = 96
-    groups_per_scene: int = 8
-    """Groups rendered from one world before the next world is built."""
-    supersample: int = 2
-    """Colour is the mean of s x s sub-pixel rays (antialiasing); distance is the centre ray's."""
-    texture_size: int = 128
-    fov: tuple[float, float] = (50.0, 90.0)
-    """Pinhole horizontal field of view range."""
-    baseline: tuple[float, float] = (0.1, 1.0)
-    """"pair" rig: distance of each source from the reference."""
-    max_separation: float = 2.0
-    """"erp-pairs" rig: sources within this distance of the reference."""
-    step: float = 1.0
-    """"sequence" rig: nominal distance between consecutive views."""
-    look: str = "side"
-    """"sequence" rig: "side" (KITTI-360 fisheyes look sideways) or "forward" (DDAD front camera)."""
-    height_range: tuple[float, float] = (1.0, 1.8)
-    """Camera height above the floor/road."""
-    min_overlap: float = 0.3
-    """"pair" rig: fraction of reference pixels a source must see (else the pose is redrawn)."""
-
-    def __post_init__(self) -> None:
-        for key, allowed in (("world", WORLDS), ("camera", CAMERAS), ("rig", RIGS)):
-            if getattr(self, key) not in allowed:
-                raise ValueError(f"{key}: expected one of {allowed}, got {getattr(self, key)!r}")
-        if self.num_views not in (2, 3):
-            raise ValueError(f"num_views: expected 2 or 3, got {self.num_views}")
-        for key in ("num_samples", "width", "height", "groups_per_scene", "supersample", "texture_size"):
-            v = getattr(self, key)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"{key}: expected a positive int, got {v!r}")
-        if self.texture_size & (self.texture_size - 1):
-            raise ValueError(f"texture_size: expected a power of two, got {self.texture_size}")
-        if self.camera == "erp" and self.width != 2 * self.height:
-            raise ValueError(f"width, height: an ERP preset needs width = 2 * height, got {self.width}x{self.height}")
-        if self.look not in ("side", "forward"):
-            raise ValueError(f"look: expected 'side' or 'forward', got {self.look!r}")
-
-
-PRESETS: dict[str, PresetConfig] = {
-    # ~1-2 min together on a 2-core CPU: the default training set and both test sets
-    "indoor-pinhole-train": PresetConfig(
-        "indoor", "pinhole", "pair", num_samples=320, width=128, height=96, groups_per_scene=10
-    ),
-    "erp-test": PresetConfig(
-        "indoor", "erp", "erp-pairs", num_samples=30, width=256, height=128, groups_per_scene=3, height_range=(1.2, 1.7)
-    ),
-    "fisheye-test": PresetConfig(
-        "indoor",
-        "fisheye",
-        "sequence",
-        num_samples=30,
-        width=192,
-        height=192,
-        groups_per_scene=3,
-        height_range=(1.0, 1.6),
-    ),
-    # the outdoor counterparts (DDAD -> KITTI-360)
-    "outdoor-pinhole-train": PresetConfig(
-        "outdoor",
-        "pinhole",
-        "sequence",
-        num_samples=320,
-        width=160,
-        height=96,
-        groups_per_scene=10,
-        look="forward",
-        height_range=(1.4, 2.0),
-    ),
-    "outdoor-erp-test": PresetConfig(
-        "outdoor",
-        "erp",
-        "erp-pairs",
-        num_samples=30,
-        width=256,
-        height=128,
-        groups_per_scene=3,
-        height_range=(1.5, 2.2),
-    ),
-    "outdoor-fisheye-test": PresetConfig(
-        "outdoor",
-        "fisheye",
-        "sequence",
-        num_samples=30,
-        width=192,
-        height=192,
-        groups_per_scene=3,
-        height_range=(1.4, 2.0),
-    ),
-}
-
-
-def get_preset(name: str | PresetConfig, **overrides: Any) -> PresetConfig:
-    """A preset by name (or a config as is), with fields replaced by non-None `overrides`."""
-    if isinstance(name, PresetConfig):
-        cfg = name
-    elif name in PRESETS:
-        cfg = PRESETS[name]
-    else:
-        raise ValueError(f"preset: unknown name {name!r}; valid presets: {sorted(PRESETS)}")
-    valid = {f for f in PresetConfig.__dataclass_fields__}
-    unknown = sorted(set(overrides) - valid)
-    if unknown:
-        raise ValueError(f"unknown preset field(s) {unknown}; valid fields: {sorted(valid)}")
-    kw = {k: v for k, v in overrides.items() if v is not None}
-    return replace(cfg, **kw) if kw else cfg
-
+from fova_warp.data.scenes import UP, Scene
+from fova_warp.data.street import street_scene
 
 # ------------------------------------------------------------------------------ pose helpers
 
@@ -197,8 +73,6 @@ def _jitter(R: np.ndarray, rng: np.random.Generator, deg: float) -> np.ndarray:
 
 def make_camera(cfg: PresetConfig, rng: np.random.Generator):
     """The camera of one group (all its views share it, as in a real sequence)."""
-    from fova_warp.cameras import Equirect, Mei, Pinhole
-
     w, h = cfg.width, cfg.height
     if cfg.camera == "erp":
         return Equirect(w, h)
@@ -410,46 +284,58 @@ def place_views(cfg: PresetConfig, world: WarpWorld, camera, rng: np.random.Gene
 def _draw(
     cfg: PresetConfig, scene: Scene, rng: np.random.Generator, probe: _Probe, margin: float
 ) -> list[np.ndarray] | None:
+    """One random draw of a group's poses for `cfg.rig` (reference first), or None if it found no place."""
+    height = rng.uniform(*cfg.height_range)
+    if cfg.rig == "sequence":
+        return _draw_sequence(cfg, scene, rng, margin, height)
+    p0 = _free_position(scene.free_space, rng, height, margin)
+    if p0 is None:
+        return None
+    return _draw_pair(cfg, p0, rng, probe) if cfg.rig == "pair" else _draw_erp_pairs(cfg, p0, rng)
+
+
+def _draw_pair(cfg: PresetConfig, p0: np.ndarray, rng: np.random.Generator, probe: _Probe) -> list[np.ndarray] | None:
+    """Reference at p0; sources at random baselines around it, all looking at the spot it looks at."""
+    yaw = rng.uniform(-math.pi, math.pi)
+    pitch = math.radians(float(np.clip(rng.normal(-5.0, 12.0), -40.0, 30.0)))
+    R0 = look_rotation(direction(yaw, pitch), math.radians(rng.normal(0.0, 3.0)))
+    T0 = pose(R0, p0)
+    dist = probe.distances(T0)
+    if dist.numel() == 0 or not bool(torch.isfinite(dist).any()):
+        return None
+    focus = p0 + R0[:, 2] * float(dist.nan_to_num(nan=float(dist.nanmedian())).median())
+    poses = [T0]
+    for _ in range(cfg.num_views - 1):
+        b = rng.uniform(*cfg.baseline)
+        v = rng.normal(0.0, 1.0, 3) * np.array([1.0, 0.35, 1.0])
+        p = p0 + b * v / np.linalg.norm(v)
+        R = look_rotation(focus - p, math.radians(rng.normal(0.0, 3.0)))
+        poses.append(pose(_jitter(R, rng, 4.0), p))
+    return poses
+
+
+def _draw_erp_pairs(cfg: PresetConfig, p0: np.ndarray, rng: np.random.Generator) -> list[np.ndarray]:
+    """Upright views at random headings: the reference at p0, the sources within `max_separation`."""
+    poses = [pose(look_rotation(direction(rng.uniform(-math.pi, math.pi), 0.0)), p0)]
+    for _ in range(cfg.num_views - 1):
+        sep = cfg.max_separation * math.sqrt(rng.uniform(0.02, 1.0))  # area-uniform within the disc
+        a = rng.uniform(-math.pi, math.pi)
+        p = p0 + np.array([sep * math.sin(a), rng.normal(0.0, 0.05), sep * math.cos(a)])
+        poses.append(pose(look_rotation(direction(rng.uniform(-math.pi, math.pi), 0.0)), p))
+    return poses
+
+
+def _draw_sequence(
+    cfg: PresetConfig, scene: Scene, rng: np.random.Generator, margin: float, height: float
+) -> list[np.ndarray] | None:
+    """A platform moving `step` per frame along a heading; view order ref, +1, -1."""
     fs = scene.free_space
-    hgt = rng.uniform(*cfg.height_range)
-    if cfg.rig == "pair":
-        p0 = _free_position(fs, rng, hgt, margin)
-        if p0 is None:
-            return None
-        yaw = rng.uniform(-math.pi, math.pi)
-        pitch = math.radians(float(np.clip(rng.normal(-5.0, 12.0), -40.0, 30.0)))
-        R0 = look_rotation(direction(yaw, pitch), math.radians(rng.normal(0.0, 3.0)))
-        T0 = pose(R0, p0)
-        dist = probe.distances(T0)
-        if dist.numel() == 0 or not bool(torch.isfinite(dist).any()):
-            return None
-        focus = p0 + R0[:, 2] * float(dist.nan_to_num(nan=float(dist.nanmedian())).median())
-        poses = [T0]
-        for _ in range(cfg.num_views - 1):
-            b = rng.uniform(*cfg.baseline)
-            v = rng.normal(0.0, 1.0, 3) * np.array([1.0, 0.35, 1.0])
-            p = p0 + b * v / np.linalg.norm(v)
-            R = look_rotation(focus - p, math.radians(rng.normal(0.0, 3.0)))
-            poses.append(pose(_jitter(R, rng, 4.0), p))
-        return poses
-    if cfg.rig == "erp-pairs":
-        p0 = _free_position(fs, rng, hgt, margin)
-        if p0 is None:
-            return None
-        poses = [pose(look_rotation(direction(rng.uniform(-math.pi, math.pi), 0.0)), p0)]
-        for _ in range(cfg.num_views - 1):
-            sep = cfg.max_separation * math.sqrt(rng.uniform(0.02, 1.0))  # area-uniform within the disc
-            a = rng.uniform(-math.pi, math.pi)
-            p = p0 + np.array([sep * math.sin(a), rng.normal(0.0, 0.05), sep * math.cos(a)])
-            poses.append(pose(look_rotation(direction(rng.uniform(-math.pi, math.pi), 0.0)), p))
-        return poses
-    # sequence: a platform moving `step` per frame along a heading; view order ref, +1, -1
     if scene.kind == "outdoor":
         x0, x1, _, _, z0, z1 = fs.bounds
-        p0 = np.array([rng.uniform(x0, x1), -hgt, rng.uniform(z0, z1)])
+        p0 = np.array([rng.uniform(x0, x1), -height, rng.uniform(z0, z1)])
         heading = rng.normal(0.0, math.radians(3.0))
     else:
-        p0 = _free_position(fs, rng, hgt, margin)
+        p0 = _free_position(fs, rng, height, margin)
         if p0 is None:
             return None
         heading = rng.uniform(-math.pi, math.pi)
