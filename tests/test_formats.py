@@ -355,6 +355,7 @@ def test_kitti_pose_lines_and_the_convention_flag(tmp_path, rng):
     for i, pose in inverted.items():
         np.testing.assert_allclose(pose @ c2w[i], np.eye(4), atol=1e-12)
     np.testing.assert_array_equal(load_pose(path, 2), c2w[2])
+    np.testing.assert_array_equal(load_pose(path, "1"), c2w[1])  # as typed on a command line
     with pytest.raises(ValueError, match=r"00\.txt holds 3 poses; pick one with key= \(keys: 0, 1, 2\)"):
         load_pose(path)
 

@@ -16,6 +16,7 @@ import yaml
 
 from . import calibration
 from .calibration import (
+    _OCAM_MARKER,
     CalibrationError,
     _fail,
     _looks_like_colmap,
@@ -53,7 +54,7 @@ _KITTI360_KEYS = ("model_type", "mirror_parameters", "projection_parameters")
 # --------------------------------------------------------------------------- K + coefficients -> camera
 
 
-def camera_from_opencv(
+def _camera_from_opencv(
     path: Path, matrix: Any, coeffs: Any, width: Any, height: Any, family: str | None
 ) -> Pinhole | RadTan | KannalaBrandt:
     """OpenCV's K (3x3) and distortion coefficients -> Pinhole, RadTan or KannalaBrandt.
@@ -73,26 +74,24 @@ def camera_from_opencv(
     size = {"width": _size(path, "image width", width), "height": _size(path, "image height", height)}
     intrinsics = {"fx": k[0, 0], "fy": k[1, 1], "cx": k[0, 2], "cy": k[1, 2], **size}
     family = family or ("fisheye" if d.size == 4 else "radtan")
+    if family == "fisheye" and d.size != 4:
+        raise _fail(path, f"a fisheye (equidistant) camera has 4 coefficients k1..k4, got {d.size}")
+    if family == "radtan" and d.size not in (0, 4, 5, 8, 12, 14):
+        raise _fail(path, f"OpenCV takes 4, 5, 8, 12 or 14 distortion coefficients, got {d.size}")
+    if family == "radtan" and np.any(d[5:] != 0):
+        raise _fail(
+            path,
+            "coefficients past k3 (rational k4..k6, thin prism, tilt) are not zero; "
+            f"RadTan has k1, k2, p1, p2, k3 only: {d.tolist()}",
+        )
     try:
         if family == "fisheye":
-            if d.size != 4:
-                raise _fail(path, f"a fisheye (equidistant) camera has 4 coefficients k1..k4, got {d.size}")
             return KannalaBrandt(**intrinsics, k1=d[0], k2=d[1], k3=d[2], k4=d[3])
-        if d.size not in (0, 4, 5, 8, 12, 14):
-            raise _fail(path, f"OpenCV takes 4, 5, 8, 12 or 14 distortion coefficients, got {d.size}")
-        if np.any(d[5:] != 0):
-            raise _fail(
-                path,
-                "coefficients past k3 (rational k4..k6, thin prism, tilt) are not zero; "
-                f"RadTan has k1, k2, p1, p2, k3 only: {d.tolist()}",
-            )
         if not np.any(d):
             return Pinhole(**intrinsics)
         k1, k2, p1, p2, k3 = np.concatenate([d[:5], np.zeros(5 - min(d.size, 5))])
         return RadTan(**intrinsics, k1=k1, k2=k2, p1=p1, p2=p2, k3=k3)
-    except ValueError as err:
-        if isinstance(err, CalibrationError):
-            raise
+    except ValueError as err:  # the camera's own checks (fx > 0, ...)
         raise _fail(path, str(err)) from None
 
 
@@ -141,6 +140,7 @@ def read_opencv_calibration(path: str | Path) -> Pinhole | RadTan | KannalaBrand
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"calibration file {path} does not exist")
+    fs = None
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
         if not fs.isOpened():
@@ -160,11 +160,13 @@ def read_opencv_calibration(path: str | Path) -> Pinhole | RadTan | KannalaBrand
             family = _family(path, model.string() if model.isString() else model.real())
         elif not flag.isNone():
             family = "fisheye" if flag.real() != 0 else "radtan"
-        fs.release()
     except (cv2.error, SystemError) as err:  # cv2 raises SystemError with the parse error as cause
         cause = err.__cause__ or err
         raise _fail(path, f"corrupt OpenCV FileStorage file ({str(cause).strip().splitlines()[-1]})") from None
-    return camera_from_opencv(path, matrix, coeffs, width, height, family)
+    finally:
+        if fs is not None:
+            fs.release()
+    return _camera_from_opencv(path, matrix, coeffs, width, height, family)
 
 
 def _opencv_node(fs: cv2.FileStorage, names: tuple[str, ...]) -> cv2.FileNode | None:
@@ -217,7 +219,7 @@ def read_ros_camera_info(path: str | Path) -> Pinhole | RadTan | KannalaBrandt:
     if model is None:
         raise _fail(path, f"distortion_coefficients without a distortion_model ({', '.join(ROS_DISTORTION_MODELS)})")
     family = _family(path, model, ROS_DISTORTION_MODELS)
-    return camera_from_opencv(path, matrix, coeffs, data["image_width"], data["image_height"], family)
+    return _camera_from_opencv(path, matrix, coeffs, data["image_width"], data["image_height"], family)
 
 
 def _ros_matrix(path: Path, data: dict[str, Any], key: str, shape: tuple[int, int] | None) -> np.ndarray:
@@ -320,7 +322,7 @@ def load_camera(path: str | Path, *, camera_id: int | None = None, image_name: s
             raise FileNotFoundError(f"{path} is a folder without a COLMAP cameras.txt")
         path = path / "cameras.txt"
     text = _read_text(path)
-    if _looks_like_colmap(text):
+    if _OCAM_MARKER not in text and _looks_like_colmap(text):  # calibration's order: OCamCalib first
         return _colmap_camera(path, None if camera_id is None else int(camera_id), image_name)
     if camera_id is not None or image_name is not None:
         raise _fail(path, "camera_id= and image_name= apply to COLMAP cameras.txt only")

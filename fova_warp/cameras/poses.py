@@ -297,11 +297,14 @@ def load_pose(
 
 
 def match_key(keys: Iterable[PoseKey], key: PoseKey, path: str | Path) -> PoseKey:
-    """The entry of `keys` that `key` names: itself, else for a name the unique key that is a
-    path suffix of it or has its file name. ValueError naming `path` and listing keys otherwise."""
+    """The entry of `keys` that `key` names: itself (a digit string names a line index), else for
+    a name the unique key that is a path suffix of it or has its file name. ValueError naming
+    `path` and listing the keys otherwise."""
     keys = list(keys)
     if key in keys:
         return key
+    if isinstance(key, str) and key.strip().isdigit() and int(key) in keys:
+        return int(key)  # a line index typed on a command line
     if isinstance(key, str):
         text = Path(key).as_posix()
         names = [k for k in keys if isinstance(k, str)]
