@@ -150,7 +150,8 @@ def test_scannet_errors_name_the_file_and_the_expected_layout(tmp_path, rng):
 # ------------------------------------------------------------------ DDAD (resized export)
 
 
-def write_ddad(root, rng, n=8, h=76, w=121):
+def write_ddad(root, rng, n=8, h=76, w=121, layout="npz"):
+    """layout: "npz" (arrays values, xy) or "structured" (a .npy with fields values, xy)."""
     scene = root / "000150"
     cams = ["CAMERA_01", "LIDAR"]
     intr = {"fx": 1060.0, "fy": 1058.0, "cx": 964.3, "cy": 606.2, "skew": 0.0, "fov": -1.0}
@@ -176,13 +177,19 @@ def write_ddad(root, rng, n=8, h=76, w=121):
         xy = np.array([[100, 200], [964, 606], [965, 607], [1935, 1215]], np.uint16)  # (col, row) at 1936x1216
         values = np.array([12.5, 30.0, 20.0, 7.25], np.float32)
         (scene / "depth" / "CAMERA_01").mkdir(parents=True, exist_ok=True)
-        np.save(scene / "depth" / "CAMERA_01" / f"{stamp}.npy", {"values": values, "xy": xy})
+        if layout == "npz":
+            np.savez(scene / "depth" / "CAMERA_01" / f"{stamp}.npz", values=values, xy=xy)
+        else:
+            points = np.zeros(len(values), [("values", np.float32), ("xy", np.uint16, (2,))])
+            points["values"], points["xy"] = values, xy
+            np.save(scene / "depth" / "CAMERA_01" / f"{stamp}.npy", points)
     (scene / "scene_5f3e.json").write_text(json.dumps({"name": "000150", "data": data[::-1]}))  # any order
     return intr, poses, stems
 
 
-def test_ddad_groups_at_one_metre_and_sparse_lidar_depth(tmp_path, rng):
-    intr, poses, stems = write_ddad(tmp_path, rng)
+@pytest.mark.parametrize("layout", ["npz", "structured"])
+def test_ddad_groups_at_one_metre_and_sparse_lidar_depth(tmp_path, rng, layout):
+    intr, poses, stems = write_ddad(tmp_path, rng, layout=layout)
     ds = DDADDataset(tmp_path, split="val", views=3, cameras=("CAMERA_01",))
     assert len(ds) == 6  # frames 1..6 have a frame ahead and one behind within 5
     assert ds.samples[0][1] == [1, 3, 0]  # 1 m ahead; behind, only frame 0 (0.5 m) is there
@@ -212,10 +219,16 @@ def test_ddad_errors(tmp_path, rng):
     with pytest.raises(FileNotFoundError, match="000000"):
         DDADDataset(tmp_path, split="train")
     _, _, stems = write_ddad(tmp_path, rng)
-    np.save(tmp_path / "000150" / "depth" / "CAMERA_01" / f"{stems[2]}.npy", np.zeros(3))
+    np.savez(tmp_path / "000150" / "depth" / "CAMERA_01" / f"{stems[2]}.npz", values=np.zeros(3))
     ds = DDADDataset(tmp_path, split="val")
-    with pytest.raises(DatasetFileError, match=rf"sample '000150/CAMERA_01/{stems[2]}'.*{stems[2]}\.npy"):
+    with pytest.raises(DatasetFileError, match=rf"sample '000150/CAMERA_01/{stems[2]}'.*{stems[2]}\.npz"):
         ds[2]
+    # the export's pickled dict is refused by name, with what to convert it to
+    depth = tmp_path / "000150" / "depth" / "CAMERA_01"
+    (depth / f"{stems[3]}.npz").unlink()
+    np.save(depth / f"{stems[3]}.npy", {"values": np.zeros(1, np.float32), "xy": np.zeros((1, 2), np.uint16)})
+    with pytest.raises(DatasetFileError, match=rf"{stems[3]}\.npy holds Python objects.*never unpickled.*\.npz"):
+        DDADDataset(tmp_path, split="val")[3]
 
 
 # ------------------------------------------------------------------ Matterport360

@@ -6,8 +6,15 @@ Layout::
                                                 for cameras, datum.image.filename / .pose
     ROOT/<scene>/calibration/<hash>.json        names[], intrinsics[] ({fx, fy, cx, cy} at 1936x1216)
     ROOT/<scene>/rgb/<CAMERA_xx>/<stamp>.jpg    resized to 968x608
-    ROOT/<scene>/depth/<CAMERA_xx>/<stamp>.npy  pickled dict {"values": (N,) z-depth in metres,
-                                                "xy": (N, 2) uint16 (column, row) at 1936x1216}
+    ROOT/<scene>/depth/<CAMERA_xx>/<stamp>.npz  arrays "values": (N,) z-depth in metres and
+                                                "xy": (N, 2) uint16 (column, row) at 1936x1216
+                                                (or <stamp>.npy: a structured array with fields
+                                                "values" and "xy" (2,), or the same .npz archive)
+
+The export script writes each depth file as a pickled dict in a .npy; pickle is never loaded
+here (unpickling a data file runs code it names), so such a file is refused by name. Convert
+an export you trust once, e.g. for each file p:
+`d = np.load(p, allow_pickle=True)[()]; np.savez(p.with_suffix(".npz"), values=d["values"], xy=d["xy"])`.
 
 Each of the six cameras is its own monocular sequence; the source is the frame within the next
 5 closest to 1 m away, a third view the same backwards (the paper's protocol). Sparse LiDAR
@@ -32,6 +39,15 @@ from fova_warp.data.sample import Sample, depth_to_distance
 CAMERAS = ("CAMERA_01", "CAMERA_05", "CAMERA_06", "CAMERA_07", "CAMERA_08", "CAMERA_09")
 FULL_SIZE = (1216, 1936)  # (height, width) the intrinsics and LiDAR coordinates refer to
 SPLITS = {"train": range(0, 150), "val": range(150, 200), "test": range(150, 200)}
+
+
+_CONVERT_TO = "an .npz with arrays 'values' (N,) and 'xy' (N, 2) (see fova_warp.data.ddad)"
+
+
+def _depth_file(folder: Path, stem: str) -> Path:
+    """<stem>.npz if there is one, else <stem>.npy."""
+    npz = folder / f"{stem}.npz"
+    return npz if npz.is_file() else folder / f"{stem}.npy"
 
 
 def dgp_pose(p: dict) -> np.ndarray:
@@ -124,7 +140,7 @@ class DDADDataset(torch.utils.data.Dataset):
                 (stem, T)
                 for _, stem, T in seq
                 if (scene_dir / "rgb" / cam / f"{stem}.jpg").is_file()
-                and (scene_dir / "depth" / cam / f"{stem}.npy").is_file()
+                and _depth_file(scene_dir / "depth" / cam, stem).is_file()
             ]
             k = intrinsics[cam]
             K = (float(k["fx"]), float(k["fy"]), float(k["cx"]), float(k["cy"]))
@@ -143,14 +159,15 @@ class DDADDataset(torch.utils.data.Dataset):
         sy, sx = h / FULL_SIZE[0], w / FULL_SIZE[1]
         fx, fy, cx, cy = seq["K"]
         cam = Pinhole(fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5, w, h)
-        dpath = d / "depth" / seq["camera"] / f"{stem}.npy"
-        raw = load_npy(dpath, sample, allow_pickle=True)
+        dpath = _depth_file(d / "depth" / seq["camera"], stem)
+        sparse = load_npy(dpath, sample, convert_to=_CONVERT_TO)
         try:
-            sparse = raw[()] if isinstance(raw, np.ndarray) and raw.dtype == object else raw
             xy = np.asarray(sparse["xy"], np.float64).reshape(-1, 2)
             values = np.asarray(sparse["values"], np.float64).reshape(-1)
         except (KeyError, TypeError, IndexError, ValueError) as e:
-            raise DatasetFileError(f"sample {sample!r}: {dpath}: expected a dict with 'xy' and 'values' ({e!r})") from e
+            raise DatasetFileError(
+                f"sample {sample!r}: {dpath}: expected arrays 'xy' and 'values' ({e!r}); {_CONVERT_TO}"
+            ) from e
         if xy.shape[0] != values.shape[0]:
             raise DatasetFileError(f"sample {sample!r}: {dpath}: {xy.shape[0]} points but {values.shape[0]} values")
         col = np.clip(np.round((xy[:, 0] + 0.5) * sx - 0.5), 0, w - 1).astype(np.int64)

@@ -80,11 +80,8 @@ class FolderMeta:
 
 
 def read_image(path: Path, sample: str = "") -> torch.Tensor:
-    """8-bit or 16-bit RGB file -> (3, H, W) float32 in [0, 1]."""
-    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.is_file() else None
-    if raw is None:
-        why = "missing" if not path.exists() else "corrupt or not an image"
-        raise DatasetFileError(f"{_what(sample)}cannot read image {path} ({why})")
+    """8-bit or 16-bit RGB file -> (3, H, W) float32 in [0, 1]; a truncated PNG or JPEG is an error."""
+    raw = decode_image_file(path, sample)
     if raw.ndim == 2:
         raw = np.repeat(raw[..., None], 3, 2)
     if raw.shape[2] == 4:
@@ -92,6 +89,78 @@ def read_image(path: Path, sample: str = "") -> torch.Tensor:
     scale = 65535.0 if raw.dtype == np.uint16 else 255.0
     rgb = np.ascontiguousarray(raw[..., ::-1]).astype(np.float32) / scale
     return torch.from_numpy(rgb).permute(2, 0, 1).contiguous()
+
+
+def decode_image_file(path: Path, sample: str = "", flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
+    """The file's pixels as cv2 decodes them (BGR order), after `image_truncation` passed on its bytes.
+
+    DatasetFileError naming the file if it is missing, truncated or not an image.
+    """
+    data = path.read_bytes() if path.is_file() else None
+    problem = "missing" if data is None else image_truncation(data)
+    raw = None if problem else cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    if raw is None:
+        why = problem or ("missing" if not path.exists() else "corrupt or not an image")
+        raise DatasetFileError(f"{_what(sample)}cannot read image {path} ({why})")
+    return raw
+
+
+def image_truncation(data: bytes) -> str | None:
+    """Why a PNG or JPEG file's bytes stop before the image's end, or None if they do not.
+
+    libjpeg fills the missing rows of a cut JPEG with grey and only warns, and libpng can accept
+    a PNG cut after its pixel data, so completeness is checked on the container: a PNG's chunks
+    must run whole up to IEND, a JPEG's segments and scans up to the EOI marker (bytes after it,
+    which some cameras append, are fine). Other formats pass: their decoders are left to judge.
+    """
+    if data.startswith(b"\x89PNG\r\n\x1a\n"):
+        return _png_truncation(data)
+    if data.startswith(b"\xff\xd8"):
+        return _jpeg_truncation(data)
+    return None
+
+
+def _png_truncation(data: bytes) -> str | None:
+    pos = 8
+    while pos + 8 <= len(data):
+        length = int.from_bytes(data[pos : pos + 4], "big")
+        kind = data[pos + 4 : pos + 8]
+        pos += 12 + length  # length, type, data, CRC
+        if pos > len(data):
+            return f"truncated PNG: chunk {kind.decode('latin-1')!r} runs past the end of the file"
+        if kind == b"IEND":
+            return None
+    return "truncated PNG: no IEND chunk"
+
+
+def _jpeg_truncation(data: bytes) -> str | None:
+    pos, n = 2, len(data)
+    while pos + 2 <= n:
+        if data[pos] != 0xFF:
+            return f"corrupt JPEG: expected a marker at byte {pos}"
+        marker = data[pos + 1]
+        if marker == 0xD9:  # EOI
+            return None
+        if marker == 0xFF:  # fill byte before a marker
+            pos += 1
+            continue
+        if 0xD0 <= marker <= 0xD7 or marker == 0x01:  # markers without a length
+            pos += 2
+            continue
+        if pos + 4 > n:
+            break
+        pos += 2 + int.from_bytes(data[pos + 2 : pos + 4], "big")
+        if marker == 0xDA:  # start of scan: entropy-coded data up to the next marker other than RSTn
+            while True:
+                pos = data.find(b"\xff", pos)
+                if pos < 0 or pos + 1 >= n:
+                    return "truncated JPEG: the scan data stops before the end-of-image marker"
+                nxt = data[pos + 1]
+                if nxt == 0x00 or 0xD0 <= nxt <= 0xD7:  # a stuffed 0xFF byte or a restart marker
+                    pos += 2
+                    continue
+                break
+    return "truncated JPEG: no end-of-image marker"
 
 
 def write_image(path: Path, image: torch.Tensor) -> None:
@@ -102,25 +171,71 @@ def write_image(path: Path, image: torch.Tensor) -> None:
         raise OSError(f"could not write image {path}")
 
 
-def load_npy(path: Path, sample: str = "", **kw: Any) -> Any:
+def load_npy(path: Path, sample: str = "", convert_to: str = "a plain numeric array") -> Any:
+    """A .npy array or .npz archive, never unpickled: a file needing pickle (object arrays) is an error.
+
+    Unpickling a data file runs whatever code it names, so such a file is refused by name;
+    `convert_to` says in the message what the file should be converted to.
+    """
     if not path.is_file():
         raise DatasetFileError(f"{_what(sample)}missing file {path}")
     try:
-        return np.load(path, **kw)
+        data = np.load(path, allow_pickle=False)
+        if isinstance(data, np.lib.npyio.NpzFile):
+            with data:
+                data = {k: _npz_member(data, k, path, sample, convert_to) for k in data.files}
+        return data
+    except DatasetFileError:
+        raise
+    except ValueError as e:
+        if _needs_pickle(path):
+            raise DatasetFileError(_pickle_refused(path, sample, convert_to)) from None
+        raise DatasetFileError(f"{_what(sample)}corrupt file {path}: {e}") from e
     except Exception as e:  # numpy raises several types for truncated or foreign files
         raise DatasetFileError(f"{_what(sample)}corrupt file {path}: {e}") from e
+
+
+def _npz_member(archive: Any, key: str, path: Path, sample: str, convert_to: str) -> np.ndarray:
+    with archive.zip.open(f"{key}.npy") as f:
+        if _header_dtype(f).hasobject:
+            raise DatasetFileError(_pickle_refused(path, sample, convert_to, member=key))
+    return archive[key]
+
+
+def _needs_pickle(path: Path) -> bool:
+    try:
+        with path.open("rb") as f:
+            return _header_dtype(f).hasobject
+    except (OSError, ValueError):
+        return False
+
+
+def _header_dtype(f: Any) -> np.dtype:
+    """The dtype a .npy stream's header declares (reads the header only, never the data)."""
+    version = np.lib.format.read_magic(f)
+    read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+    return read(f)[2]
+
+
+def _pickle_refused(path: Path, sample: str, convert_to: str, member: str = "") -> str:
+    what = f"member {member!r} of {path}" if member else str(path)
+    return (
+        f"{_what(sample)}{what} holds Python objects that only pickle can read, and data files are "
+        f"never unpickled (unpickling runs code the file names); convert it to {convert_to}"
+    )
 
 
 def _what(sample: str) -> str:
     return f"sample {sample!r}: " if sample else ""
 
 
-def _lines(path: Path) -> list[list[str]]:
+def _lines(path: Path) -> list[tuple[int, list[str]]]:
+    """(line number from 1, fields) of each line that is not blank or a `#` comment."""
     out = []
-    for line in path.read_text().splitlines():
+    for number, line in enumerate(path.read_text().splitlines(), 1):
         line = line.strip()
         if line and not line.startswith("#"):
-            out.append(line.split())
+            out.append((number, line.split()))
     return out
 
 
@@ -157,21 +272,40 @@ def read_frames(path: Path) -> dict[str, tuple[str, np.ndarray]]:
     if not path.is_file():
         raise FileNotFoundError(f"expected the frame list {path}")
     frames: dict[str, tuple[str, np.ndarray]] = {}
-    for k, parts in enumerate(_lines(path)):
+    for number, parts in _lines(path):
+        where = f"{path}: line {number}"
         if len(parts) != 18:
-            raise DatasetFileError(
-                f"{path}: line {k + 1} has {len(parts)} fields; expected <frame> <camera> and 16 pose numbers"
-            )
+            raise DatasetFileError(f"{where} has {len(parts)} fields; expected <frame> <camera> and 16 pose numbers")
         try:
             T = np.array([float(x) for x in parts[2:]], np.float64).reshape(4, 4)
         except ValueError as e:
-            raise DatasetFileError(f"{path}: frame {parts[0]!r}: bad pose number ({e})") from e
-        if not np.all(np.isfinite(T)) or not np.allclose(T[3], [0, 0, 0, 1]):
-            raise DatasetFileError(f"{path}: frame {parts[0]!r}: pose must be finite with last row 0 0 0 1")
+            raise DatasetFileError(f"{where}: frame {parts[0]!r}: bad pose number ({e})") from e
+        problem = pose_problem(T)
+        if problem:
+            raise DatasetFileError(f"{where}: frame {parts[0]!r}: {problem}")
         if parts[0] in frames:
-            raise DatasetFileError(f"{path}: frame {parts[0]!r} listed twice")
+            raise DatasetFileError(f"{where}: frame {parts[0]!r} listed twice")
         frames[parts[0]] = (parts[1], T)
     return frames
+
+
+def pose_problem(T: np.ndarray, tol: float = 1e-4) -> str | None:
+    """What keeps a (4, 4) cam_to_world from being a rigid pose, or None.
+
+    tol bounds |R^T R - I|: loose enough for rotations printed with six decimals, tight
+    enough to catch a scale or shear that would silently bend every warp.
+    """
+    if not np.all(np.isfinite(T)):
+        return "pose must be finite (it holds NaN or inf)"
+    if not np.allclose(T[3], [0, 0, 0, 1]):
+        return f"pose must have last row 0 0 0 1, got {T[3].tolist()}"
+    R = T[:3, :3]
+    err = float(np.abs(R.T @ R - np.eye(3)).max())
+    if err > tol:
+        return f"pose rotation is not orthonormal (|R^T R - I| = {err:.3g} > {tol:g})"
+    if np.linalg.det(R) < 0:
+        return "pose rotation is a reflection (det R < 0), not a rotation"
+    return None
 
 
 class FolderDataset(torch.utils.data.Dataset):
@@ -193,15 +327,15 @@ class FolderDataset(torch.utils.data.Dataset):
         if not gpath.is_file():
             raise FileNotFoundError(f"expected the group list {gpath}")
         self.groups: list[list[str]] = []
-        for k, parts in enumerate(_lines(gpath)):
+        for number, parts in _lines(gpath):
             if len(parts) < 2:
-                raise DatasetFileError(f"{gpath}: line {k + 1}: a group needs a reference and at least one source")
+                raise DatasetFileError(f"{gpath}: line {number}: a group needs a reference and at least one source")
             missing = [f for f in parts if f not in self.frames]
             if missing:
-                raise DatasetFileError(f"{gpath}: line {k + 1}: frame(s) {missing} are not in frames.txt")
+                raise DatasetFileError(f"{gpath}: line {number}: frame(s) {missing} are not in frames.txt")
             if views is not None and len(parts) < views:
                 raise ValueError(
-                    f"views: {views} asked, but {gpath} line {k + 1} has only {len(parts)} frames "
+                    f"views: {views} asked, but {gpath} line {number} has only {len(parts)} frames "
                     "(build 3-view synthetic sets with views=3)"
                 )
             self.groups.append(parts if views is None else parts[:views])

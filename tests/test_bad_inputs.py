@@ -1,0 +1,350 @@
+"""Bad inputs as a careful user would try them (issue #32): one table row per probe.
+
+Each row builds its inputs under a fresh folder (`setup`), runs the probe (`call`) and expects
+one error type whose message names what is wrong (`names`: the file, argument, key or line).
+Every row also checks that nothing on disk was lost: each file that existed before the probe
+still exists with the same bytes afterwards. To add a probe, append a `Case`; a command line is
+probed through `run_cli`, which turns a non-zero exit code into `CliFailed` (its message holds
+the exit code and stderr).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import shlex
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+
+from fova_warp.cameras import CalibrationError, load_camera, read_colmap_cameras
+from fova_warp.data.ddad import DDADDataset
+from fova_warp.data.folder import DatasetFileError, FolderDataset, read_image
+from fova_warp.data.synth import main as synth_main
+
+
+@dataclass(frozen=True)
+class Case:
+    """One probe: `call(setup(folder))` must raise `error` whose message contains each of `names`."""
+
+    name: str
+    setup: Callable[[Path], Any]
+    """Writes the inputs under the (empty) folder; returns what `call` takes."""
+    call: Callable[[Any], Any]
+    error: type[BaseException]
+    names: tuple[str, ...]
+    """Texts the message must contain (file names, keys, line numbers); all, in any order."""
+    never_written: tuple[str, ...] = ()
+    """Paths (relative to the folder) that must not exist afterwards (e.g. an exploit's marker)."""
+
+
+class CliFailed(Exception):
+    """A command line that exited non-zero; str() is "rc <code>: <stderr>"."""
+
+
+def run_cli(main: Callable[[Sequence[str]], int], argv: Sequence[str]) -> int:
+    """Run `main(argv)` in-process; CliFailed on a non-zero exit code (argparse's included)."""
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err):
+            rc = main([str(a) for a in argv])
+    except SystemExit as e:
+        rc = e.code if isinstance(e.code, int) else 1
+    if rc:
+        raise CliFailed(f"rc {rc}: {err.getvalue()}")
+    return rc
+
+
+# --------------------------------------------------------------------------- fixtures
+
+
+def write_text(path: Path, text: str) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    return path
+
+
+def write_image_file(path: Path, h: int = 48, w: int = 64) -> Path:
+    rng = np.random.default_rng(7)
+    img = cv2.GaussianBlur(rng.integers(0, 255, (h, w, 3), dtype=np.uint8), (5, 5), 2)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    assert cv2.imwrite(str(path), img)
+    return path
+
+
+def truncated(path: Path, cut: int) -> Path:
+    """`path` less its last `cut` bytes (a download or copy that stopped early)."""
+    data = path.read_bytes()
+    path.write_bytes(data[:-cut])
+    return path
+
+
+class RunsShell:
+    """Pickles as a call to os.system: what a hostile data file would hold."""
+
+    def __init__(self, command: str) -> None:
+        self.command = command
+
+    def __reduce__(self):
+        return os.system, (self.command,)
+
+
+def write_ddad(root: Path, depth: Callable[[Path, int], None]) -> Path:
+    """One DDAD scene (the export's layout), two frames 1 m apart; depth(stem, k) writes each depth file."""
+    scene = root / "000150"
+    write_text(
+        scene / "calibration" / "c0.json",
+        json.dumps({"names": ["CAMERA_01"], "intrinsics": [{"fx": 1000.0, "fy": 1000.0, "cx": 968.0, "cy": 608.0}]}),
+    )
+    data = []
+    for k in range(2):
+        stamp = str(1000 + k)
+        pose = {"translation": {"x": 0.0, "y": 0.0, "z": float(k)}, "rotation": {"qw": 1.0, "qx": 0, "qy": 0, "qz": 0}}
+        data.append(
+            {
+                "id": {"name": "CAMERA_01", "timestamp": stamp},
+                "datum": {"image": {"filename": f"{stamp}.jpg", "pose": pose}},
+            }
+        )
+        write_image_file(scene / "rgb" / "CAMERA_01" / f"{stamp}.jpg", 38, 60)
+        (scene / "depth" / "CAMERA_01").mkdir(parents=True, exist_ok=True)
+        depth(scene / "depth" / "CAMERA_01" / stamp, k)
+    write_text(scene / "scene_0.json", json.dumps({"data": data}))
+    return root
+
+
+def ddad_with_pickled_depth(root: Path) -> Path:
+    marker = root / "pwned"
+
+    def depth(stem: Path, k: int) -> None:
+        np.save(stem.with_suffix(".npy"), np.array(RunsShell(f"touch {shlex.quote(str(marker))}"), dtype=object))
+
+    return write_ddad(root / "ddad", depth)
+
+
+def ddad_with_pickled_npz_member(root: Path) -> Path:
+    marker = root / "pwned"
+
+    def depth(stem: Path, k: int) -> None:
+        evil = np.array([RunsShell(f"touch {shlex.quote(str(marker))}")], dtype=object)
+        np.savez(stem.with_suffix(".npz"), values=evil, xy=np.zeros((1, 2), np.uint16))
+
+    return write_ddad(root / "ddad", depth)
+
+
+def user_folder(root: Path) -> list[str]:
+    out = root / "mine"
+    write_text(out / "notes.txt", "a user's file, not a dataset\n")
+    write_text(out / "images" / "holiday.png", "not really a png\n")
+    return ["--preset", "erp-test", "--out", out, "--num", "1", "--size", "16x8", "--quiet", "--force"]
+
+
+def other_folder_dataset(root: Path) -> list[str]:
+    """A user's own folder dataset (no `synth` record in dataset.yaml), with files named like the tool's."""
+    out = root / "capture"
+    write_text(out / "dataset.yaml", "format: fova-folder\nversion: 1\n")
+    write_text(out / "frames.txt", "g00000_v0 cam 1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1\n")
+    return ["--preset", "erp-test", "--out", out, "--num", "1", "--size", "16x8", "--quiet", "--force"]
+
+
+CAMERA_HEAD = "model: pinhole\nwidth: 64\nheight: 48\n"
+K_ROWS = "50 0 31.5\n0 50 23.5\n0 0 1\n"
+OCAM = (
+    "#polynomial coefficients for the DIRECT mapping function (ocam_model.ss in MATLAB).\n\n"
+    "{ss}\n\n#polynomial coefficients for the inverse mapping function (ocam_model.invpol in MATLAB).\n\n"
+    '{invpol}\n\n#center: "row" and "column", starting from 0 (C convention)\n\n24.0 32.0\n\n'
+    '#affine parameters "c", "d", "e"\n\n1.0 0.0 0.0\n\n#image size: "height" and "width"\n\n{size}\n'
+)
+
+
+def ocam_file(root: Path, ss: str = "3 -40.0 0.0 0.01", invpol: str = "2 50.0 10.0", size: str = "48 64") -> Path:
+    return write_text(root / "calib_results.txt", OCAM.format(ss=ss, invpol=invpol, size=size))
+
+
+def folder_with_pose(root: Path, pose: str) -> Path:
+    """A folder dataset whose frames.txt line 3 (after a comment line) holds `pose`."""
+    ds = root / "capture"
+    write_text(ds / "dataset.yaml", "format: fova-folder\nversion: 1\n")
+    write_text(ds / "cameras" / "cam.yaml", CAMERA_HEAD + "fx: 50\nfy: 50\ncx: 31.5\ncy: 23.5\n")
+    write_text(ds / "frames.txt", "# frame camera pose\nf0 cam 1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1\n" + f"f1 cam {pose}\n")
+    write_text(ds / "groups.txt", "f0 f1\n")
+    return ds
+
+
+def folder_with_image(root: Path, ext: str, cut: int) -> Path:
+    ds = folder_with_pose(root, "1 0 0 0.5 0 1 0 0 0 0 1 0 0 0 0 1")
+    for f in ("f0", "f1"):
+        write_image_file(ds / "images" / f"{f}{ext}")
+    truncated(ds / "images" / f"f1{ext}", cut)
+    return ds
+
+
+ROT_Z = "0.8 -0.6 0 0 0.6 0.8 0 0 0 0 1 0 0 0 0 1"
+
+CASES = [
+    # --- item 1: data files are never unpickled
+    Case(
+        "ddad_depth_npy_holding_a_pickle_is_refused_unrun",
+        ddad_with_pickled_depth,
+        lambda root: DDADDataset(root, split="val")[0],
+        DatasetFileError,
+        ("1000.npy", "pickle", ".npz"),
+        never_written=("pwned",),
+    ),
+    Case(
+        "ddad_depth_npz_with_an_object_member_is_refused_unrun",
+        ddad_with_pickled_npz_member,
+        lambda root: DDADDataset(root, split="val")[0],
+        DatasetFileError,
+        ("1000.npz", "pickle", "values"),
+        never_written=("pwned",),
+    ),
+    # --- item 2: synth --force deletes only what the tool wrote
+    Case(
+        "synth_force_refuses_a_folder_holding_a_users_files",
+        user_folder,
+        lambda argv: run_cli(synth_main, argv),
+        CliFailed,
+        ("rc 2", "mine", "notes.txt", "images/holiday.png"),
+    ),
+    Case(
+        "synth_force_refuses_a_folder_dataset_it_did_not_build",
+        other_folder_dataset,
+        lambda argv: run_cli(synth_main, argv),
+        CliFailed,
+        ("rc 2", "capture", "not built by"),
+    ),
+    # --- item 3: truncated images are refused by name
+    Case(
+        "truncated_jpeg_is_refused",
+        lambda root: truncated(write_image_file(root / "photo.jpg"), 400),
+        read_image,
+        DatasetFileError,
+        ("photo.jpg", "truncated"),
+    ),
+    Case(
+        "truncated_png_is_refused",
+        lambda root: truncated(write_image_file(root / "frame.png"), 12),
+        read_image,
+        DatasetFileError,
+        ("frame.png", "truncated"),
+    ),
+    Case(
+        "folder_dataset_with_a_truncated_jpeg_names_the_sample_and_file",
+        lambda root: folder_with_image(root, ".jpg", 300),
+        lambda ds: FolderDataset(ds)[0],
+        DatasetFileError,
+        ("sample 'f0'", "f1.jpg", "truncated"),
+    ),
+    # --- item 4: calibration files
+    Case(
+        "calibration_yaml_bool_focal_is_refused",
+        lambda root: write_text(root / "cam.yaml", CAMERA_HEAD + "fx: true\nfy: 50\ncx: 31.5\ncy: 23.5\n"),
+        load_camera,
+        CalibrationError,
+        ("cam.yaml", "fx", "True"),
+    ),
+    Case(
+        "calibration_yaml_quoted_number_is_refused",
+        lambda root: write_text(root / "cam.yaml", CAMERA_HEAD + "fx: 50\nfy: '50'\ncx: 31.5\ncy: 23.5\n"),
+        load_camera,
+        CalibrationError,
+        ("cam.yaml", "fy", "'50'"),
+    ),
+    Case(
+        "calibration_yaml_bool_distortion_is_refused",
+        lambda root: write_text(
+            root / "cam.yaml", "model: radtan\nwidth: 64\nheight: 48\nfx: 50\nfy: 50\ncx: 31.5\ncy: 23.5\nk1: false\n"
+        ),
+        load_camera,
+        CalibrationError,
+        ("cam.yaml", "k1"),
+    ),
+    Case(
+        "colmap_duplicate_camera_id_is_refused",
+        lambda root: write_text(
+            root / "cameras.txt",
+            "# header\n1 PINHOLE 64 48 50 50 32 24\n2 PINHOLE 64 48 60 60 32 24\n1 PINHOLE 64 48 70 70 32 24\n",
+        ),
+        read_colmap_cameras,
+        CalibrationError,
+        ("cameras.txt", "camera id 1", "lines 2 and 4"),
+    ),
+    Case(
+        "intrinsics_matrix_fractional_size_is_refused",
+        lambda root: write_text(root / "K.txt", K_ROWS + "64.7 48.2\n"),
+        load_camera,
+        CalibrationError,
+        ("K.txt", "line 4", "64.7"),
+    ),
+    Case(
+        "ocamcalib_ss_count_not_matching_its_coefficients_is_refused",
+        lambda root: ocam_file(root, ss="4 -40.0 0.0 0.01"),
+        load_camera,
+        CalibrationError,
+        ("calib_results.txt", "line 3", "ss", "4", "3"),
+    ),
+    Case(
+        "ocamcalib_invpol_count_not_matching_its_coefficients_is_refused",
+        lambda root: ocam_file(root, invpol="1 50.0 10.0"),
+        load_camera,
+        CalibrationError,
+        ("calib_results.txt", "line 7", "invpol"),
+    ),
+    Case(
+        "ocamcalib_fractional_image_size_is_refused",
+        lambda root: ocam_file(root, size="48.5 64"),
+        load_camera,
+        CalibrationError,
+        ("calib_results.txt", "line 19", "48.5"),
+    ),
+    # --- item 5: frames.txt poses
+    *[
+        Case(
+            f"folder_frames_pose_{what}_names_file_and_line",
+            lambda root, pose=pose: folder_with_pose(root, pose),
+            FolderDataset,
+            DatasetFileError,
+            ("frames.txt", "line 3", "f1", why),
+        )
+        for what, pose, why in [
+            ("nan", "1 0 0 nan 0 1 0 0 0 0 1 0 0 0 0 1", "finite"),
+            ("inf", "1 0 0 0 0 1 0 0 0 0 1 -inf 0 0 0 1", "finite"),
+            ("scaled_rotation", "2 0 0 0 0 2 0 0 0 0 2 0 0 0 0 1", "rotation"),
+            ("sheared_rotation", "1 0.3 0 0 0 1 0 0 0 0 1 0 0 0 0 1", "rotation"),
+            ("reflection", "-1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1", "rotation"),
+            ("last_row", "1 0 0 0 0 1 0 0 0 0 1 0 0 0 1 1", "0 0 0 1"),
+        ]
+    ],
+]
+
+
+def snapshot(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_probe_names_are_unique():
+    assert len({c.name for c in CASES}) == len(CASES)
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: c.name)
+def test_bad_input_is_refused_by_name_and_loses_nothing(case: Case, tmp_path: Path) -> None:
+    arg = case.setup(tmp_path)
+    before = snapshot(tmp_path)
+    with pytest.raises(case.error) as info:
+        case.call(arg)
+    message = str(info.value)
+    missing = [n for n in case.names if n not in message]
+    assert not missing, f"message does not name {missing}: {message}"
+    after = snapshot(tmp_path)
+    lost = [p for p, data in before.items() if after.get(p) != data]
+    assert not lost, f"files lost or changed: {lost}"
+    for p in case.never_written:
+        assert not (tmp_path / p).exists(), f"{p} was written"
