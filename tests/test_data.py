@@ -255,3 +255,20 @@ def test_synth_cli_writes_folder_and_contact_sheet_and_resumes(tmp_path, capsys)
     assert (
         len(FolderDataset(build_preset("erp-test", out, num=2, width=32, height=16, force=True, progress=False))) == 2
     )
+
+
+def test_synth_force_rebuilds_a_folder_it_built_and_says_what_it_removes(tmp_path, capsys):
+    out = tmp_path / "erp"
+    args = ["--preset", "erp-test", "--out", str(out), "--size", "16x8", "--quiet"]
+    assert main([*args, "--num", "2"]) == 0
+    assert main([*args, "--num", "1", "--force"]) == 0
+    said = capsys.readouterr().out
+    assert f"removing the earlier build in {out}" in said and "images/ (4 files)" in said
+    assert len(FolderDataset(out)) == 1
+    assert sorted(p.name for p in (out / "images").iterdir()) == ["g00000_v0.png", "g00000_v1.png"]
+    # the build's own files only: a user's file beside them stops --force before anything is removed
+    (out / "notes.txt").write_text("mine")
+    before = sorted(p for p in out.rglob("*"))
+    assert main([*args, "--num", "2", "--force"]) == 2
+    assert "notes.txt" in capsys.readouterr().err
+    assert sorted(p for p in out.rglob("*")) == before and (out / "notes.txt").read_text() == "mine"

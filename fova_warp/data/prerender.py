@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing as mp
+import os
+import re
 import shutil
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +32,12 @@ from fova_warp.data.synthetic import SyntheticDataset
 
 PARTS = ".parts"  # per-group index fragments of an unfinished build
 CONTACT_SHEET = "contact_sheet.png"
+# every path (relative to the root, "/"-separated) a build writes; force=True deletes only these
+_BUILD_DIRS = ("images", "distance", "cameras", PARTS)
+_BUILD_FILE = re.compile(
+    r"dataset\.yaml(\.tmp)?|frames\.txt|groups\.txt|" + re.escape(CONTACT_SHEET) + r"|images/g\d{5}_v\d+\.png"
+    r"|distance/g\d{5}_v\d+(\.tmp)?\.npy|cameras/g\d{5}\.yaml|" + re.escape(PARTS) + r"/(g\d{5}\.(txt|tmp)|job\.yaml)"
+)
 
 
 @contextlib.contextmanager
@@ -95,14 +103,18 @@ def build_preset(
     progress: bool = True,
     force: bool = False,
     device: str = "cpu",
+    say: Callable[[str], None] = print,
 ) -> Path:
     """Render preset `name` into `out_dir` (the folder format) and return `out_dir`.
 
     num, views, width, height override the preset's group count, views per group and image
     size. A complete build with the same settings is reused without rendering; an incomplete
-    one is resumed; a complete one with other settings raises unless force=True (which deletes
-    it first). workers > 1 renders scenes in that many processes; device is the Warp device
-    that renders ("cuda:0" for large presets; the files are the same up to float rounding).
+    one is resumed; a complete one with other settings raises unless force=True, which first
+    deletes the files an earlier build wrote (see `build_files`) and nothing else: a folder
+    this tool did not build, or one holding other files, is refused (FileExistsError naming
+    them). `say` reports what force=True removes. workers > 1 renders scenes in that many
+    processes; device is the Warp device that renders ("cuda:0" for large presets; the files
+    are the same up to float rounding).
     """
     if name not in PRESETS:
         raise ValueError(f"name: unknown preset {name!r}; valid presets: {sorted(PRESETS)}")
@@ -121,7 +133,7 @@ def build_preset(
                 f"{root} holds a different dataset ({meta.synth}); pass force=True (--force) to replace it"
             )
     if force and root.exists():
-        shutil.rmtree(root)
+        _remove_build(root, build_files(root), say)
     for sub in ("images", "distance", "cameras", PARTS):
         (root / sub).mkdir(parents=True, exist_ok=True)
     (root / "dataset.yaml").unlink(missing_ok=True)
@@ -154,6 +166,63 @@ def build_preset(
     write_meta(root, depth="distance", name=name, synth=wanted)
     shutil.rmtree(root / PARTS)
     return root
+
+
+def build_files(root: Path) -> list[Path]:
+    """The files an earlier `build_preset` wrote in `root` (sorted), which force=True may delete.
+
+    FileExistsError naming the folder unless `root` is empty or was built by this tool (its
+    dataset.yaml has a synth record, or an unfinished build's job file is there) and holds
+    nothing but the build's own layout; the message lists the files that are not the tool's.
+    """
+    files, foreign = [], []
+    for folder, dirs, names in os.walk(root):  # symlinked folders are listed, never entered
+        here = Path(folder)
+        for name in names:
+            p = here / name
+            mine = _BUILD_FILE.fullmatch(p.relative_to(root).as_posix()) and not p.is_symlink()
+            (files if mine else foreign).append(p)
+        keep = [d for d in dirs if here == root and d in _BUILD_DIRS and not (here / d).is_symlink()]
+        foreign.extend(here / d for d in dirs if d not in keep)  # a build writes no other folders
+        dirs[:] = keep
+    if foreign:
+        listed = ", ".join(p.relative_to(root).as_posix() for p in sorted(foreign)[:10])
+        more = f" and {len(foreign) - 10} more" if len(foreign) > 10 else ""
+        raise FileExistsError(
+            f"{root} holds files this tool did not write ({listed}{more}); force=True (--force) deletes only "
+            "a dataset it built, so nothing was removed: move those files or pick another output folder"
+        )
+    if files and not _built_here(root):
+        raise FileExistsError(
+            f"{root} is not built by fova_warp.data.synth (its dataset.yaml has no synth record and no unfinished "
+            "build is there); force=True (--force) deletes only a dataset it built, so nothing was removed"
+        )
+    return sorted(files)
+
+
+def _built_here(root: Path) -> bool:
+    if (root / PARTS / "job.yaml").is_file():
+        return True
+    try:
+        return read_meta(root).synth is not None
+    except (OSError, ValueError):
+        return False
+
+
+def _remove_build(root: Path, files: list[Path], say: Callable[[str], None]) -> None:
+    if not files:
+        return
+    counts: dict[str, int] = {}
+    for p in files:
+        top = p.relative_to(root).parts[0]
+        counts[top] = counts.get(top, 0) + 1
+    parts = [f"{top}/ ({n} files)" if (root / top).is_dir() else top for top, n in sorted(counts.items())]
+    say(f"--force: removing the earlier build in {root}: {', '.join(parts)}")
+    for p in files:
+        p.unlink()
+    for d in _BUILD_DIRS:
+        with contextlib.suppress(FileNotFoundError):
+            (root / d).rmdir()
 
 
 def _complete(root: Path, n: int, views: int) -> bool:

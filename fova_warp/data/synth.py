@@ -10,6 +10,7 @@ a complete build with the same settings; writes `contact_sheet.png` beside the d
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Sequence
 
 from fova_warp.data.folder import FolderDataset
@@ -31,7 +32,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--size", default=None, help="image size WxH (default: the preset's)")
     p.add_argument("--workers", type=int, default=1, help="rendering processes")
     p.add_argument("--device", default="cpu", help="Warp device that renders, e.g. cuda:0")
-    p.add_argument("--force", action="store_true", help="replace a dataset built with other settings")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace a dataset this tool built with other settings (deletes only its files; a folder "
+        "holding anything else is refused)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     width = height = None
@@ -40,19 +46,23 @@ def main(argv: Sequence[str] | None = None) -> int:
             width, height = (int(x) for x in a.size.lower().split("x"))
         except ValueError:
             p.error(f"--size: expected WxH, e.g. 128x96, got {a.size!r}")
-    root = build_preset(
-        a.preset,
-        a.out,
-        num=a.num,
-        seed=a.seed,
-        views=a.views,
-        width=width,
-        height=height,
-        workers=a.workers,
-        device=a.device,
-        progress=not a.quiet,
-        force=a.force,
-    )
+    try:
+        root = build_preset(
+            a.preset,
+            a.out,
+            num=a.num,
+            seed=a.seed,
+            views=a.views,
+            width=width,
+            height=height,
+            workers=a.workers,
+            device=a.device,
+            progress=not a.quiet,
+            force=a.force,
+        )
+    except FileExistsError as e:  # a folder it will not replace or delete: a usage error
+        print(f"{p.prog}: error: {e}", file=sys.stderr)
+        return 2
     print(f"{a.preset}: {len(FolderDataset(root))} groups in {root} (contact sheet: {root / CONTACT_SHEET})")
     return 0
 
