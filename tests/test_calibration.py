@@ -288,3 +288,11 @@ def test_unreadable_and_missing_files(tmp_path):
         load_camera(tmp_path / "nowhere.yaml")
     with pytest.raises(TypeError, match="camera"):
         save_camera("pinhole", tmp_path / "x.yaml")
+
+
+def test_sizes_written_as_whole_floats_still_load(tmp_path):
+    # "640.0 480.0" is a whole size; only fractional ones (64.7) are refused (tests/test_bad_inputs.py)
+    cam = load_camera(write(tmp_path, "K.txt", "500.0 0 319.5\n0 510.0 239.5\n0 0 1\n640.0 480.0\n"))
+    assert (cam.width, cam.height) == (640, 480)
+    cam = read_ocamcalib(write(tmp_path, "calib_results.txt", OCAMCALIB_TXT.replace("768 1024", "768.0 1024.0")))
+    assert (cam.width, cam.height) == (768, 1024)[::-1]

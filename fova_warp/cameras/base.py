@@ -27,6 +27,9 @@ _VEC = {torch.float32: (wp.vec2f, wp.vec3f), torch.float64: (wp.vec2d, wp.vec3d)
 
 def check_finite(name: str, value: Any) -> float:
     """`value` as a float; ValueError naming `name` unless it is a finite real number."""
+    # float() would take True as 1.0 and "500" as 500.0: a calibration's `fx: true` is a mistake
+    if isinstance(value, (bool, np.bool_, str, bytes)):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
     try:
         x = float(value)
     except (TypeError, ValueError):

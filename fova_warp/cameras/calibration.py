@@ -212,7 +212,8 @@ def read_colmap_cameras(path: str | Path) -> dict[int, Any]:
     """COLMAP `cameras.txt` -> {camera_id: camera}, principal points moved to OpenCV's convention."""
     path = Path(path)
     cameras = {}
-    for row in _colmap_lines(_read_text(path)):
+    text = _read_text(path)
+    for row in _colmap_lines(text):
         if len(row) < 4 or not row[0].isdigit():
             raise _fail(path, f"bad COLMAP camera line {' '.join(row)!r} (CAMERA_ID MODEL WIDTH HEIGHT PARAMS...)")
         if row[1] not in COLMAP_MODELS:
@@ -229,6 +230,9 @@ def read_colmap_cameras(path: str | Path) -> dict[int, Any]:
             p["fx"] = p["fy"] = p.pop("f")
         p["cx"] -= 0.5  # COLMAP puts the top-left pixel's centre at (0.5, 0.5), OpenCV at (0, 0)
         p["cy"] -= 0.5
+        if int(row[0]) in cameras:
+            first, again = _lines_starting(text, row[0])[:2]
+            raise _fail(path, f"camera id {row[0]} is listed twice (lines {first} and {again}); ids must be unique")
         try:
             cameras[int(row[0])] = cls(width=width, height=height, **p)
         except ValueError as err:
@@ -236,6 +240,17 @@ def read_colmap_cameras(path: str | Path) -> dict[int, Any]:
     if not cameras:
         raise _fail(path, "no cameras in this COLMAP cameras.txt")
     return cameras
+
+
+def _lines_starting(text: str, camera_id: str) -> list[int]:
+    """Numbers (from 1) of the lines whose first field is the camera id `camera_id`."""
+    return [
+        n for n, line in enumerate(text.splitlines(), 1) if line.split()[:1] and _same_id(line.split()[0], camera_id)
+    ]
+
+
+def _same_id(a: str, b: str) -> bool:
+    return a.isdigit() and int(a) == int(b)
 
 
 # --------------------------------------------------------------------------- OCamCalib
@@ -246,21 +261,33 @@ _OCAM_MARKER = "#polynomial coefficients for the DIRECT mapping function"
 def read_ocamcalib(path: str | Path, max_angle: float | None = None) -> OCam:
     """OCamCalib `calib_results.txt` -> OCam (centre given there as row, column from 0)."""
     path = Path(path)
-    blocks = [line.split() for line in _read_text(path).splitlines() if line.strip() and not line.startswith("#")]
+    lines = [(n, line.split()) for n, line in enumerate(_read_text(path).splitlines(), 1)]
+    lines = [(n, fields) for n, fields in lines if fields and not fields[0].startswith("#")]
     try:
-        numbers = [[float(v) for v in b] for b in blocks]
-        ss, invpol = numbers[0][1 : 1 + int(numbers[0][0])], numbers[1][1 : 1 + int(numbers[1][0])]
+        numbers = [[float(v) for v in fields] for _, fields in lines]
         (row, col), (c, d, e), (height, width) = numbers[2][:2], numbers[3][:3], numbers[4][:2]
     except (ValueError, IndexError):
         raise _fail(path, "corrupt OCamCalib file (expected ss, invpol, centre, affine and size blocks)") from None
-    if not (math.isfinite(height) and math.isfinite(width)):
-        raise _fail(path, "corrupt OCamCalib image size")
+    ss, invpol = (_counted(path, name, *lines[k], numbers[k]) for k, name in enumerate(("ss", "invpol")))
+    width, height = (_whole(path, lines[4][0], name, v) for name, v in (("width", width), ("height", height)))
     try:
-        return OCam(
-            ss, cx=col, cy=row, width=int(width), height=int(height), c=c, d=d, e=e, invpol=invpol, max_angle=max_angle
-        )
+        return OCam(ss, cx=col, cy=row, width=width, height=height, c=c, d=d, e=e, invpol=invpol, max_angle=max_angle)
     except ValueError as err:
         raise _fail(path, str(err)) from None
+
+
+def _counted(path: Path, name: str, line: int, fields: list[str], values: list[float]) -> list[float]:
+    """An OCamCalib polynomial row `count c0 c1 ...`: the count must be a whole number matching the list."""
+    if not values[0].is_integer() or int(values[0]) != len(values) - 1:
+        raise _fail(path, f"line {line}: the {name} row says {fields[0]} coefficients but lists {len(values) - 1}")
+    return values[1:]
+
+
+def _whole(path: Path, line: int, name: str, value: float) -> int:
+    """A size read as a number: it must be a whole one (64.0 is 64; 64.7 is an error, not 64)."""
+    if not (math.isfinite(value) and value.is_integer()):
+        raise _fail(path, f"line {line}: {name} must be a whole number of pixels, got {value:g}")
+    return int(value)
 
 
 # --------------------------------------------------------------------------- plain intrinsics
@@ -288,7 +315,8 @@ def read_intrinsics_matrix(path: str | Path, width: int | None = None, height: i
     if len(rows) == 4:
         if len(rows[3]) != 2:
             raise _fail(path, f"the size row must be 'width height', got {rows[3]}")
-        width, height = (int(v) for v in rows[3])
+        line = [n for n, text in enumerate(_read_text(path).splitlines(), 1) if text.strip()][3]
+        width, height = (_whole(path, line, name, v) for name, v in zip(("width", "height"), rows[3], strict=True))
     if width is None or height is None:
         raise _fail(path, "no image size: add a row 'width height' or pass width= and height=")
     (fx, skew, cx), (z0, fy, cy), last = rows[:3]
