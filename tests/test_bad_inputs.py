@@ -82,7 +82,7 @@ def write_image_file(path: Path, h: int = 48, w: int = 64) -> Path:
 def truncated(path: Path, cut: int) -> Path:
     """`path` less its last `cut` bytes (a download or copy that stopped early)."""
     data = path.read_bytes()
-    path.write_bytes(data[:-cut])
+    path.write_bytes(data[: len(data) - cut])
     return path
 
 
@@ -186,7 +186,13 @@ def folder_with_image(root: Path, ext: str, cut: int) -> Path:
     return ds
 
 
-ROT_Z = "0.8 -0.6 0 0 0.6 0.8 0 0 0 0 1 0 0 0 0 1"
+def folder_with_distance_pickle(root: Path) -> Path:
+    ds = folder_with_image(root, ".png", 0)
+    (ds / "distance").mkdir()
+    command = f"touch {shlex.quote(str(root / 'pwned'))}"
+    np.save(ds / "distance" / "f0.npy", np.array(RunsShell(command), dtype=object))
+    return ds
+
 
 CASES = [
     # --- item 1: data files are never unpickled
@@ -204,6 +210,14 @@ CASES = [
         lambda root: DDADDataset(root, split="val")[0],
         DatasetFileError,
         ("1000.npz", "pickle", "values"),
+        never_written=("pwned",),
+    ),
+    Case(
+        "folder_distance_npy_holding_a_pickle_is_refused_unrun",
+        lambda root: folder_with_distance_pickle(root),
+        lambda ds: FolderDataset(ds)[0],
+        DatasetFileError,
+        ("sample 'f0'", "f0.npy", "pickle"),
         never_written=("pwned",),
     ),
     # --- item 2: synth --force deletes only what the tool wrote
@@ -242,6 +256,13 @@ CASES = [
         lambda ds: FolderDataset(ds)[0],
         DatasetFileError,
         ("sample 'f0'", "f1.jpg", "truncated"),
+    ),
+    Case(
+        "image_path_that_is_a_folder_is_not_called_missing",
+        lambda root: (root / "frame.png").mkdir() or root / "frame.png",
+        read_image,
+        DatasetFileError,
+        ("frame.png", "not a file"),
     ),
     # --- item 4: calibration files
     Case(

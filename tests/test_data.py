@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import os
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -12,7 +13,7 @@ import yaml
 
 from fova_warp.cameras import Equirect, Pinhole, load_camera
 from fova_warp.data import Batch, Sample, collate_samples, depth_to_distance
-from fova_warp.data.folder import DatasetFileError, FolderDataset, write_folder_dataset
+from fova_warp.data.folder import DatasetFileError, FolderDataset, image_truncation, write_folder_dataset
 from fova_warp.data.prerender import build_preset
 from fova_warp.data.presets import PRESETS, get_preset
 from fova_warp.data.synth import main
@@ -129,6 +130,20 @@ def test_folder_errors_name_the_file_and_the_sample(tmp_path, rng):
     (tmp_path / "groups.txt").write_text("a_v0 nowhere\n")
     with pytest.raises(DatasetFileError, match="nowhere"):
         FolderDataset(tmp_path)
+
+
+def test_folder_accepts_rotations_printed_with_six_decimals(tmp_path, rng):
+    # the rigidity check must not refuse real captures whose poses were printed rounded
+    write_folder_dataset(tmp_path, [random_sample(rng, "a")])
+    a, b = rng.normal(size=2)
+    c, s = math.cos(a), math.sin(a)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.array(
+        [[1, 0, 0], [0, math.cos(b), -math.sin(b)], [0, math.sin(b), math.cos(b)]]
+    )
+    pose = " ".join(f"{x:.6f}" for x in np.r_[np.c_[R, [0.1, 0.2, 0.3]].reshape(-1), 0, 0, 0, 1])
+    lines = (tmp_path / "frames.txt").read_text().splitlines()
+    (tmp_path / "frames.txt").write_text("\n".join(" ".join(line.split()[:2]) + " " + pose for line in lines) + "\n")
+    np.testing.assert_allclose(FolderDataset(tmp_path)[0].cam_to_world[0, :3, :3].numpy(), R, atol=1e-6)
 
 
 # ------------------------------------------------------------------ textures
@@ -272,3 +287,23 @@ def test_synth_force_rebuilds_a_folder_it_built_and_says_what_it_removes(tmp_pat
     assert main([*args, "--num", "2", "--force"]) == 2
     assert "notes.txt" in capsys.readouterr().err
     assert sorted(p for p in out.rglob("*")) == before and (out / "notes.txt").read_text() == "mine"
+
+
+@pytest.mark.parametrize(
+    ("ext", "params", "depth"),
+    [
+        (".jpg", [], np.uint8),
+        (".jpg", [cv2.IMWRITE_JPEG_PROGRESSIVE, 1], np.uint8),
+        (".jpg", [cv2.IMWRITE_JPEG_RST_INTERVAL, 1], np.uint8),
+        (".png", [], np.uint8),
+        (".png", [], np.uint16),
+    ],
+    ids=["jpeg", "jpeg-progressive", "jpeg-restart-markers", "png", "png-16bit"],
+)
+def test_image_truncation_catches_every_cut_and_passes_whole_files(rng, ext, params, depth):
+    img = (rng.random((24, 40, 3)) * np.iinfo(depth).max).astype(depth)
+    data = cv2.imencode(ext, img, params)[1].tobytes()
+    assert image_truncation(data) is None
+    assert image_truncation(data + b"bytes some cameras append") is None
+    missed = [n for n in range(8, len(data)) if image_truncation(data[:n]) is None]
+    assert not missed, f"cuts to {missed[:5]} bytes not caught"

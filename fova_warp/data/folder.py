@@ -16,8 +16,10 @@ Layout::
 `depth: distance` means the maps hold range along each pixel's ray (what the model uses);
 `depth: depth` means z-depth along the optical axis, converted to distance at load time. Stored
 values times `depth_scale` are metres (e.g. 0.001 for millimetres). Poses map camera
-coordinates (OpenCV axes: x right, y down, z forward) to world coordinates. Blank lines and
-lines starting with `#` are ignored in the text files. Example::
+coordinates (OpenCV axes: x right, y down, z forward) to world coordinates; each must be rigid
+(finite, last row 0 0 0 1, an orthonormal rotation without reflection). Blank lines and lines
+starting with `#` are ignored in the text files (error messages count every line). A PNG or
+JPEG cut short is an error, not an image with filler rows. Example::
 
     # dataset.yaml
     format: fova-folder
@@ -96,12 +98,17 @@ def decode_image_file(path: Path, sample: str = "", flags: int = cv2.IMREAD_UNCH
 
     DatasetFileError naming the file if it is missing, truncated or not an image.
     """
-    data = path.read_bytes() if path.is_file() else None
-    problem = "missing" if data is None else image_truncation(data)
+    if not path.is_file():
+        why = "missing" if not path.exists() else "not a file"
+        raise DatasetFileError(f"{_what(sample)}cannot read image {path} ({why})")
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise DatasetFileError(f"{_what(sample)}cannot read image {path} ({e})") from e
+    problem = image_truncation(data) if data else "empty file"
     raw = None if problem else cv2.imdecode(np.frombuffer(data, np.uint8), flags)
     if raw is None:
-        why = problem or ("missing" if not path.exists() else "corrupt or not an image")
-        raise DatasetFileError(f"{_what(sample)}cannot read image {path} ({why})")
+        raise DatasetFileError(f"{_what(sample)}cannot read image {path} ({problem or 'corrupt or not an image'})")
     return raw
 
 
