@@ -143,7 +143,12 @@ def user_folder(root: Path) -> list[str]:
     out = root / "mine"
     write_text(out / "notes.txt", "a user's file, not a dataset\n")
     write_text(out / "images" / "holiday.png", "not really a png\n")
-    return ["--preset", "erp-test", "--out", out, "--num", "1", "--size", "16x8", "--quiet", "--force"]
+    return synth_force_argv(out)
+
+
+def synth_force_argv(out: Path) -> list[str]:
+    """`python -m fova_warp.data.synth` arguments for a tiny forced build into `out`."""
+    return ["--preset", "erp-test", "--out", str(out), "--num", "1", "--size", "16x8", "--quiet", "--force"]
 
 
 def other_folder_dataset(root: Path) -> list[str]:
@@ -151,7 +156,7 @@ def other_folder_dataset(root: Path) -> list[str]:
     out = root / "capture"
     write_text(out / "dataset.yaml", "format: fova-folder\nversion: 1\n")
     write_text(out / "frames.txt", "g00000_v0 cam 1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1\n")
-    return ["--preset", "erp-test", "--out", out, "--num", "1", "--size", "16x8", "--quiet", "--force"]
+    return synth_force_argv(out)
 
 
 CAMERA_HEAD = "model: pinhole\nwidth: 64\nheight: 48\n"
@@ -234,6 +239,13 @@ CASES = [
         lambda argv: run_cli(synth_main, argv),
         CliFailed,
         ("rc 2", "capture", "not built by"),
+    ),
+    Case(
+        "synth_force_refuses_an_out_path_that_is_a_file",
+        lambda root: synth_force_argv(write_text(root / "data.bin", "x")),
+        lambda argv: run_cli(synth_main, argv),
+        CliFailed,
+        ("rc 2", "data.bin", "not a folder"),
     ),
     # --- item 3: truncated images are refused by name
     Case(

@@ -175,6 +175,8 @@ def build_files(root: Path) -> list[Path]:
     dataset.yaml has a synth record, or an unfinished build's job file is there) and holds
     nothing but the build's own layout; the message lists the files that are not the tool's.
     """
+    if not root.is_dir():
+        raise FileExistsError(f"{root} is not a folder; force=True (--force) deletes only a dataset this tool built")
     files, foreign = [], []
     for folder, dirs, names in os.walk(root):  # symlinked folders are listed, never entered
         here = Path(folder)
