@@ -191,12 +191,19 @@ def folder_with_image(root: Path, ext: str, cut: int) -> Path:
     return ds
 
 
-def folder_with_distance_pickle(root: Path) -> Path:
+def folder_with_distance(root: Path, write: Callable[[Path], Any]) -> Path:
+    """A two-frame folder dataset whose frame f0's distance map is written by write(path)."""
     ds = folder_with_image(root, ".png", 0)
     (ds / "distance").mkdir()
-    command = f"touch {shlex.quote(str(root / 'pwned'))}"
-    np.save(ds / "distance" / "f0.npy", np.array(RunsShell(command), dtype=object))
+    write(ds / "distance" / "f0.npy")
+    if not (ds / "distance" / "f0.npy").exists():  # np.savez appends .npz: put it at the looked-up name
+        (ds / "distance" / "f0.npz").rename(ds / "distance" / "f0.npy")
     return ds
+
+
+def folder_with_distance_pickle(root: Path) -> Path:
+    command = f"touch {shlex.quote(str(root / 'pwned'))}"
+    return folder_with_distance(root, lambda path: np.save(path, np.array(RunsShell(command), dtype=object)))
 
 
 CASES = [
@@ -224,6 +231,13 @@ CASES = [
         DatasetFileError,
         ("sample 'f0'", "f0.npy", "pickle"),
         never_written=("pwned",),
+    ),
+    Case(
+        "folder_distance_map_that_is_an_npz_archive_is_refused",
+        lambda root: folder_with_distance(root, lambda path: np.savez(path.with_suffix(".npz"), d=np.ones((48, 64)))),
+        lambda ds: FolderDataset(ds)[0],
+        DatasetFileError,
+        ("sample 'f0'", "f0.npy", "expected a numeric array", ".npz archive"),
     ),
     # --- item 2: synth --force deletes only what the tool wrote
     Case(

@@ -160,7 +160,7 @@ class DDADDataset(torch.utils.data.Dataset):
         fx, fy, cx, cy = seq["K"]
         cam = Pinhole(fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5, w, h)
         dpath = _depth_file(d / "depth" / seq["camera"], stem)
-        sparse = load_npy(dpath, sample, convert_to=_CONVERT_TO)
+        sparse = load_npy(dpath, sample, convert_to=_CONVERT_TO, fields=True)
         try:
             xy = np.asarray(sparse["xy"], np.float64).reshape(-1, 2)
             values = np.asarray(sparse["values"], np.float64).reshape(-1)

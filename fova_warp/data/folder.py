@@ -178,11 +178,13 @@ def write_image(path: Path, image: torch.Tensor) -> None:
         raise OSError(f"could not write image {path}")
 
 
-def load_npy(path: Path, sample: str = "", convert_to: str = "a plain numeric array") -> Any:
-    """A .npy array or .npz archive, never unpickled: a file needing pickle (object arrays) is an error.
+def load_npy(path: Path, sample: str = "", convert_to: str = "a plain numeric array", fields: bool = False) -> Any:
+    """A .npy file's plain numeric array, never unpickled: a file needing pickle is an error.
 
-    Unpickling a data file runs whatever code it names, so such a file is refused by name;
-    `convert_to` says in the message what the file should be converted to.
+    Unpickling a data file runs whatever code it names, so such a file (object arrays) is
+    refused by name; `convert_to` says in the message what to convert it to. fields=True also
+    takes a structured array or an .npz archive (returned as {name: array}), for formats that
+    store several arrays per file.
     """
     if not path.is_file():
         raise DatasetFileError(f"{_what(sample)}missing file {path}")
@@ -191,6 +193,9 @@ def load_npy(path: Path, sample: str = "", convert_to: str = "a plain numeric ar
         if isinstance(data, np.lib.npyio.NpzFile):
             with data:
                 data = {k: _npz_member(data, k, path, sample, convert_to) for k in data.files}
+        if not fields and not (isinstance(data, np.ndarray) and data.dtype.kind in "biuf"):
+            found = "an .npz archive" if isinstance(data, dict) else f"dtype {data.dtype}"
+            raise DatasetFileError(f"{_what(sample)}{path}: expected a numeric array, found {found}")
         return data
     except DatasetFileError:
         raise

@@ -5,6 +5,8 @@
 
 The command line only: the work is `fova_warp.data.prerender.build_preset` (resumable; reuses
 a complete build with the same settings; writes `contact_sheet.png` beside the dataset).
+`--force` replaces an earlier build with other settings: it deletes only the files that build
+wrote, says which, and refuses (exit code 2) a folder it did not build or one holding anything else.
 """
 
 from __future__ import annotations
