@@ -1,6 +1,6 @@
 """CPU benchmark of build_cost_volume ("fused": on the CPU, gwc runs the pixel kernels, a thread
 per pixel with a channel loop per distinct source texel; "generic": the thread-per-hypothesis
-kernels; one sweep is split over torch's threads) against the naive torch sweep (bench/naive_sweep.py:
+kernels; one sweep is split over torch's threads) against the naive torch sweep (tests/twins.py:
 grid_sample into the full warped volume, then the group mean; its grid precomputed, and in
 "naive+proj" computed in the timing as the fused op does), forward and forward+backward, at a
 small shape: ERP 32x64 and cube 6x16x16, C=32, G=8, D=16, B=1, V=1, float32, a random rotation
@@ -15,9 +15,9 @@ import sys
 import pytest
 import torch
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests"))  # the twins
 
-from naive_sweep import cube_pad_index, naive_cost_volume, sampling_grid  # noqa: E402
+from twins import cube_pad_index, naive_cost_volume, sampling_grid  # noqa: E402
 
 from fova_warp.ops.sweep import inverse_distances, sweep_with  # noqa: E402
 

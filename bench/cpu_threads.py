@@ -1,6 +1,6 @@
 """How the CPU sweep scales with host threads: build_cost_volume (on the CPU, gwc runs the pixel
 kernels, one sweep split over torch.get_num_threads() host threads) against the naive torch
-sweep (bench/naive_sweep.py, its grid precomputed) at the same thread count, forward and
+sweep (tests/twins.py, its grid precomputed) at the same thread count, forward and
 forward+backward, for each thread count given. Shapes: the pytest benchmark's (ERP 32x64, C=32,
 G=8, D=16, B=1, V=1) and the default training job's sweep (ERP 48x96, C=128, G=8, D=32, B=2,
 V=1). Prints one markdown table (min and median ms of --iters calls).
@@ -18,9 +18,9 @@ import time
 
 import torch
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests"))  # the twins
 
-from naive_sweep import naive_cost_volume, sampling_grid  # noqa: E402
+from twins import naive_cost_volume, sampling_grid  # noqa: E402
 
 from fova_warp.ops.sweep import inverse_distances, sweep_with  # noqa: E402
 

@@ -20,7 +20,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from gpu_sweep import features, kernel_ms, median_ms, random_pose  # noqa: E402
 
 from fova_warp.ops import sweep as sweep_ops  # noqa: E402
-from fova_warp.ops.sweep import reciprocal_tangent_distances, sweep_with  # noqa: E402
+from fova_warp.ops.sweep import default_tuning, reciprocal_tangent_distances, sweep_with  # noqa: E402
 
 
 def main() -> None:
@@ -40,7 +40,7 @@ def main() -> None:
     def fb(i):
         sweep_with(sets[i][0], sets[i][1], pose, dist, groups=8, impl="coop")[0].backward(seed)
 
-    print(f"variant {sweep_ops.COOP_VARIANT} ({sweep_ops.__file__})", flush=True)
+    print(f"tuning {default_tuning(torch.float32, False)} ({sweep_ops.__file__})", flush=True)
     for _ in range(3):
         torch.cuda.synchronize()
         t0 = time.perf_counter()

@@ -5,9 +5,9 @@
     WARP_CACHE_PATH=.warp-cache python bench/gpu_sweep.py          # loads instead of compiling
 
 Covers the modules of kernels/ (every declared overload), the cooperative sweep kernels the
-ops and `bench/gpu_sweep.py --variants` build, and the gwc pixel kernels. Prints each module's registers per thread and
-stack frame (bytes; spills show as frames larger than the 32-64 bytes of the kernels' small
-local arrays), read from the cubin: the resource report that decides occupancy.
+op builds under its default tunings and under `bench/gpu_sweep.py --coop`'s, and the gwc pixel
+kernels. Prints each module's registers per thread and stack frame (bytes; spills show as frames
+larger than the 32-64 bytes of the kernels' small local arrays), read from the cubin: the resource report that decides occupancy.
 """
 
 from __future__ import annotations
@@ -51,12 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--arch", type=int, nargs="+", default=[90], help="CUDA architectures (90: H100/H200)")
     p.add_argument("--cache", default=None, help="kernel cache folder (default: Warp's)")
     p.add_argument("--ptx", action="store_true", help="also write PTX (for drivers that load PTX)")
-    p.add_argument(
-        "--texel-only",
-        action="store_true",
-        help="skip the cooperative variants of bench/gpu_sweep.py --variants and the pixel kernels "
-        "(what its --texel-only run and checks launch)",
-    )
+    p.add_argument("--texel-only", action="store_true", help="skip the pixel kernels")
     args = p.parse_args(argv)
     if args.cache:
         os.environ["WARP_CACHE_PATH"] = os.path.abspath(args.cache)
@@ -66,37 +61,27 @@ def main(argv: list[str] | None = None) -> int:
         wp.config.kernel_cache_dir = os.path.abspath(args.cache)
     wp.config.quiet = True
     wp.init()
-    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    from gpu_sweep import TEXEL_VARIANTS, VARIANTS
+    import torch
 
     import fova_warp.kernels.cameras  # noqa: F401  (their modules register on import)
     import fova_warp.kernels.render  # noqa: F401
     import fova_warp.kernels.sampling  # noqa: F401
     import fova_warp.kernels.warping  # noqa: F401
-    from fova_warp._warp import WP_DTYPE
     from fova_warp.kernels import sweep as sweep_kernels
-    from fova_warp.ops import sweep as sweep_ops
+    from fova_warp.ops.sweep import cuda as sweep_cuda
+    from fova_warp.ops.sweep import default_tuning
 
-    # the cooperative kernels the op launches for the model's features, and the variant study's
-    labels: dict[str, str] = {}  # module name -> which kernel and options (unroll, min_blocks, table, quad, reuse)
-    for dtype, variants in VARIANTS.items():
-        sweep_ops._coop_kernels(dtype, 128, 8)
-        for opts in () if args.texel_only else variants:
-            for kernel in sweep_kernels.coop_kernels(WP_DTYPE[dtype], 4, 4, *opts):
-                labels[kernel.module.name] = f"{kernel.key} {str(dtype)[6:]} {opts}"
-        default = dict(sweep_ops.COOP_VARIANT)
-        for reuse in (False, True):  # the op's kernels with and without the reuse backward
-            sweep_ops.COOP_VARIANT.update(reuse=reuse)
-            for kernel in sweep_ops._coop_kernels(dtype, 128, 8):
-                name = kernel.module.name
-                labels[name] = labels.get(name, f"{kernel.key} {str(dtype)[6:]}") + f" (op, reuse={reuse})"
-        sweep_ops.COOP_VARIANT.update(default)
-        for opts in TEXEL_VARIANTS:  # the texel-correlation forwards of the study (ERP only)
-            kernel = sweep_kernels.texel_forward(WP_DTYPE[dtype], 4, False, *opts)
-            labels[kernel.module.name] = f"{kernel.key} {str(dtype)[6:]} erp {opts}"
-        for cube in (False, True):  # and of the op
-            for kernel in sweep_ops._coop_kernels(dtype, 128, 8, 0, cube, 4096):
-                labels.setdefault(kernel.module.name, f"{kernel.key} {str(dtype)[6:]} (op)")
+    # the cooperative kernels the op launches for the model's features (C=128, G=8 and G=8 with
+    # the texel forward off: the quad and shuffle forwards of gpu_sweep.py --coop), per tuning
+    labels: dict[str, str] = {}  # module name -> which kernel and tuning
+    for dtype in (torch.float16, torch.float32):
+        for cube in (False, True):
+            base = default_tuning(dtype, cube)
+            for tuning in (base, base.replace(texel=False), base.replace(texel=False, quad=False)):
+                for kernel in sweep_cuda.coop_kernels(dtype, 128, 8, 0, cube, 4096, tuning):
+                    name = kernel.module.name
+                    layout = "cube" if cube else "erp"
+                    labels.setdefault(name, f"{kernel.key} {str(dtype)[6:]} {layout} {tuning}")
 
     for width in () if args.texel_only else sweep_kernels.PIX_WIDTHS:  # the gwc pixel kernels (the CPU's default)
         for kernel in sweep_kernels.pixel_kernels(width):

@@ -2226,7 +2226,11 @@ def texel_forward(
     per_warp = TEX_TILE // COOP_WARPS  # pixels a warp sweeps
     rows_per_warp = 32 // TEX_TILE  # tile rows a warp writes out at once
 
-    @wp.kernel(module="unique", enable_backward=False, grid_stride=False, launch_bounds=bounds)
+    # the options belong to the kernel's module: passed here they are part of its hash, so kernels
+    # that differ only in them are distinct kernels (set afterwards, the last call's would win)
+    options = {"block_dim": COOP_BLOCK, "fast_math": fast_math}
+
+    @wp.kernel(module="unique", enable_backward=False, grid_stride=False, launch_bounds=bounds, module_options=options)
     def texel_fwd(
         ref: wp.array(dtype=feat_dtype),
         src: wp.array(dtype=feat_dtype),
@@ -2409,8 +2413,6 @@ def texel_forward(
                     valid[orow, d0 + dd, p] = wp.where(n > 0, wp.uint8(1), wp.uint8(0))
             block_sync()
 
-    texel_fwd.module.options["block_dim"] = COOP_BLOCK
-    texel_fwd.module.options["fast_math"] = fast_math
     texel_fwd.tile_pixels = TEX_TILE  # read by `tile_pixels`
     texel_fwd.balanced = True  # takes `big` and `small_quads` (ops.sweep.texel_schedule)
     return texel_fwd

@@ -1,22 +1,16 @@
-"""bench/gpu_sweep.py's masked checks, run on the CPU with the generic kernel: well posed where
-float32 and float64 geometry see a point through different taps, and still able to fail."""
+"""The masked sweep checks (tests/twins.py, run by bench/gpu_sweep.py on the GPU), here on the CPU
+with the generic kernel: well posed where float32 and float64 geometry see a point through
+different taps, and still able to fail."""
 
 from __future__ import annotations
 
-import pathlib
-import sys
-
-import pytest
 import torch
+import twins
+from factories import features, masked_case, random_pose
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "bench"))
-import gpu_sweep  # noqa: E402
+from fova_warp.ops.sweep import reciprocal_tangent_distances, sweep_with
 
-
-@pytest.fixture
-def on_cpu(monkeypatch):
-    monkeypatch.setattr(gpu_sweep, "DEV", torch.device("cpu"))
-    monkeypatch.setattr(gpu_sweep, "poison", lambda: None)  # a 1 GiB NaN block is for the GPU's allocator
+CHECK_HW = {False: (32, 64), True: (16, 16)}  # bench/gpu_sweep.py's ERP (H, W) and cube (W, W)
 
 
 def _first_cube_case_inputs() -> torch.Generator:
@@ -25,39 +19,41 @@ def _first_cube_case_inputs() -> torch.Generator:
     (It repeats check_masked's ERP draws; were they to change, the test below that the draw holds
     a flip would fail rather than pass on other inputs.)"""
     gen = torch.Generator().manual_seed(1)
-    h, w = gpu_sweep.CHECK_HW[False]
+    h, w = CHECK_HW[False]
     for v, per_view in ((2, False), (1, False), (2, True)):  # the ERP cases' draws
-        gpu_sweep.random_pose(2, v, gen)
-        gpu_sweep.features(False, 2, v, 128, h, w, torch.float64, gen)
+        random_pose(2, v, gen)
+        features(False, 2, v, 128, h, w, torch.float64, gen)
         torch.rand((2, v, h, w), generator=gen)
         torch.randn(((2, v) if per_view else (2,)) + (8, 40, h, w), generator=gen)
     return gen
 
 
-def test_masked_check_leaves_out_tap_flips_and_passes_float32_geometry(on_cpu, monkeypatch):
-    dist = gpu_sweep.reciprocal_tangent_distances(0.5, 50.0, 40, dtype=torch.float64)
-    failed = gpu_sweep.check_masked(True, 2, "gwc", False, _first_cube_case_inputs(), dist, impl="generic")
+def _check_first_cube_case(sweep=sweep_with) -> list[str]:
+    gen = _first_cube_case_inputs()
+    dist = reciprocal_tangent_distances(0.5, 50.0, 40, dtype=torch.float64)
+    case = masked_case(True, 2, gen, CHECK_HW[True])
+    return twins.check_masked(True, "gwc", False, gen, dist, case, sweep, impl="generic")
+
+
+def test_masked_check_leaves_out_tap_flips_and_passes_float32_geometry(monkeypatch):
+    failed = _check_first_cube_case()
     assert failed == []
     # the draw does hold a flip: with nothing left out the same check fails, as it did on the H100
-    monkeypatch.setattr(gpu_sweep, "TIE_TEXELS", 0.0)
-    monkeypatch.setattr(gpu_sweep, "TIE_FACE", 0.0)
-    failed = gpu_sweep.check_masked(True, 2, "gwc", False, _first_cube_case_inputs(), dist, impl="generic")
+    monkeypatch.setattr(twins, "TIE_TEXELS", 0.0)
+    monkeypatch.setattr(twins, "TIE_FACE", 0.0)
+    failed = _check_first_cube_case()
     assert failed == ["cube V=2 gwc masked float32 grad"]
 
 
-def test_masked_check_fails_on_a_wrong_column(on_cpu, monkeypatch):
-    real = gpu_sweep.sweep_with
-
+def test_masked_check_fails_on_a_wrong_column():
     def one_column_off(ref, *args, **kwargs):
-        vol, valid = real(ref, *args, **kwargs)
+        vol, valid = sweep_with(ref, *args, **kwargs)
         if ref.dtype != torch.float64:  # the checked precision, not the reference
             vol = vol.clone()
             vol[..., 0, 3] *= 0.99
         return vol, valid
 
-    monkeypatch.setattr(gpu_sweep, "sweep_with", one_column_off)
-    dist = gpu_sweep.reciprocal_tangent_distances(0.5, 50.0, 40, dtype=torch.float64)
-    failed = gpu_sweep.check_masked(True, 2, "gwc", False, _first_cube_case_inputs(), dist, impl="generic")
+    failed = _check_first_cube_case(one_column_off)
     assert "cube V=2 gwc masked float32 grad" in failed
 
 
@@ -67,9 +63,9 @@ def test_stable_points_flags_a_point_on_a_texel_centre():
     h, w = 8, 16
     pose = torch.eye(4, dtype=torch.float64)[None, None]
     dist = torch.tensor([1.0, 2.0], dtype=torch.float64)
-    ok = gpu_sweep.stable_points(False, h, w, pose, dist, per_view=False)
+    ok = twins.stable_points(False, h, w, pose, dist, per_view=False)
     assert ok.shape == (1, 1, 2, h, w)
     assert not ok.any()  # with no motion every pixel lands on its own centre
     pose[0, 0, 0, 3] = 0.1234
-    ok = gpu_sweep.stable_points(False, h, w, pose, dist, per_view=False)
+    ok = twins.stable_points(False, h, w, pose, dist, per_view=False)
     assert ok.float().mean() > 0.9

@@ -518,15 +518,15 @@ def test_cpu_sweep_split_over_host_threads_equals_one_launch(monkeypatch, cube, 
     leave the forward's buffers (poisoned with NaN and 255 here) unwritten, one run twice would
     double its gradients: forward, `valid` and both gradients must equal the single launch's,
     averaged and per view, with and without a source mask."""
-    import fova_warp.ops.sweep as sweep_ops
+    from fova_warp.ops.sweep import common, generic
 
-    new_outputs = sweep_ops._new_outputs
+    new_outputs = common.new_outputs
 
     def poisoned(*args):
         out, valid = new_outputs(*args)
         return out.fill_(float("nan")), valid.fill_(255)
 
-    monkeypatch.setattr(sweep_ops, "_new_outputs", poisoned)
+    monkeypatch.setattr(common, "new_outputs", poisoned)
     use_host_threads(monkeypatch, runtime)
     from fova_warp import _warp
 
@@ -546,13 +546,13 @@ def test_cpu_sweep_split_over_host_threads_equals_one_launch(monkeypatch, cube, 
     src_valid = random_src_valid(cube, b, v, hh, ww, gen)
     dist = 0.5 + 2.5 * torch.rand(b, d, dtype=torch.float64, generator=gen)
     # a kernel's first split launch runs its ranges one after another (module load): warm up
-    monkeypatch.setattr(sweep_ops, "_cpu_workers", lambda total, device, private=0: 3)
+    monkeypatch.setattr(generic, "_cpu_workers", lambda total, device, private=0: 3)
     r = ref.clone().requires_grad_(True)
     sweep_with(r, src, pose, dist, fusion=fusion, groups=g, impl=impl)[0].sum().backward()
     for per_view, mask in ((False, None), (True, None), (False, src_valid), (True, src_valid)):
         results = []
         for workers in (1, 3):
-            monkeypatch.setattr(sweep_ops, "_cpu_workers", lambda total, device, private=0, n=workers: n)
+            monkeypatch.setattr(generic, "_cpu_workers", lambda total, device, private=0, n=workers: n)
             r = ref.clone().requires_grad_(True)
             s = src.clone().requires_grad_(True)
             vol, valid = sweep_with(

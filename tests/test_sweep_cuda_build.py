@@ -13,7 +13,7 @@ import torch
 import warp as wp
 
 from fova_warp.kernels import sweep as sweep_kernels
-from fova_warp.ops import sweep as sweep_ops
+from fova_warp.ops.sweep import cuda as sweep_cuda
 
 
 @pytest.fixture(scope="module")
@@ -32,10 +32,10 @@ def can_compile_cuda(tmp_path_factory):
 def test_the_ops_cooperative_kernels_build_for_each_gpu_architecture(can_compile_cuda, arch, tmp_path):
     # what the op launches for the model's features (C=128, groups of 16; float16 under
     # autocast) and, for other shapes, the shuffle kernels with 2 channels per lane
-    kernels = [*sweep_ops._coop_kernels(torch.float16, 128, 8), sweep_kernels.coop_kernels(wp.float32, 2, 8)[1]]
+    kernels = [*sweep_cuda.coop_kernels(torch.float16, 128, 8), sweep_kernels.coop_kernels(wp.float32, 2, 8)[1]]
     # the texel-correlation forward (gwc, G = 8): the op's for ERP and cube, others with 2 and 1
     # channels per lane and each step size
-    kernels += [sweep_ops._coop_kernels(torch.float32, 128, 8, 0, cube, 4096)[0] for cube in (False, True)]
+    kernels += [sweep_cuda.coop_kernels(torch.float32, 128, 8, 0, cube, 4096)[0] for cube in (False, True)]
     kernels += [sweep_kernels.texel_forward(wp.float16, 2, True)]
     kernels += [sweep_kernels.texel_forward(wp.float32, 1, False, 0, 8, loads_first=True)]
     for kernel in kernels:

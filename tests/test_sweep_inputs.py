@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from fova_warp.ops import sweep as sweep_ops
+from fova_warp.ops.sweep import api as sweep_api
 from fova_warp.ops.sweep import (
     build_cost_volume,
     inverse_distances,
@@ -93,22 +94,22 @@ def test_a_checked_input_pair_stands_only_while_both_tensors_are_unchanged():
     # (the CUDA op skips reading its verdict back for the pair it checked last)
     _, _, pose, dist = _erp_inputs()
     other = dist.clone()
-    sweep_ops._remember_checked(pose, dist)
-    assert sweep_ops._already_checked(pose, dist)
-    assert not sweep_ops._already_checked(pose, other)  # another tensor with the same values
-    assert not sweep_ops._already_checked(pose.clone(), dist)
+    sweep_api._remember_checked(pose, dist)
+    assert sweep_api._already_checked(pose, dist)
+    assert not sweep_api._already_checked(pose, other)  # another tensor with the same values
+    assert not sweep_api._already_checked(pose.clone(), dist)
     pose[0, 0, 0, 3] = 0.5  # an in-place change moves the version counter
-    assert not sweep_ops._already_checked(pose, dist)
-    sweep_ops._remember_checked(pose, dist)
+    assert not sweep_api._already_checked(pose, dist)
+    sweep_api._remember_checked(pose, dist)
     dist.mul_(2.0)
-    assert not sweep_ops._already_checked(pose, dist)
-    sweep_ops._remember_checked(pose, other)
+    assert not sweep_api._already_checked(pose, dist)
+    sweep_api._remember_checked(pose, other)
     del pose  # held weakly: a freed tensor's address may come back as another tensor
-    assert not sweep_ops._CHECKED[0][0]() and not sweep_ops._already_checked(torch.eye(4).repeat(1, 2, 1, 1), other)
+    assert not sweep_api._CHECKED[0][0]() and not sweep_api._already_checked(torch.eye(4).repeat(1, 2, 1, 1), other)
     with torch.inference_mode():
         frozen = torch.ones(2)
-    sweep_ops._remember_checked(frozen, frozen)  # no version counter: never remembered
-    assert not sweep_ops._CHECKED and not sweep_ops._already_checked(frozen, frozen)
+    sweep_api._remember_checked(frozen, frozen)  # no version counter: never remembered
+    assert not sweep_api._CHECKED and not sweep_api._already_checked(frozen, frozen)
 
 
 @cuda
@@ -264,14 +265,14 @@ def test_kernel_choice_is_checked():
     with pytest.raises(ValueError, match="pixel"):
         sweep_with(wide_ref, wide_src, pose, dist, groups=32, impl="pixel")
     from fova_warp.kernels import sweep as sweep_kernels
-    from fova_warp.ops import sweep as sweep_ops
+    from fova_warp.ops.sweep import generic as sweep_generic
 
     with pytest.raises(ValueError, match="groups"):
         sweep_kernels.pixel_width(17)
     with pytest.raises(ValueError, match="gwc only"):  # the custom op itself refuses variance by pixel
-        sweep_ops._sweep_impl(*[None] * 6, False, 8, 4, 4, 1, False, True, None)
+        sweep_generic.sweep_impl(*[None] * 6, False, 8, 4, 4, 1, False, True, None)
     with pytest.raises(ValueError, match="gwc only"):
-        sweep_ops._sweep_backward_impl(*[None] * 7, False, 8, 4, 4, 1, False, True, None)
+        sweep_generic.sweep_backward_impl(*[None] * 7, False, 8, 4, 4, 1, False, True, None)
     # on the CPU, "auto" is the pixel kernels for gwc and the generic ones for variance
     a, _ = sweep_with(ref, src, pose, dist, groups=4, impl="pixel")
     b, _ = build_cost_volume(ref, src, pose, dist, groups=4)
@@ -286,17 +287,17 @@ def test_kernel_choice_is_checked():
 def test_sweep_custom_op_passes_torch_library_opcheck(monkeypatch, per_view, culled):
     # Captures the op's real arguments from a build_cost_volume call, then lets torch check the
     # fake (meta) registration, schema and autograd against the real kernel.
-    from fova_warp.ops import sweep as sweep_ops
+    from fova_warp.ops.sweep import generic as sweep_generic
 
     captured = {}
-    impl = sweep_ops._sweep_impl
+    impl = sweep_generic.sweep_impl
 
     def spy(*args):
         captured["args"] = args
         return impl(*args)
 
     # eager calls run the custom op's implementation directly (ops.sweep._dispatch)
-    monkeypatch.setattr(sweep_ops, "_sweep_impl", spy)
+    monkeypatch.setattr(sweep_generic, "sweep_impl", spy)
     shape = (6, 8, 3, 3) if culled else (8, 4, 8)
     ref = torch.randn(1, *shape, dtype=torch.float64)
     src = torch.randn(1, 2, *shape, dtype=torch.float64)
@@ -308,7 +309,7 @@ def test_sweep_custom_op_passes_torch_library_opcheck(monkeypatch, per_view, cul
     args = list(captured["args"])
     args[0] = args[0].clone().requires_grad_(True)
     args[1] = args[1].clone().requires_grad_(True)
-    torch.library.opcheck(sweep_ops._sweep, tuple(args))
+    torch.library.opcheck(sweep_generic.sweep_op, tuple(args))
 
 
 def test_projection_of_non_finite_values_stays_on_valid_texels():
@@ -478,3 +479,27 @@ def test_lean_erp_projection_matches_view_taps():
             same = (t[on, 0] == t[on, 1]).all(1)
             assert same.mean() > 0.99, same.mean()
             np.testing.assert_allclose(w[on, 1][same], w[on, 0][same], atol=1e-4 * max(width / 64, 1))
+
+
+@pytest.mark.parametrize("per_view", [False, True])
+@pytest.mark.parametrize("cube", [False, True], ids=["erp", "cube"])
+def test_an_empty_batch_gives_empty_outputs_and_gradients(cube, per_view):
+    # B = 0 once divided by zero (the views per sample are rot.shape[0] // B)
+    shape = (6, 8, 4, 4) if cube else (8, 4, 8)
+    ref = torch.randn(0, *shape, requires_grad=True)
+    src = torch.randn(0, 2, *shape, requires_grad=True)
+    pose = torch.eye(4).repeat(0, 2, 1, 1)
+    vol, valid = build_cost_volume(ref, src, pose, torch.tensor([1.0, 2.0, 3.0]), groups=4, per_view=per_view)
+    lead = (0, 2) if per_view else (0,)
+    spatial = ((6, 4, 3, 4, 4), (6, 3, 4, 4)) if cube else ((4, 3, 4, 8), (3, 4, 8))
+    assert vol.shape == (*lead, *spatial[0]) and vol.dtype == ref.dtype
+    assert valid.shape == (*lead, *spatial[1]) and valid.dtype == torch.bool
+    vol.sum().backward()
+    assert ref.grad.shape == ref.shape and src.grad.shape == src.shape
+
+
+def test_features_without_channels_are_refused_naming_ref_feat():
+    # C = 0 once swept an all-NaN volume marked valid (0 % groups passes the groups check)
+    ref, src = torch.randn(1, 0, 4, 8), torch.randn(1, 2, 0, 4, 8)
+    with pytest.raises(ValueError, match="ref_feat must have at least one channel"):
+        build_cost_volume(ref, src, torch.eye(4).repeat(1, 2, 1, 1), torch.tensor([1.0, 2.0]), groups=1)

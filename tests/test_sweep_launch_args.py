@@ -8,7 +8,8 @@ import pytest
 import torch
 import warp as wp
 
-from fova_warp.ops import sweep as sweep_ops
+from fova_warp.ops.sweep import SweepTuning, default_tuning
+from fova_warp.ops.sweep import cuda as sweep_cuda
 
 _TORCH = {wp.float32: torch.float32, wp.float16: torch.float16, wp.uint8: torch.uint8}
 
@@ -48,10 +49,11 @@ def test_cooperative_launches_put_each_tensor_at_its_parameter(monkeypatch, dtyp
     dist = torch.linspace(1.0, 3.0, d).reshape(1, 1, d, 1).expand(b, f, d, npix)
     flags = (cube, width, height, groups, 0, False)
     launches = []
-    monkeypatch.setattr(sweep_ops, "launch_tensors", lambda kernel, dim, args, *rest: launches.append((kernel, args)))
-    out, valid = sweep_ops._sweep_coop_impl(ref, src, None, rot, trans, dist, *flags)
+    monkeypatch.setattr(sweep_cuda, "launch_tensors", lambda kernel, dim, args, *rest: launches.append((kernel, args)))
+    tuning = default_tuning(dtype, cube).as_ints()
+    out, valid = sweep_cuda.sweep_coop_impl(ref, src, None, rot, trans, dist, *flags, tuning)
     grad_out = torch.randn(out.shape).to(dtype)
-    sweep_ops._sweep_coop_backward_impl(grad_out, ref, src, None, rot, trans, dist, *flags)
+    sweep_cuda.sweep_coop_backward_impl(grad_out, ref, src, None, rot, trans, dist, *flags, tuning)
     assert len(launches) == 2
     rows = b * f
     sizes = {
@@ -72,3 +74,64 @@ def test_cooperative_launches_put_each_tensor_at_its_parameter(monkeypatch, dtyp
         _check(kernel, args, sizes, scalars)
     texel = launches[0][0]
     assert getattr(texel, "balanced", False) == (groups == 8)  # the texel forward takes the schedule
+
+
+def _texel_launch(monkeypatch, tuning: SweepTuning) -> tuple:
+    """(kernel, args) of the texel forward the CUDA op launches under `tuning` (float32 ERP)."""
+    c, d, npix, height, width = 128, 6, 32, 4, 8
+    ref = torch.randn((1, npix, c))
+    src = torch.randn((1, npix, c))
+    dist = torch.linspace(1.0, 3.0, d).reshape(1, 1, d, 1).expand(1, 1, d, npix)
+    launches = []
+    monkeypatch.setattr(sweep_cuda, "launch_tensors", lambda kernel, dim, args, *rest: launches.append((kernel, args)))
+    flags = (False, width, height, 8, 0, False)
+    sweep_cuda.sweep_coop_impl(ref, src, None, torch.eye(3)[None], torch.zeros((1, 3)), dist, *flags, tuning.as_ints())
+    (launch,) = launches
+    return launch
+
+
+@pytest.mark.parametrize(
+    "change",
+    [{"texel_fast_math": False}, {"texel_batch": 4}, {"texel_min_blocks": 0}, {"texel_loads_first": False}],
+    ids=lambda c: next(iter(c)),
+)
+def test_a_changed_tuning_reaches_the_compiled_kernel_and_its_launch_record(monkeypatch, change):
+    # The kernel object is part of every launch record's key (fova_warp._warp.launch_tensors) and
+    # its module's options are what Warp compiles with: a tuning that differs in any texel option
+    # must give another kernel, whose module carries that tuning's fast_math; the default's
+    # kernel keeps its own options after the other one was built.
+    base = default_tuning(torch.float32, False)
+    other = base.replace(**change)
+    assert other != base
+    kernel, _ = _texel_launch(monkeypatch, base)
+    other_kernel, _ = _texel_launch(monkeypatch, other)
+    assert other_kernel is not kernel
+    assert other_kernel.module is not kernel.module
+    assert kernel.module.options["fast_math"] is base.texel_fast_math
+    assert other_kernel.module.options["fast_math"] is other.texel_fast_math
+    assert _texel_launch(monkeypatch, base)[0] is kernel  # the same tuning, the same kernel
+
+
+def test_tuning_without_the_texel_or_quad_forward_launches_the_cooperative_kernels(monkeypatch):
+    base = default_tuning(torch.float32, False)
+    texel, _ = _texel_launch(monkeypatch, base)
+    quad, _ = _texel_launch(monkeypatch, base.replace(texel=False))
+    shuffle, _ = _texel_launch(monkeypatch, base.replace(texel=False, quad=False))
+    assert getattr(texel, "balanced", False) and not getattr(quad, "balanced", False)
+    assert len({texel, quad, shuffle}) == 3
+
+
+def test_tuning_round_trips_through_the_custom_ops_schema_and_checks_its_values():
+    for dtype in (torch.float16, torch.float32):
+        for cube in (False, True):
+            t = default_tuning(dtype, cube)
+            assert SweepTuning.from_ints(t.as_ints()) == t
+    assert default_tuning(torch.float32, False).texel_batch == 8
+    with pytest.raises(ValueError, match="texel_batch must be 4 or 8"):
+        SweepTuning(texel_batch=5)
+    with pytest.raises(ValueError, match="texel_tail_quads must be 1, 2 or 3"):
+        SweepTuning(texel_tail_quads=4)
+    with pytest.raises(ValueError, match="texel_min_blocks"):
+        SweepTuning(texel_min_blocks=-1)
+    with pytest.raises(AttributeError):
+        default_tuning(torch.float32, False).texel_batch = 4  # frozen

@@ -16,6 +16,7 @@ import torch
 import warp as wp
 
 from fova_warp._warp import launch_stream, launch_tensors, wp_device
+from fova_warp.checks import check_last_axis as check_tensor  # noqa: F401 (cameras import it from here)
 from fova_warp.kernels import cameras as K
 
 _FLOAT_DTYPES = (torch.float32, torch.float64)
@@ -62,15 +63,6 @@ def check_max_angle(value: Any) -> float:
     if x > math.pi:
         raise ValueError(f"max_angle must be in (0, pi], got {value!r}")
     return x
-
-
-def check_tensor(name: str, t: Any, last: int) -> None:
-    if not isinstance(t, torch.Tensor):
-        raise TypeError(f"{name} must be a torch.Tensor, got {type(t).__name__}")
-    if t.dtype not in _FLOAT_DTYPES:
-        raise TypeError(f"{name} must be float32 or float64, got {t.dtype}")
-    if t.ndim == 0 or t.shape[-1] != last:
-        raise ValueError(f"{name} must have shape (..., {last}), got {tuple(t.shape)}")
 
 
 def check_keys(model: str, data: dict[str, Any], required, optional) -> dict[str, Any]:

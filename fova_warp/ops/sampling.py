@@ -11,33 +11,14 @@ import torch
 import warp as wp
 
 from fova_warp._warp import launch_stream, launch_tensors, wp_device
+from fova_warp.checks import check_tensor
 from fova_warp.kernels import sampling as _k
 
-__all__ = ["sample_cube", "sample_erp"]
+__all__ = ["sample_cube", "sample_erp", "check_tensor"]
 
 _MODES = {"bilinear": 0, "nearest": 1}
-_FLOATS = (torch.float16, torch.float32, torch.float64)
 _VEC2 = {torch.float32: wp.vec2f, torch.float64: wp.vec2d}
 _VEC3 = {torch.float32: wp.vec3f, torch.float64: wp.vec3d}
-
-
-# ------------------------------------------------------------------ checks shared by the ops
-
-
-def check_tensor(
-    name: str, t: object, shape: tuple, dtypes: tuple = _FLOATS, device: torch.device | None = None
-) -> torch.Tensor:
-    """Check `t` is a tensor of rank len(shape) with the given sizes (None = any), dtype, device."""
-    if not isinstance(t, torch.Tensor):
-        raise TypeError(f"{name} must be a torch.Tensor, got {type(t).__name__}")
-    want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
-    if t.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, t.shape, strict=True)):
-        raise ValueError(f"{name} must have shape {want}, got {tuple(t.shape)}")
-    if t.dtype not in dtypes:
-        raise TypeError(f"{name} must have dtype in {[str(d) for d in dtypes]}, got {t.dtype}")
-    if device is not None and t.device != device:
-        raise ValueError(f"{name} must be on {device} like the other inputs, got {t.device}")
-    return t
 
 
 def mode_flag(mode: str) -> int:

@@ -17,9 +17,10 @@ import warp as wp
 
 from fova_warp._warp import cpu_parts, launch_parallel, launch_tensors, part_bounds, torch_stream, wp_device
 from fova_warp.cameras import Camera, Cube, Equirect
+from fova_warp.checks import check_tensor
 from fova_warp.kernels import cameras as _kcam
 from fova_warp.kernels import warping as _k
-from fova_warp.ops.sampling import check_tensor, mode_flag
+from fova_warp.ops.sampling import mode_flag
 
 __all__ = ["CanonicalView", "era_rotations", "warp_image", "warp_to_canonical", "warp_from_canonical"]
 

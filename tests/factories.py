@@ -1,0 +1,87 @@
+"""Input factories the tests and the benchmarks share (bench/ imports these, never the other way
+round): random rotations and poses, feature maps, and the cube-face table of DESIGN.md.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+# rows: image x, image y, optical axis of faces +X, -X, +Y, -Y, +Z, -Z (docs/ and DESIGN.md's table)
+FACE_AXES_LIST = [
+    [[0, 0, -1], [0, 1, 0], [1, 0, 0]],
+    [[0, 0, 1], [0, 1, 0], [-1, 0, 0]],
+    [[1, 0, 0], [0, 0, -1], [0, 1, 0]],
+    [[1, 0, 0], [0, 0, 1], [0, -1, 0]],
+    [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
+    [[-1, 0, 0], [0, 1, 0], [0, 0, -1]],
+]
+
+
+def face_axes(dtype=torch.float64, device="cpu") -> torch.Tensor:
+    """(6, 3, 3) the cube-face table as a tensor: face, (image x, image y, optical axis), xyz."""
+    return torch.tensor(FACE_AXES_LIST, dtype=dtype, device=device)
+
+
+def face_axes_np() -> np.ndarray:
+    """(6, 3, 3) float64 the cube-face table as a numpy array."""
+    return np.array(FACE_AXES_LIST, dtype=np.float64)
+
+
+def random_rotations(n: int, gen: torch.Generator) -> torch.Tensor:
+    """(n, 3, 3) float64 uniform random rotations (QR of a Gaussian, signs fixed, det +1) from `gen`."""
+    q, r = torch.linalg.qr(torch.randn(n, 3, 3, dtype=torch.float64, generator=gen))
+    q = q * torch.sign(torch.diagonal(r, dim1=-2, dim2=-1))[:, None, :]
+    return q * torch.det(q)[:, None, None]
+
+
+def random_rotations_np(rng: np.random.Generator, n: int) -> np.ndarray:
+    """(n, 3, 3) float64 uniform random rotations from a numpy generator (a reflection's first
+    column flipped)."""
+    q, r = np.linalg.qr(rng.normal(size=(n, 3, 3)))
+    q = q * np.sign(np.diagonal(r, axis1=1, axis2=2))[:, None, :]
+    q[np.linalg.det(q) < 0, :, 0] *= -1
+    return q
+
+
+def random_pose(
+    b: int, v: int, gen: torch.Generator, rotate: bool = True, shift: float = 0.3, device="cpu"
+) -> torch.Tensor:
+    """(B, V, 4, 4) float64 src_from_ref: a random rotation (unless not `rotate`) and a
+    translation of length `shift` in a random direction."""
+    pose = torch.eye(4, dtype=torch.float64).repeat(b, v, 1, 1)
+    if rotate:
+        pose[:, :, :3, :3] = random_rotations(b * v, gen).reshape(b, v, 3, 3)
+    t = torch.randn(b, v, 3, dtype=torch.float64, generator=gen)
+    pose[:, :, :3, 3] = shift * t / t.norm(dim=-1, keepdim=True)
+    return pose.to(device)
+
+
+def features(
+    cube: bool, b: int, v: int, c: int, h: int, w: int, dtype, gen, channels_last: bool = False, device="cpu"
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Random reference and source features, ERP (B, C, H, W) / (B, V, C, H, W) or cube
+    (B, 6, C, W, W) / (B, V, 6, C, W, W); `channels_last`: the same values in channels-last
+    memory (what a channels_last network produces)."""
+    shape_r = (b, 6, c, w, w) if cube else (b, c, h, w)
+    ref = torch.randn(shape_r, generator=gen).to(device, dtype)
+    src = torch.randn((b, v, *shape_r[1:]), generator=gen).to(device, dtype)
+    if channels_last:
+        if cube:
+            ref = ref.permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3)
+            src = src.permute(0, 1, 2, 4, 5, 3).contiguous().permute(0, 1, 2, 5, 3, 4)
+        else:
+            ref = ref.contiguous(memory_format=torch.channels_last)
+            src = src.permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3)
+    return ref, src
+
+
+def masked_case(cube: bool, v: int, gen: torch.Generator, hw: tuple[int, int], device="cpu") -> tuple:
+    """(pose, ref64, src64, mask) of one masked sweep check (B=2, C=128): a random pose, float64
+    features and a source mask holding about 80 % of the pixels."""
+    h, w = hw
+    pose = random_pose(2, v, gen, device=device)
+    ref64, src64 = features(cube, 2, v, 128, h, w, torch.float64, gen, device=device)
+    mshape = (2, v, 6, w, w) if cube else (2, v, h, w)
+    mask = torch.rand(mshape, generator=gen).to(device) > 0.2
+    return pose, ref64, src64, mask
