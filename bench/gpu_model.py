@@ -43,6 +43,9 @@ from fova_warp.losses import distance_loss
 from fova_warp.model import FovaDepth, ModelConfig, model_preset
 from fova_warp.ops.sweep import build_cost_volume, inverse_distances, reciprocal_tangent_distances
 
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests"))
+from factories import random_rotations  # noqa: E402  (the tests' factories)
+
 SIZES = {"paper": ("paper-erp", "paper-cube"), "small": ("small", "small-cube")}
 
 
@@ -126,9 +129,7 @@ def random_inputs(cfg: ModelConfig, b: int, v: int, device: torch.device, gen: t
     img_shape = (b, v, 6, 3, w, w) if cfg.canonical == "cube" else (b, v, 3, cfg.height, w)
     images = torch.rand(img_shape, generator=gen)
     valid = torch.ones(img_shape[:-3] + img_shape[-2:], dtype=torch.bool)
-    q, r = torch.linalg.qr(torch.randn(b * v, 3, 3, generator=gen, dtype=torch.float64))
-    q = q * torch.sign(torch.diagonal(r, dim1=-2, dim2=-1))[:, None, :]
-    q = q * torch.det(q)[:, None, None]
+    q = random_rotations(b * v, gen)
     poses = torch.eye(4, dtype=torch.float64).repeat(b, v, 1, 1)
     poses[:, :, :3, :3] = q.reshape(b, v, 3, 3)
     t = torch.randn(b, v, 3, generator=gen, dtype=torch.float64)

@@ -7,7 +7,8 @@
 Covers the modules of kernels/ (every declared overload), the cooperative sweep kernels the
 op builds under its default tunings and under `bench/gpu_sweep.py --coop`'s, and the gwc pixel
 kernels. Prints each module's registers per thread and stack frame (bytes; spills show as frames
-larger than the 32-64 bytes of the kernels' small local arrays), read from the cubin: the resource report that decides occupancy.
+larger than the 32-64 bytes of the kernels' small local arrays), read from the cubin: the
+resource report that decides occupancy.
 """
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
 """One cooperative sweep forward and backward per forward kind (SweepTuning's texel and quad) at
 ERP 96x256, C=128, G=8, D=48, B=1, V=1 (float32, rotated pose), each launched twice (the first
 loads the module): a target for Nsight Compute, e.g. `ncu --clock-control none -k regex:coop
---section SpeedOfLight --section Occupancy --section WarpStateStats --section MemoryWorkloadAnalysis python3 bench/profile_sweep.py` (every
-second report is the warm launch). Name kinds to run only those: `... profile_sweep.py texel`."""
+--section SpeedOfLight --section Occupancy --section WarpStateStats --section MemoryWorkloadAnalysis
+python3 bench/profile_sweep.py` (every second report is the warm launch). Name kinds to run only
+those: `... profile_sweep.py texel`."""
 
 from __future__ import annotations
 

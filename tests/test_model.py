@@ -8,6 +8,7 @@ import math
 
 import pytest
 import torch
+from factories import face_axes
 
 from fova_warp.checkpoint import save_checkpoint
 from fova_warp.losses import distance_loss
@@ -22,17 +23,7 @@ from fova_warp.nets import ViewWeighting, clamp_min_straight_through, soft_argmi
 
 # ------------------------------------------------------------------ an analytic box-room scene
 
-FACES = torch.tensor(
-    [
-        [[0, 0, -1], [0, 1, 0], [1, 0, 0]],
-        [[0, 0, 1], [0, 1, 0], [-1, 0, 0]],
-        [[1, 0, 0], [0, 0, -1], [0, 1, 0]],
-        [[1, 0, 0], [0, 0, 1], [0, -1, 0]],
-        [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
-        [[-1, 0, 0], [0, 1, 0], [0, 0, -1]],
-    ],
-    dtype=torch.float64,
-)  # rows: image x, image y, optical axis (DESIGN.md)
+FACES = face_axes()  # rows: image x, image y, optical axis (tests/factories.py)
 HALF_EXTENT = torch.tensor([4.0, 3.0, 5.0], dtype=torch.float64)
 
 

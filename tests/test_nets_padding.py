@@ -7,21 +7,13 @@ import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
+from factories import face_axes_np
 
 from fova_warp.nets import Conv2d, Conv3d, CubeFaces, CubePadMaps, ErpPadding, MaxPool2d, UpsampleBilinear2d
 
-# DESIGN.md's cube table, typed again here: columns (image x, image y, optical axis) per face.
-FACES = np.array(
-    [
-        [[0, 0, -1], [0, 1, 0], [1, 0, 0]],
-        [[0, 0, 1], [0, 1, 0], [-1, 0, 0]],
-        [[1, 0, 0], [0, 0, -1], [0, 1, 0]],
-        [[1, 0, 0], [0, 0, 1], [0, -1, 0]],
-        [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
-        [[-1, 0, 0], [0, 1, 0], [0, 0, -1]],
-    ],
-    dtype=np.float64,
-)
+# DESIGN.md's cube table, typed once in tests/factories.py apart from the library's: columns
+# (image x, image y, optical axis) per face.
+FACES = face_axes_np()
 
 
 def ray_of_texel(face: int, row: int, col: int, w: int) -> np.ndarray:

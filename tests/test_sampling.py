@@ -5,21 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from factories import face_axes_np
 
 from fova_warp.ops import sampling as ops
 from fova_warp.ops.sampling import cube_args, erp_args, sample_cube, sample_erp
 
-FACE_AXES = np.array(
-    [  # rows: image x, image y, optical axis (DESIGN.md)
-        [[0, 0, -1], [0, 1, 0], [1, 0, 0]],
-        [[0, 0, 1], [0, 1, 0], [-1, 0, 0]],
-        [[1, 0, 0], [0, 0, -1], [0, 1, 0]],
-        [[1, 0, 0], [0, 0, 1], [0, -1, 0]],
-        [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
-        [[-1, 0, 0], [0, 1, 0], [0, 0, -1]],
-    ],
-    dtype=np.float64,
-)
+FACE_AXES = face_axes_np()  # rows: image x, image y, optical axis (tests/factories.py)
 
 
 # ------------------------------------------------------------------ float64 numpy references

@@ -4,20 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import warp as wp
+from factories import face_axes_np
 
 from fova_warp.kernels import spherical as sph
 
-FACE_AXES = np.array(
-    [  # rows: image x, image y, optical axis (DESIGN.md)
-        [[0, 0, -1], [0, 1, 0], [1, 0, 0]],
-        [[0, 0, 1], [0, 1, 0], [-1, 0, 0]],
-        [[1, 0, 0], [0, 0, -1], [0, 1, 0]],
-        [[1, 0, 0], [0, 0, 1], [0, -1, 0]],
-        [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
-        [[-1, 0, 0], [0, 1, 0], [0, 0, -1]],
-    ],
-    dtype=np.float64,
-)
+FACE_AXES = face_axes_np()  # rows: image x, image y, optical axis (tests/factories.py)
 
 
 @wp.kernel

@@ -12,21 +12,12 @@ import math
 
 import pytest
 import torch
+from factories import face_axes, random_rotations
 
 from fova_warp.kernels import sweep as sweep_kernels
 from fova_warp.ops.sweep import build_cost_volume, sweep_with
 
-FACE_AXES = torch.tensor(
-    [  # rows: image x, image y, optical axis of faces +X, -X, +Y, -Y, +Z, -Z (DESIGN.md)
-        [[0, 0, -1], [0, 1, 0], [1, 0, 0]],
-        [[0, 0, 1], [0, 1, 0], [-1, 0, 0]],
-        [[1, 0, 0], [0, 0, -1], [0, 1, 0]],
-        [[1, 0, 0], [0, 0, 1], [0, -1, 0]],
-        [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
-        [[-1, 0, 0], [0, 1, 0], [0, 0, -1]],
-    ],
-    dtype=torch.float64,
-)
+FACE_AXES = face_axes()  # rows: image x, image y, optical axis of faces +X .. -Z (tests/factories.py)
 
 
 # ------------------------------------------------------------------------------ the twin
@@ -198,12 +189,6 @@ def twin_cost_volume(ref, src, src_from_ref, distances, fusion, groups, src_vali
 
 
 # ---------------------------------------------------------------------------- input factories
-
-
-def random_rotations(n: int, gen: torch.Generator) -> torch.Tensor:
-    q, r = torch.linalg.qr(torch.randn(n, 3, 3, dtype=torch.float64, generator=gen))
-    q = q * torch.sign(torch.diagonal(r, dim1=-2, dim2=-1))[:, None, :]
-    return q * torch.det(q)[:, None, None]
 
 
 def random_poses(b: int, v: int, gen: torch.Generator, max_shift: float = 0.4) -> torch.Tensor:
@@ -518,15 +503,15 @@ def test_cpu_sweep_split_over_host_threads_equals_one_launch(monkeypatch, cube, 
     leave the forward's buffers (poisoned with NaN and 255 here) unwritten, one run twice would
     double its gradients: forward, `valid` and both gradients must equal the single launch's,
     averaged and per view, with and without a source mask."""
-    from fova_warp.ops.sweep import common, generic
+    from fova_warp.ops.sweep import generic
 
-    new_outputs = common.new_outputs
+    new_outputs = generic.new_outputs
 
     def poisoned(*args):
         out, valid = new_outputs(*args)
         return out.fill_(float("nan")), valid.fill_(255)
 
-    monkeypatch.setattr(common, "new_outputs", poisoned)
+    monkeypatch.setattr(generic, "new_outputs", poisoned)
     use_host_threads(monkeypatch, runtime)
     from fova_warp import _warp
 

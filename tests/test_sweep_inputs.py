@@ -296,8 +296,8 @@ def test_sweep_custom_op_passes_torch_library_opcheck(monkeypatch, per_view, cul
         captured["args"] = args
         return impl(*args)
 
-    # eager calls run the custom op's implementation directly (ops.sweep._dispatch)
-    monkeypatch.setattr(sweep_generic, "sweep_impl", spy)
+    # eager calls run the custom op's implementation directly (ops.sweep.eager.dispatch)
+    monkeypatch.setattr(sweep_api, "sweep_impl", spy)
     shape = (6, 8, 3, 3) if culled else (8, 4, 8)
     ref = torch.randn(1, *shape, dtype=torch.float64)
     src = torch.randn(1, 2, *shape, dtype=torch.float64)

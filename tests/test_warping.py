@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from factories import random_rotations_np as random_rotations
 from test_sampling import FACE_AXES, ref_sample_cube, ref_sample_erp
 
 from fova_warp.cameras import Cube, Equirect, KannalaBrandt, Mei, Pinhole, Sphere
@@ -114,13 +115,6 @@ def to_camera(desc: tuple):
     if desc[0] == "erp":
         return Equirect(desc[1], desc[2])
     return Pinhole(*desc[1])
-
-
-def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
-    q, r = np.linalg.qr(rng.normal(size=(n, 3, 3)))
-    q = q * np.sign(np.diagonal(r, axis1=1, axis2=2))[:, None, :]
-    q[np.linalg.det(q) < 0, :, 0] *= -1
-    return q
 
 
 def smooth_of_direction(d: np.ndarray) -> np.ndarray:

@@ -14,8 +14,10 @@ from fova_warp._warp import WP_DTYPE, launch_stream, launch_tensors, wp_device
 from fova_warp.checks import check_floating, check_mask
 from fova_warp.kernels import sweep as _k
 
-from . import common, cuda, generic
+from .common import FUSIONS, compute_dtype
+from .cuda import coop_config, sweep_coop_grad, sweep_coop_impl, sweep_coop_op, sweep_coop_setup
 from .eager import dispatch
+from .generic import sweep_grad, sweep_impl, sweep_op, sweep_setup
 from .tuning import SweepTuning, default_tuning
 
 __all__ = ["build_cost_volume", "sweep_with"]
@@ -115,8 +117,8 @@ def sweep_with(
         ref_feat, src_feats = ref_feat.float(), src_feats.float()
     cube, b, v, c, h, w = _check_features(ref_feat, src_feats)
     device = ref_feat.device
-    if fusion not in common.FUSIONS:
-        raise ValueError(f"fusion must be one of {sorted(common.FUSIONS)}, got {fusion!r}")
+    if fusion not in FUSIONS:
+        raise ValueError(f"fusion must be one of {sorted(FUSIONS)}, got {fusion!r}")
     if isinstance(groups, bool) or not isinstance(groups, int) or groups < 1 or c % groups:
         raise ValueError(f"groups must be a positive integer dividing C={c}, got {groups!r}")
     check_floating("src_from_ref", src_from_ref, device)
@@ -125,7 +127,7 @@ def sweep_with(
     check_floating("distances", distances, device)
     if distances.numel() == 0:
         raise ValueError(f"distances must hold at least one hypothesis, got {tuple(distances.shape)}")
-    comp = common.compute_dtype(ref_feat.dtype)
+    comp = compute_dtype(ref_feat.dtype)
     dist_comp = distances.detach().to(comp)  # converted once, for the views and the checks
     dist = _distance_view(dist_comp, cube, b, h, w)
     # Warp arrays and the kernels' flat offsets are 32-bit: a larger tensor would wrap silently.
@@ -166,7 +168,7 @@ def sweep_with(
     npix = dist.shape[-1]
     coop_ok = (
         ref_feat.is_cuda
-        and cuda.coop_config(c, groups, ref_feat.dtype) is not None
+        and coop_config(c, groups, ref_feat.dtype) is not None
         and (fusion == "gwc" or per_view or v == 1)
     )
     if impl == "coop" and not coop_ok:
@@ -192,13 +194,11 @@ def sweep_with(
             w,
             h,
             groups,
-            common.FUSIONS[fusion],
+            FUSIONS[fusion],
             per_view,
             tuned,
         )
-        out, valid = dispatch(
-            cuda.sweep_coop_op, cuda.sweep_coop_impl, cuda.sweep_coop_setup, cuda.sweep_coop_grad, *args
-        )
+        out, valid = dispatch(sweep_coop_op, sweep_coop_impl, sweep_coop_setup, sweep_coop_grad, *args)
     else:
         if by_pixel:
             ref_in, src_in = _channels_last(ref_feat, src_feats, cube, b, v, c, npix)
@@ -217,12 +217,12 @@ def sweep_with(
             w,
             h,
             groups,
-            common.FUSIONS[fusion],
+            FUSIONS[fusion],
             per_view,
             by_pixel,
             faces,
         )
-        out, valid = dispatch(generic.sweep_op, generic.sweep_impl, generic.sweep_setup, generic.sweep_grad, *args)
+        out, valid = dispatch(sweep_op, sweep_impl, sweep_setup, sweep_grad, *args)
     if pending is not None:
         verdict, ready = pending
         ready.synchronize()

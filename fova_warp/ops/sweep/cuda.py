@@ -9,7 +9,7 @@ import torch
 from fova_warp._warp import WP_DTYPE, launch_stream, launch_tensors, resident_blocks, wp_device
 from fova_warp.kernels import sweep as _k
 
-from . import common
+from .common import fake_sweep, new_outputs, sweep_args
 from .schedule import texel_schedule
 from .tuning import SweepTuning, default_tuning
 
@@ -46,9 +46,9 @@ def coop_kernels(
     # the backward scatters each run of equal taps once; in the quad setting its registers are
     # capped for 3 blocks a multiprocessor (bench/RESULTS.md)
     if tuning.quad and (channels_per_lane, lanes_per_group) == (4, 4):
-        fwd, bwd = _k.coop_kernels(wp_dtype, 4, 4, unroll=1, min_blocks=4, quad=True, reuse=True, bwd_min_blocks=3)
+        fwd, bwd = _k.coop_kernels(wp_dtype, 4, 4, unroll=1, min_blocks=4, quad=True, bwd_min_blocks=3)
     else:
-        fwd, bwd = _k.coop_kernels(wp_dtype, channels_per_lane, lanes_per_group, reuse=True)
+        fwd, bwd = _k.coop_kernels(wp_dtype, channels_per_lane, lanes_per_group)
     # the texel forward: gwc in groups of 8 (any cooperative C then has 4 lanes a group), texel keys in range
     faces = 6 if cube else 1
     if tuning.texel and fusion == 0 and groups == _k.TEX_GROUPS and faces * npix < _k.TEX_MAX_KEYS:
@@ -81,7 +81,7 @@ def _coop_launch(kernel, ref, src, src_valid, rot, trans, distances, flags, tuni
         if slots:
             blocks, big, small = texel_schedule(b * f * chunks, tiles, slots, tuning.texel_tail_quads)
         schedule = (big, small)
-    args = common.sweep_args(
+    args = sweep_args(
         ref.reshape(-1), src.reshape(-1), src_valid, rot, trans, distances, cube, width, height, groups, per_view
     )
     launch_tensors(
@@ -120,7 +120,7 @@ def sweep_coop_impl(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """ref (B*F, Pf, C), src (B*V*F, Pf, C) channels-last; outputs as the generic op's;
     `tuning`: SweepTuning.as_ints()."""
-    out, valid = common.new_outputs(ref, rot, distances, groups, per_view)
+    out, valid = new_outputs(ref, rot, distances, groups, per_view)
     if out.numel() == 0:
         return out, valid
     tuned = SweepTuning.from_ints(tuning)
@@ -131,7 +131,7 @@ def sweep_coop_impl(
 
 
 sweep_coop_op = torch.library.custom_op("fova_warp::sweep_coop", sweep_coop_impl, mutates_args=())
-sweep_coop_op.register_fake(common.fake_sweep)
+sweep_coop_op.register_fake(fake_sweep)
 
 
 def sweep_coop_backward_impl(

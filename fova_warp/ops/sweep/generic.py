@@ -9,7 +9,7 @@ import torch
 from fova_warp._warp import cpu_parts, launch_parallel, part_bounds, torch_stream, wp_device
 from fova_warp.kernels import sweep as _k
 
-from . import common
+from .common import compute_dtype, dummy_valid, fake_sweep, new_outputs, sweep_args
 
 __all__ = ["sweep_op", "sweep_impl", "sweep_backward_impl", "sweep_grad", "sweep_setup"]
 
@@ -56,8 +56,8 @@ def _launch_parts(kernel, total: int, inputs: list, outputs: list, device, after
 def _inputs(ref, src, src_valid, rot, trans, distances, cube, width, height, groups, per_view, ref_faces) -> list:
     """The generic and pixel kernels' arguments before `start`: the sweep's, then the optional
     per-(B*6) face mask of the reference (cube culling)."""
-    faces = ref_faces if ref_faces is not None else common.dummy_valid(ref.device).reshape(-1)
-    args = common.sweep_args(ref, src, src_valid, rot, trans, distances, cube, width, height, groups, per_view)
+    faces = ref_faces if ref_faces is not None else dummy_valid(ref.device).reshape(-1)
+    args = sweep_args(ref, src, src_valid, rot, trans, distances, cube, width, height, groups, per_view)
     return [*args, faces, int(ref_faces is not None)]
 
 
@@ -80,7 +80,7 @@ def sweep_impl(
     fwd, _ = _generic_kernels(by_pixel, fusion, groups)
     bf = ref.shape[0]  # channels-first (B*F, C, Pf), or channels-last for the pixel kernels
     d, npix = distances.shape[2:]
-    out, valid = common.new_outputs(ref, rot, distances, groups, per_view)
+    out, valid = new_outputs(ref, rot, distances, groups, per_view)
     if out.numel() == 0:
         return out, valid
     total = bf * npix * (1 if by_pixel else d)
@@ -91,7 +91,7 @@ def sweep_impl(
 
 
 sweep_op = torch.library.custom_op("fova_warp::sweep", sweep_impl, mutates_args=())
-sweep_op.register_fake(common.fake_sweep)
+sweep_op.register_fake(fake_sweep)
 
 
 def sweep_backward_impl(
@@ -112,7 +112,7 @@ def sweep_backward_impl(
     ref_faces: torch.Tensor | None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     _, bwd = _generic_kernels(by_pixel, fusion, groups)
-    comp = common.compute_dtype(ref.dtype)
+    comp = compute_dtype(ref.dtype)
     # Scatter-adds accumulate in the compute dtype (float32 for float16 features).
     bf = ref.shape[0]
     d, npix = distances.shape[2:]

@@ -1,0 +1,263 @@
+"""Projection and tap helpers the sweep kernels share (wp.funcs: reference rays, a point's bilinear
+taps in a source's ERP or cube grid, the seen-by-a-source test, the culled-face write) and the
+op's per-call geometry preparation (`geometry_kernel`).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import warp as wp
+
+from .. import spherical as sph
+
+# Backward passes are hand-written scatter kernels, so no adjoint code is generated here.
+wp.set_module_options({"enable_backward": False})
+
+vec8i = wp.types.vector(length=8, dtype=wp.int32)
+
+# A point closer than this to a source's centre has no direction there: that source does not see it.
+MIN_SOURCE_RANGE = wp.constant(1.0e-6)
+
+
+@wp.func
+def ref_ray(cube: int, face: int, x: int, y: int, width: int, height: int, s: Any):
+    """Unit direction through the centre of reference texel (x, y) of `face` (ERP: face 0)."""
+    if cube != 0:
+        return wp.normalize(sph.cube_texel_to_dir(face, x, y, width, s))
+    one = type(s)(1.0)
+    two = type(s)(2.0)
+    u = (two * type(s)(x) + one) / type(s)(width) - one
+    v = (two * type(s)(y) + one) / type(s)(height) - one
+    return sph.erp_uv_to_dir(sph.vec2_like(s, u, v))
+
+
+@wp.func
+def source_taps(cube: int, q: Any, width: int, height: int):
+    """Bilinear taps of source-frame point q (non-zero) in a width x height ERP or cube grid.
+
+    Returns (faces, texels, weights, corner): tap k in 0..3 is (x0 + k % 2, y0 + k // 2) with
+    weight weights[k]; its value is the mean of texels k and k + 4 (the same texel except where a
+    cube tap falls past a face corner), `corner` says whether any tap needs both.
+    """
+    s = q[0]
+    zero = type(s)(0.0)
+    one = type(s)(1.0)
+    half = type(s)(0.5)
+    face = int(0)  # noqa: UP018 (Warp: mutated in a loop, so declared dynamic)
+    px = zero
+    py = zero
+    if cube != 0:
+        f, ab = sph.cube_dir_to_face_uv(q)
+        face = f
+        hi = type(s)(width) - half
+        px = wp.clamp((ab[0] + one) * half * type(s)(width) - half, -half, hi)
+        py = wp.clamp((ab[1] + one) * half * type(s)(width) - half, -half, hi)
+    else:
+        uv = sph.erp_dir_to_uv(q)
+        px = wp.clamp((uv[0] + one) * half * type(s)(width) - half, -half, type(s)(width) - half)
+        py = wp.clamp((uv[1] + one) * half * type(s)(height) - half, -half, type(s)(height) - half)
+    fx = wp.floor(px)
+    fy = wp.floor(py)
+    x0 = int(fx)
+    y0 = int(fy)
+    ax = px - fx
+    ay = py - fy
+    weights = wp.vector((one - ax) * (one - ay), ax * (one - ay), (one - ax) * ay, ax * ay, length=4, dtype=type(s))
+    faces = vec8i()
+    texels = vec8i()
+    corner = bool(False)  # noqa: UP018 (Warp: mutated in a loop, so declared dynamic)
+    for k in range(4):
+        tx = x0 + k % 2
+        ty = y0 + k / 2
+        if cube != 0:
+            f1, x1, y1, f2, x2, y2 = sph.cube_tap(face, tx, ty, width, s)
+            faces[k] = f1
+            texels[k] = y1 * width + x1
+            faces[k + 4] = f2
+            texels[k + 4] = y2 * width + x2
+            if f1 != f2 or x1 != x2 or y1 != y2:
+                corner = True
+        else:
+            xx, yy = sph.erp_wrap_texel(tx, ty, width, height)
+            faces[k] = 0
+            texels[k] = yy * width + xx
+            faces[k + 4] = 0
+            texels[k + 4] = yy * width + xx
+    return faces, texels, weights, corner
+
+
+@wp.func
+def view_taps(
+    cube: int,
+    rot: Any,
+    trans: Any,
+    point: Any,
+    width: int,
+    height: int,
+    src_valid: wp.array2d(dtype=wp.uint8),
+    row: int,
+    has_valid: int,
+):
+    """Project `point` into one source; -> (seen, faces, texels, weights, corner)."""
+    q = rot * point + trans
+    r = wp.length(q)
+    # A non-finite point (a bad pose or distance, which the op rejects after queuing the CUDA
+    # kernels) is unseen too: its taps must stay on the grid whatever a compiler makes of NaN.
+    seen = r > type(point[0])(MIN_SOURCE_RANGE) and wp.isfinite(r)
+    if not seen:
+        # Any direction keeps the tap arithmetic finite; the taps are never read.
+        q = sph.vec3_like(point[0], 0.0, 0.0, 1.0)
+    faces, texels, weights, corner = source_taps(cube, q, width, height)
+    if has_valid != 0 and seen:
+        for k in range(8):
+            if src_valid[row + faces[k], texels[k]] == wp.uint8(0):
+                seen = False
+    return seen, faces, texels, weights, corner
+
+
+@wp.func
+def tap_sample(src: wp.array3d(dtype=Any), row: int, c: int, faces: vec8i, texels: vec8i, w: Any, corner: bool):
+    """Bilinear value of channel c of the source whose first face row is `row`."""
+    s = w[0]
+    v = (
+        w[0] * type(s)(src[row + faces[0], c, texels[0]])
+        + w[1] * type(s)(src[row + faces[1], c, texels[1]])
+        + w[2] * type(s)(src[row + faces[2], c, texels[2]])
+        + w[3] * type(s)(src[row + faces[3], c, texels[3]])
+    )
+    if corner:
+        v2 = (
+            w[0] * type(s)(src[row + faces[4], c, texels[4]])
+            + w[1] * type(s)(src[row + faces[5], c, texels[5]])
+            + w[2] * type(s)(src[row + faces[6], c, texels[6]])
+            + w[3] * type(s)(src[row + faces[7], c, texels[7]])
+        )
+        v = (v + v2) * type(s)(0.5)
+    return v
+
+
+@wp.func
+def tap_scatter(
+    grad: wp.array3d(dtype=Any),
+    row: int,
+    c: int,
+    faces: vec8i,
+    texels: vec8i,
+    w: Any,
+    corner: bool,
+    g: Any,
+):
+    """Adjoint of `tap_sample`: add g * d(sample)/d(texel) into `grad`."""
+    if corner:
+        h = g * type(g)(0.5)
+        for k in range(8):
+            wp.atomic_add(grad, row + faces[k], c, texels[k], h * w[k % 4])
+    else:
+        for k in range(4):
+            wp.atomic_add(grad, row + faces[k], c, texels[k], g * w[k])
+
+
+@wp.func
+def count_seen(
+    cube: int,
+    rot: wp.array(dtype=Any),
+    trans: wp.array(dtype=Any),
+    point: Any,
+    width: int,
+    height: int,
+    src_valid: wp.array2d(dtype=wp.uint8),
+    b: int,
+    num_views: int,
+    num_faces: int,
+    has_valid: int,
+):
+    n = int(0)  # noqa: UP018 (Warp: mutated in a loop, so declared dynamic)
+    for v in range(num_views):
+        bv = b * num_views + v
+        seen, faces, texels, w, corner = view_taps(
+            cube, rot[bv], trans[bv], point, width, height, src_valid, bv * num_faces, has_valid
+        )
+        if seen:
+            n += 1
+    return n
+
+
+@wp.func
+def unflatten(i: int, npix: int, num_d: int, num_faces: int):
+    """Thread index -> (b, f, d, p); pixels vary fastest so a warp reads neighbouring texels."""
+    p = i % npix
+    r = i / npix
+    d = r % num_d
+    r = r / num_d
+    return r / num_faces, r % num_faces, d, p
+
+
+@wp.func
+def culled(ref_faces: wp.array(dtype=wp.uint8), has_faces: int, rrow: int):
+    """Whether the reference face of this row is skipped (cube face culling)."""
+    if has_faces == 0:
+        return False
+    return ref_faces[rrow] == wp.uint8(0)
+
+
+@wp.func
+def write_culled(
+    out: wp.array4d(dtype=Any), valid: wp.array3d(dtype=wp.uint8), b: int, f: int, d: int, p: int, num_views: int,
+    num_faces: int, per_view: int,
+):  # fmt: skip
+    """A culled face's output: zero and unseen, for every output row of this (b, f)."""
+    rows = 1
+    if per_view != 0:
+        rows = num_views
+    for v in range(rows):
+        orow = b * num_faces + f
+        if per_view != 0:
+            orow = (b * num_views + v) * num_faces + f
+        valid[orow, d, p] = wp.uint8(0)
+        for g in range(out.shape[1]):
+            out[orow, g, d, p] = out.dtype(0.0)
+
+
+@functools.cache
+def geometry_kernel(pose_dtype: type, comp_dtype: type) -> wp.Kernel:
+    """The sweep's per-call preparation in one launch: (B*V, 4, 4) poses -> rotations (B*V) and
+    translations (B*V) in the compute dtype, and the value checks' verdict, bad[0] = 1 where a pose
+    holds a non-finite entry, bad[1] = 1 where a distance (flat, compute dtype) is not finite and
+    > 0 (`bad` zeroed first). Launch with dim = max(B*V, number of distances)."""
+    mat = wp.types.matrix(shape=(3, 3), dtype=comp_dtype)
+    vec = wp.types.vector(length=3, dtype=comp_dtype)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def prepare_geometry(
+        pose: wp.array3d(dtype=pose_dtype),
+        distances: wp.array(dtype=comp_dtype),
+        rot: wp.array(dtype=mat),
+        trans: wp.array(dtype=vec),
+        bad: wp.array(dtype=wp.int32),
+    ):
+        pose_unit = pose_dtype(1.0)  # (names pose_dtype in the body, so the annotations can see it)
+        i = wp.tid()
+        if i < pose.shape[0]:
+            finite = pose_unit > pose_dtype(0.0)  # True, and dynamic (mutated in the loop)
+            for r in range(4):
+                for c in range(4):
+                    if not wp.isfinite(pose[i, r, c]):
+                        finite = False
+            m = mat()
+            t = vec()
+            for r in range(3):
+                t[r] = comp_dtype(pose[i, r, 3])
+                for c in range(3):
+                    m[r, c] = comp_dtype(pose[i, r, c])
+            rot[i] = m
+            trans[i] = t
+            if not finite:
+                bad[0] = 1
+        if i < distances.shape[0]:
+            d = distances[i]
+            if not (wp.isfinite(d) and d > comp_dtype(0.0)):
+                bad[1] = 1
+
+    return prepare_geometry
