@@ -63,7 +63,7 @@ def test_schedule_sweeps_every_quad_once_and_ends_no_later(rows, tiles, slots):
 def test_the_paper_size_keeps_four_whole_waves_then_half_tiles():
     """ERP 96x256 at B=1, D=48 in two chunks of 24 on an H100 (132 multiprocessors, 5 blocks each):
     4.65 waves of whole tiles; the schedule keeps four whole waves (2640 tiles) and sweeps the
-    other 432 tiles in 864 blocks of 2 quads, the fastest of bench/tail_study.py --schedules."""
+    other 432 tiles in 864 blocks of 2 quads (SweepTuning.texel_tail_quads; bench/RESULTS.md)."""
     blocks, big, small = texel_schedule(2, 1536, 660)
     assert (blocks, big, small) == (2640 + 864, 2640, 2)
     layout = _layout(blocks, 1536, big, small)
@@ -78,7 +78,7 @@ def test_whole_waves_of_tiles_stay_whole():
 
 @pytest.mark.parametrize("rows, tiles, slots", [(2, 1536, 660), (2, 1328, 1000), (2, 1297, 528), (3, 7, 5)])
 def test_small_block_count_covers_every_quad_once_for_any_split(rows, tiles, slots):
-    # every (big, quads) a schedule may force (bench/tail_study.py --schedules), not only the
+    # every (big, quads) a schedule may force (any SweepTuning.texel_tail_quads), not only the
     # op's choice: the count is exactly the blocks that sweep what the big blocks leave
     for big in range(0, rows * tiles, slots):
         for quads in (1, 2, 3):
@@ -112,3 +112,10 @@ def test_schedule_rejects_non_positive_counts(args):
 def test_small_block_count_rejects_bad_arguments_by_name(args, what):
     with pytest.raises(ValueError, match=f"texel_small_blocks: {what} must be"):
         texel_small_blocks(*args)
+
+
+def test_schedule_takes_the_tunings_tail_size_and_refuses_others():
+    blocks, big, small = texel_schedule(2, 1536, 660, tail_quads=3)
+    assert (big, small) == (2640, 3) and blocks == big + texel_small_blocks(2, 1536, 2640, 3)
+    with pytest.raises(ValueError, match="tail_quads must be 1, 2 or 3"):
+        texel_schedule(2, 1536, 660, tail_quads=4)
