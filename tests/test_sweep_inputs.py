@@ -386,7 +386,7 @@ def test_texel_forward_rejects_settings_it_has_no_kernel_for():
 
     with pytest.raises(ValueError, match="batch must be 4 or 8"):
         sk.texel_forward(wp.float32, 4, False, batch=5)
-    with pytest.raises(ValueError, match="cpl 1, 2 or 4"):
+    with pytest.raises(ValueError, match="channels_per_lane 1, 2 or 4"):
         sk.texel_forward(wp.float32, 3, False)
     with pytest.raises(ValueError, match="feat_dtype"):
         sk.texel_forward(wp.float64, 4, False)

@@ -45,14 +45,14 @@ def same_taps(a: wp.vec4i, b: wp.vec4i) -> bool:
 @functools.cache
 def coop_kernels(
     feat_dtype: type,
-    cpl: int,
+    channels_per_lane: int,
     lanes_per_group: int,
     unroll: int = 4,
     min_blocks: int = 0,
     quad: bool = False,
     bwd_min_blocks: int = 0,
 ) -> tuple[wp.Kernel, wp.Kernel]:
-    """(forward, backward) cooperative kernels for `cpl` = C / 32 channels per lane (1, 2, 4) and
+    """(forward, backward) cooperative kernels for `channels_per_lane` = C / 32 channels per lane (1, 2, 4) and
     groups of `lanes_per_group` lanes (a power of two), float16 or float32 channels-last features.
 
     Layouts (flat, channels-last): ref (B*F, Pf, C), src (B*V*F, Pf, C), out (B*Vout*F, G, D, Pf);
@@ -71,13 +71,15 @@ def coop_kernels(
     block_dim=COOP_BLOCK and dim = COOP_BLOCK * B * F * chunks * tiles. Both fusions; variance only
     per view or with one source (its pairwise form needs two sources' taps at once).
     """
-    load = LOADS[(feat_dtype, cpl)]
-    red = REDS[cpl]
-    lane_vec = LANE_VEC[cpl]
-    lpg = lanes_per_group
-    chans = 32 * cpl
-    if quad and (cpl, lpg) != (4, 4):
-        raise ValueError(f"quad covers C=128 in groups of 16 only, got {chans} channels, {lpg * cpl} per group")
+    load = LOADS[(feat_dtype, channels_per_lane)]
+    red = REDS[channels_per_lane]
+    lane_vec = LANE_VEC[channels_per_lane]
+    chans = 32 * channels_per_lane
+    if quad and (channels_per_lane, lanes_per_group) != (4, 4):
+        raise ValueError(
+            f"quad covers C=128 in groups of 16 only, got {chans} channels, "
+            f"{lanes_per_group * channels_per_lane} per group"
+        )
     bounds = (COOP_BLOCK, min_blocks) if min_blocks > 0 else COOP_BLOCK
     bwd_bounds = (COOP_BLOCK, bwd_min_blocks) if bwd_min_blocks > 0 else COOP_BLOCK
 
@@ -128,7 +130,7 @@ def coop_kernels(
         scale = float(groups) / float(wp.static(chans))
         if fusion != 0:
             scale = scale * 0.25
-        e = lane * wp.static(cpl)
+        e = lane * wp.static(channels_per_lane)
         acc_mode = wp.where(views_per_pass == 1, 1, 2)  # shared-tile writes, or adds over sources
         for vp in range(passes):
             for i in range(in_block, ntile, COOP_BLOCK):
@@ -192,11 +194,13 @@ def coop_kernels(
                                     else:
                                         y = s - r * m
                                         part = lane_dot(y, y)
-                                    part = group_sum(part, wp.static(lpg))
+                                    part = group_sum(part, wp.static(lanes_per_group))
                                     if dd < nd:
-                                        if lane % wp.static(lpg) == 0:
+                                        if lane % wp.static(lanes_per_group) == 0:
                                             smem_float(
-                                                2, ((lane / wp.static(lpg)) * nd + dd) * COOP_TILE + j, part * scale
+                                                2,
+                                                ((lane / wp.static(lanes_per_group)) * nd + dd) * COOP_TILE + j,
+                                                part * scale,
                                             )
                                         if lane == 0 and m > 0.0:
                                             smem_int(wp.static(SHARED_ADD), dd * COOP_TILE + j, 1)
@@ -349,7 +353,7 @@ def coop_kernels(
         scale = float(groups) / float(wp.static(chans))
         if fusion != 0:
             scale = scale * 0.5  # d/dy of y^2 / 4
-        e = lane * wp.static(cpl)
+        e = lane * wp.static(channels_per_lane)
         for vp in range(passes):
             if mean_views:  # the gradient of a mean over the sources that see the point
                 for jj in range(COOP_TILE / COOP_WARPS):
@@ -428,7 +432,9 @@ def coop_kernels(
                             tap_table(wp.static(TAPS_READ), warp_id, dd, o_tab, w_tab, c_tab)
                             if w_tab[0] + w_tab[1] + w_tab[2] + w_tab[3] > 0.5:  # warp-uniform
                                 gg = smem_float(
-                                    wp.static(SHARED_READ), ((lane / wp.static(lpg)) * nd + dd) * COOP_TILE + j, 0.0
+                                    wp.static(SHARED_READ),
+                                    ((lane / wp.static(lanes_per_group)) * nd + dd) * COOP_TILE + j,
+                                    0.0,
                                 )
                                 at_corner = o_tab[0] < 0
                                 if at_corner:

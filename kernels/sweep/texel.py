@@ -373,15 +373,15 @@ def texel_block(blk: int, tiles: int, big: int, small_quads: int):
 @functools.cache
 def texel_forward(
     feat_dtype: type,
-    cpl: int,
+    channels_per_lane: int,
     cube_map: bool,
     min_blocks: int = 0,
     batch: int = 4,
     fast_math: bool = False,
     loads_first: bool = False,
 ) -> wp.Kernel:
-    """The texel-correlation forward, gwc with G = 8, C = 32 * cpl (cpl in 1, 2, 4), float16 or
-    float32 channels-last features; arguments, layouts and launch as `coop_kernels`' forward
+    """The texel-correlation forward, gwc with G = 8, C = 32 * channels_per_lane (1, 2 or 4),
+    float16 or float32 channels-last features; arguments, layouts and launch as `coop_kernels`' forward
     (`fusion` must be 0; launch with d_chunk <= TEX_MAX_D, TEX_TILE = `tile_pixels(kernel)` pixels
     a block and faces * pixels < TEX_MAX_KEYS), plus `big` and `small_quads` after `d_chunk`: the
     block schedule (`texel_block`; `small_quads` = 0 and one block a tile for the plain one).
@@ -402,14 +402,15 @@ def texel_forward(
     correlations a round (TEX_ROUND). Each of these was kept for a measured gain (bench/RESULTS.md)."""
     if batch not in (4, 8):
         raise ValueError(f"batch must be 4 or 8, got {batch}")
-    if (feat_dtype, cpl) not in LOADS:
+    if (feat_dtype, channels_per_lane) not in LOADS:
         raise ValueError(
-            f"texel_forward: feat_dtype must be wp.float16 or wp.float32 and cpl 1, 2 or 4, got {feat_dtype}, {cpl}"
+            "texel_forward: feat_dtype must be wp.float16 or wp.float32 and channels_per_lane 1, 2 or 4, "
+            f"got {feat_dtype}, {channels_per_lane}"
         )
-    load = LOADS[(feat_dtype, cpl)]
-    load_row = ROW_LOADS[(feat_dtype, cpl)]
+    load = LOADS[(feat_dtype, channels_per_lane)]
+    load_row = ROW_LOADS[(feat_dtype, channels_per_lane)]
     store = STORES[feat_dtype]
-    chans = 32 * cpl
+    chans = 32 * channels_per_lane
     bounds = (COOP_BLOCK, min_blocks) if min_blocks > 0 else COOP_BLOCK
     per_warp = TEX_TILE // COOP_WARPS  # pixels a warp sweeps
     rows_per_warp = 32 // TEX_TILE  # tile rows a warp writes out at once
@@ -468,7 +469,7 @@ def texel_forward(
         passes = wp.where(per_view != 0, num_views, 1)
         views_per_pass = wp.where(per_view != 0, 1, num_views)
         scale = float(TEX_GROUPS) / float(wp.static(chans))
-        e = lane * wp.static(cpl)
+        e = lane * wp.static(channels_per_lane)
         grp = lane / 4  # the group whose channels this lane holds
         q = lane % 4  # after the butterfly: the texel of a batch of four whose correlation it holds
         lo = q < 2
@@ -481,7 +482,7 @@ def texel_forward(
         pr = wp.min(p0 + warp_id + (lane % wp.static(per_warp)) * COOP_WARPS, npix - 1)
         ray_lane = ref_ray(rep, f, pr % width, pr / width, width, height, wp.float32(0.0))
         # the hash table is cleared once here; after each unit its lanes empty only the slots their
-        # keys took (mode 5): 4 stores a lane instead of the 256-slot sweep and its warp syncs
+        # keys took (TABLE_EMPTY): 4 stores a lane instead of the 256-slot sweep and its warp syncs
         texel_table(wp.static(TABLE_CLEAR), warp_id, lane)[0]
         val = wp.float32(0.0)
         vlo = wp.vec4f(0.0)
@@ -517,22 +518,24 @@ def texel_forward(
                         live = seen and lane < nd
                         if lane < nd:
                             texel_counts(acc_mode, tile_slot(lane, j), wp.where(live, 1, 0))
-                        warp_sync()  # the last unit's mode-5 clears and count reset
+                        warp_sync()  # the last unit's TABLE_EMPTY clears and count reset
                         so, sc = texel_keys(live, corner, faces, texels, w, npix, warp_id, wp.static(rep))
                         warp_sync()
-                        io = wp.vec4i(
+                        main_index = wp.vec4i(
                             texel_table(wp.static(TABLE_INDEX), warp_id, so[0])[0],
                             texel_table(wp.static(TABLE_INDEX), warp_id, so[1])[0],
                             texel_table(wp.static(TABLE_INDEX), warp_id, so[2])[0],
                             texel_table(wp.static(TABLE_INDEX), warp_id, so[3])[0],
                         )
-                        ic = wp.vec4i(
+                        corner_index = wp.vec4i(
                             texel_table(wp.static(TABLE_INDEX), warp_id, sc[0])[0],
                             texel_table(wp.static(TABLE_INDEX), warp_id, sc[1])[0],
                             texel_table(wp.static(TABLE_INDEX), warp_id, sc[2])[0],
                             texel_table(wp.static(TABLE_INDEX), warp_id, sc[3])[0],
                         )
-                        n_u = texel_table(wp.static(TABLE_COUNT), warp_id, lane)[0]  # and the list padded past its end
+                        num_texels = texel_table(wp.static(TABLE_COUNT), warp_id, lane)[
+                            0
+                        ]  # and the list padded past its end
                         texel_table_native(wp.static(TABLE_EMPTY), warp_id, lane, so)
                         if wp.static(cube_map):
                             texel_table_native(wp.static(TABLE_EMPTY), warp_id, lane, sc)
@@ -541,8 +544,8 @@ def texel_forward(
                         lane0 = srow * npix * wp.static(chans) + e  # this lane's channels of texel 0
                         acc_lo = wp.vec4f(0.0)
                         acc_hi = wp.vec4f(0.0)
-                        for base in range(0, n_u, TEX_ROUND):
-                            top = wp.min(n_u, base + TEX_ROUND)
+                        for base in range(0, num_texels, TEX_ROUND):
+                            top = wp.min(num_texels, base + TEX_ROUND)
                             for u0 in range(base, top, wp.static(batch)):
                                 # entries past the list's end hold a valid key; the rows past `top`
                                 # they write hold values no tap reads
@@ -561,7 +564,12 @@ def texel_forward(
                                     t7 = wp.static(load_row)(src, lane0, kv[3], wp.static(chans))
                                     val = quad_sums(quad_dots(r, t4, t5, t6, t7), lo, even)
                                     texel_values(
-                                        VALUES_WRITE, warp_id, texel_slot(u0 + 4 - base, lane_off), val, vlo, vhi
+                                        wp.static(VALUES_WRITE),
+                                        warp_id,
+                                        texel_slot(u0 + 4 - base, lane_off),
+                                        val,
+                                        vlo,
+                                        vhi,
                                     )
                                 if wp.static(loads_first):
                                     ca = quad_dots(r, t0, t1, t2, t3)
@@ -572,14 +580,19 @@ def texel_forward(
                             warp_sync()
                             for k in range(4):
                                 # read a row in range, keep it only for this round's taps: selects, not branches
-                                inr = io[k] >= base and io[k] < top
+                                inr = main_index[k] >= base and main_index[k] < top
                                 texel_values(
-                                    VALUES_READ, warp_id, wp.clamp(io[k] - base, 0, TEX_ROUND - 1), val, vlo, vhi
+                                    wp.static(VALUES_READ),
+                                    warp_id,
+                                    wp.clamp(main_index[k] - base, 0, TEX_ROUND - 1),
+                                    val,
+                                    vlo,
+                                    vhi,
                                 )
                                 acc_lo = wp.where(inr, acc_lo + wo[k] * vlo, acc_lo)
                                 acc_hi = wp.where(inr, acc_hi + wo[k] * vhi, acc_hi)
-                                if ic[k] >= base and ic[k] < top:
-                                    texel_values(wp.static(VALUES_READ), warp_id, ic[k] - base, val, vlo, vhi)
+                                if corner_index[k] >= base and corner_index[k] < top:
+                                    texel_values(wp.static(VALUES_READ), warp_id, corner_index[k] - base, val, vlo, vhi)
                                     acc_lo += wc[k] * vlo
                                     acc_hi += wc[k] * vhi
                             warp_sync()
