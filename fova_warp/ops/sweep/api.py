@@ -178,26 +178,14 @@ def sweep_with(
         raise ValueError(f"impl='pixel' covers gwc with groups <= {_k.PIX_MAX_GROUPS}, got {fusion!r}, groups={groups}")
     use_coop = impl in ("auto", "coop") and coop_ok
     by_pixel = impl == "pixel" or (impl == "auto" and not ref_feat.is_cuda and pixel_ok)
+    # the arguments every sweep op starts with (after the features): mask, geometry, layout
+    shared = (valid_rows, rot, trans, dist, cube, w, h, groups, FUSIONS[fusion], per_view)
     if use_coop:
         ref_in, src_in = _channels_last(ref_feat, src_feats, cube, b, v, c, npix)
         # 16-byte vector loads need aligned rows (a view into a larger tensor may not be).
         ref_in, src_in = (t if t.data_ptr() % 16 == 0 else t.clone() for t in (ref_in, src_in))
         tuned = (tuning or default_tuning(ref_feat.dtype, cube, device)).as_ints()
-        args = (
-            ref_in,
-            src_in,
-            valid_rows,
-            rot,
-            trans,
-            dist,
-            cube,
-            w,
-            h,
-            groups,
-            FUSIONS[fusion],
-            per_view,
-            tuned,
-        )
+        args = (ref_in, src_in, *shared, tuned)
         out, valid = dispatch(sweep_coop_op, sweep_coop_impl, sweep_coop_setup, sweep_coop_grad, *args)
     else:
         if by_pixel:
@@ -206,22 +194,7 @@ def sweep_with(
             ref_in = ref_feat.contiguous().reshape(b * f, c, npix)
             src_in = src_feats.contiguous().reshape(b * v * f, c, npix)
         faces = None if ref_faces is None else ref_faces.contiguous().view(torch.uint8).reshape(-1)
-        args = (
-            ref_in,
-            src_in,
-            valid_rows,
-            rot,
-            trans,
-            dist,
-            cube,
-            w,
-            h,
-            groups,
-            FUSIONS[fusion],
-            per_view,
-            by_pixel,
-            faces,
-        )
+        args = (ref_in, src_in, *shared, by_pixel, faces)
         out, valid = dispatch(sweep_op, sweep_impl, sweep_setup, sweep_grad, *args)
     if pending is not None:
         verdict, ready = pending

@@ -6,6 +6,7 @@ identity, so a changed option always reaches the compiled kernel.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 
 import torch
@@ -54,17 +55,27 @@ class SweepTuning:
 
     def as_ints(self) -> list[int]:
         """The fields in order as ints: how the tuning crosses a custom op's schema."""
-        return [int(getattr(self, f.name)) for f in dataclasses.fields(self)]
+        return list(_as_ints(self))
 
     @classmethod
     def from_ints(cls, values: list[int]) -> SweepTuning:
         """The inverse of `as_ints`."""
-        fields = dataclasses.fields(cls)
-        if len(values) != len(fields):
-            raise ValueError(f"SweepTuning.from_ints: expected {len(fields)} values, got {len(values)}")
-        return cls(
-            **{f.name: (bool(x) if f.type in ("bool", bool) else int(x)) for f, x in zip(fields, values, strict=True)}
-        )
+        return _from_ints(tuple(values))
+
+
+# Both conversions run on every CUDA sweep call: cached, so the host path stays as short as it was.
+@functools.lru_cache(maxsize=64)
+def _as_ints(tuning: SweepTuning) -> tuple[int, ...]:
+    return tuple(int(getattr(tuning, f.name)) for f in dataclasses.fields(tuning))
+
+
+@functools.lru_cache(maxsize=64)
+def _from_ints(values: tuple[int, ...]) -> SweepTuning:
+    fields = dataclasses.fields(SweepTuning)
+    if len(values) != len(fields):
+        raise ValueError(f"SweepTuning.from_ints: expected {len(fields)} values, got {len(values)}")
+    kinds = {f.name: f.type in ("bool", bool) for f in fields}
+    return SweepTuning(**{f.name: (bool(x) if kinds[f.name] else int(x)) for f, x in zip(fields, values, strict=True)})
 
 
 # The texel forward's (min_blocks, batch, loads_first) by (dtype, cube): the ERP's were timed in
@@ -77,6 +88,7 @@ _TEXEL_DEFAULTS: dict[tuple[torch.dtype, bool], tuple[int, int, bool]] = {
 }
 
 
+@functools.lru_cache(maxsize=64)
 def default_tuning(dtype: torch.dtype, cube: bool, device: torch.device | None = None) -> SweepTuning:
     """The tuning the op uses for features of `dtype` in the ERP (cube=False) or cube layout on
     `device`; every CUDA device takes the same today. float64 and bfloat16 never reach the CUDA
