@@ -20,7 +20,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from test_model import all_valid, box_room  # noqa: E402
 
 from fova_warp.losses import distance_loss  # noqa: E402
-from fova_warp.model import FovaDepth, model_preset  # noqa: E402
+from fova_warp.models import FovaDepth, model_preset  # noqa: E402
 
 PRESETS = ("small", "small-cube")
 

@@ -7,8 +7,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from fova_warp.datasets import open_dataset
-from fova_warp.settings import compose
+from fova_warp.data.registry import open_dataset
+from fova_warp.run_config import compose
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])

@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from gpu_model import Timer, fmt, guarded, peak_gib, random_inputs, reset_peak, write_json  # noqa: E402
 
 from fova_warp.losses import distance_loss  # noqa: E402
-from fova_warp.model import ModelConfig, build_model  # noqa: E402
+from fova_warp.models import ModelConfig, build_model  # noqa: E402
 
 SIZES = {"paper": {"erp": (384, 1024), "cube": (256, 256)}, "small": {"erp": (128, 256), "cube": (64, 64)}}
 # name: (architecture, strides, later-stage hypotheses, extra fields)

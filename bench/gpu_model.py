@@ -40,7 +40,7 @@ import torch
 
 from fova_warp.graphs import GraphedInference, GraphedTrainStep
 from fova_warp.losses import distance_loss
-from fova_warp.model import FovaDepth, ModelConfig, model_preset
+from fova_warp.models import FovaDepth, ModelConfig, model_preset
 from fova_warp.ops.sweep import build_cost_volume, inverse_distances, reciprocal_tangent_distances
 
 SIZES = {"paper": ("paper-erp", "paper-cube"), "small": ("small", "small-cube")}

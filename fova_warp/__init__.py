@@ -10,7 +10,7 @@ __all__ = ["build_cost_volume", "FovaDepth", "load_model"]
 __version__ = "0.1.0"
 
 if TYPE_CHECKING:
-    from fova_warp.model import FovaDepth, load_model
+    from fova_warp.models import FovaDepth, load_model
     from fova_warp.ops.sweep import build_cost_volume
 
 
@@ -21,7 +21,7 @@ def __getattr__(name: str) -> Any:
 
         return build_cost_volume
     if name in ("FovaDepth", "load_model"):
-        from fova_warp import model
+        from fova_warp import models
 
-        return getattr(model, name)
+        return getattr(models, name)
     raise AttributeError(f"module 'fova_warp' has no attribute {name!r}")

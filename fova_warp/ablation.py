@@ -1,4 +1,5 @@
-"""`python -m fova_warp.train --ablation era|cube_padding|sampling --seeds 0 1`: the paper's ablations.
+"""The paper's ablations, the library behind `python -m fova_warp.train --ablation
+era|cube_padding|sampling --seeds 0 1`.
 
 Trains the same config with the switch on and off, on the same data and budget, for each seed,
 evaluates every run zero-shot on the configured test sets, and writes `ablation-<switch>.md`
@@ -16,7 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-from fova_warp.settings import RunConfig
+from fova_warp import evaluation, training
+from fova_warp.checkpoint import load_checkpoint
+from fova_warp.run_config import RunConfig
+from fova_warp.runtime import pick_device
 
 SWITCHES = {
     # name: (label on, label off, config transform for "off")
@@ -36,10 +40,6 @@ SWITCHES = {
 
 def run_ablation(cfg: RunConfig, switch: str, seeds: list[int]) -> dict:
     """Train and evaluate `cfg` with `switch` on and off for every seed; returns the summary."""
-    from fova_warp.checkpoint import load_checkpoint
-    from fova_warp.evaluate import evaluate_dataset, load_model_from
-    from fova_warp.train import pick_device, train
-
     if switch not in SWITCHES:
         raise ValueError(f"switch must be one of {sorted(SWITCHES)}, got {switch!r}")
     if switch == "cube_padding" and cfg.model.canonical != "cube":
@@ -53,15 +53,15 @@ def run_ablation(cfg: RunConfig, switch: str, seeds: list[int]) -> dict:
             variant = cfg if label == label_on else turn_off(cfg)  # cfg may have just taken its steps
             variant = replace(variant, train=replace(variant.train, seed=seed))
             run_dir = root / f"{label.replace(' ', '_')}-seed{seed}"
-            final = train(variant, run_dir)
+            final = training.train(variant, run_dir)
             if cfg.train.max_minutes is not None:  # the first run's fitted steps become the budget
                 steps = int(load_checkpoint(final)["step"])
                 cfg = replace(cfg, train=replace(cfg.train, steps=steps, max_minutes=None))
                 print(f"ablation budget: {steps} steps for every run (fitted to train.max_minutes by the first)")
-            model = load_model_from(final, pick_device(variant.train.device))
+            model = evaluation.load_model_from(final, pick_device(variant.train.device))
             device = next(model.parameters()).device
             for spec in variant.data.test:
-                summary = evaluate_dataset(model, variant, spec, device)["summary"]
+                summary = evaluation.evaluate_dataset(model, variant, spec, device)["summary"]
                 results[label].setdefault(spec, []).append(summary["refined"])
     table = _table(results, seeds)
     (root / f"ablation-{switch}.md").write_text(f"# Ablation: {switch}, seeds {seeds}\n\n{table}\n")

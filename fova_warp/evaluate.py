@@ -9,188 +9,15 @@ for the coarse and refined outputs, beside the best constant-distance predictor 
 from __future__ import annotations
 
 import argparse
-import csv
-import json
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-import torch
-from tqdm import tqdm
-
 from fova_warp.checkpoint import load_checkpoint
-from fova_warp.config import ConfigError, from_dict
-from fova_warp.data.sample import collate_samples
-from fova_warp.datasets import open_dataset
-from fova_warp.metrics import METRIC_KEYS, depth_metrics
-from fova_warp.model import FovaDepth
-from fova_warp.pipeline import canonical_camera, full_size_prediction, to_canonical, to_reference_camera
-from fova_warp.settings import EvalConfig, RunConfig, run_config_from_dict
-from fova_warp.train import pick_device
-
-
-def best_constant(gts: list[np.ndarray], candidates: int = 400) -> float:
-    """The constant distance with the lowest AbsRel averaged over images (a grid search in log space)."""
-    values = np.concatenate(gts) if gts else np.empty(0)
-    if values.size == 0:
-        raise ValueError("the test set has no valid ground-truth distance to choose a constant from")
-    grid = np.geomspace(max(values.min(), 1e-3), values.max(), candidates)
-    score = np.zeros_like(grid)
-    for gt in gts:
-        score += (np.abs(gt[None, :] - grid[:, None]) / gt[None, :]).mean(axis=1)
-    return float(grid[np.argmin(score)])
-
-
-def _mean(rows: list[dict[str, float]]) -> dict[str, float]:
-    return {k: float(np.nanmean([r[k] for r in rows])) for k in METRIC_KEYS}
-
-
-@torch.no_grad()
-def evaluate_dataset(
-    model: FovaDepth,
-    cfg: RunConfig,
-    spec: str,
-    device: torch.device,
-    *,
-    progress: bool = True,
-) -> dict:
-    """Metrics of `model` on dataset `spec`; returns summary, per-image rows and figure material."""
-    model.eval()
-    dataset = open_dataset(spec, cfg.data, split="test")
-    camera = canonical_camera(cfg.model.canonical, cfg.model.height, cfg.model.width)
-    coarse_camera = canonical_camera(cfg.model.canonical, cfg.model.height // 4, cfg.model.width // 4)
-    count = len(dataset) if cfg.eval.max_samples is None else min(len(dataset), cfg.eval.max_samples)
-    rows, gts, gt_maps, figures = [], [], [], []
-    for i in tqdm(range(count), desc=f"eval {spec}", unit="sample", disable=not progress):
-        batch = collate_samples([dataset[i]])
-        if batch.distances is None:
-            raise ValueError(f"dataset {spec!r} sample {batch.names[0]!r} has no ground-truth distance")
-        canon = to_canonical(batch, camera, era=False, normalise=cfg.train.normalise_baseline, device=device)
-        out = model(canon.images, canon.valid, canon.canon_to_world)
-        coarse = to_reference_camera(out["coarse"].float(), coarse_camera, batch, canon).cpu()
-        if out["refined"] is None:  # no refinement network (refine: false, 360mvsnet): coarse is final
-            refined = coarse
-            out = {**out, "refined": full_size_prediction(out)}  # figures draw the full-size map
-        else:
-            refined = to_reference_camera(out["refined"].float(), camera, batch, canon).cpu()
-        gt = batch.distances[:, 0].float()
-        gt_maps.append(gt)
-        row = {"name": batch.names[0]}
-        for key, value in depth_metrics(refined, gt, clamp=cfg.eval.clamp).items():
-            row[key] = float(value)
-        for key, value in depth_metrics(coarse, gt, clamp=cfg.eval.clamp).items():
-            row[f"{key}_coarse"] = float(value)
-        rows.append(row)
-        valid = torch.isfinite(gt) & (gt > 0)
-        g = gt[valid].double().numpy()
-        if cfg.eval.clamp is not None:
-            g = np.clip(g, *cfg.eval.clamp)
-        if g.size > 20000:  # the constant's search needs a fair sample, not every pixel
-            g = g[np.random.default_rng(i).choice(g.size, 20000, replace=False)]
-        gts.append(g)
-        if len(figures) < cfg.eval.figures:
-            figures.append({"batch": batch, "canon": canon, "out": out, "refined": refined, "camera": camera})
-    constant = best_constant(gts)
-    const_rows = []
-    for gt in gt_maps:
-        metrics = depth_metrics(torch.full_like(gt, constant), gt, clamp=cfg.eval.clamp)
-        const_rows.append({k: float(v) for k, v in metrics.items()})
-    summary = {
-        "refined": _mean(rows),
-        "coarse": _mean([{k: r[f"{k}_coarse"] for k in METRIC_KEYS} for r in rows]),
-        "constant": _mean(const_rows),
-        "constant_distance_m": constant,
-        "num_images": count,
-    }
-    return {"summary": summary, "rows": rows, "figures": figures}
-
-
-def format_table(results: dict[str, dict]) -> str:
-    """Markdown table: one row per (dataset, predictor)."""
-    head = "| dataset | predictor | " + " | ".join(METRIC_KEYS) + " |"
-    lines = [head, "|" + "---|" * (len(METRIC_KEYS) + 2)]
-    for spec, summary in results.items():
-        for predictor in ("refined", "coarse", "constant"):
-            vals = " | ".join(f"{summary[predictor][k]:.3f}" for k in METRIC_KEYS)
-            label = predictor if predictor != "constant" else f"constant ({summary['constant_distance_m']:.2f} m)"
-            lines.append(f"| {spec} | {label} | {vals} |")
-    return "\n".join(lines)
-
-
-_HIGHER_BETTER = ("delta1", "delta2", "delta3")
-_LABELS = {"abs_rel": "AbsRel", "sq_rel": "SqRel", "rmse": "RMSE", "log_rmse": "log-RMSE"}
-
-
-def _leads(a: dict, b: dict) -> str:
-    """The metrics on which predictor `a` is better than `b`, by name."""
-    keys = [k for k in METRIC_KEYS if (a[k] > b[k] if k in _HIGHER_BETTER else a[k] < b[k])]
-    return ", ".join(_LABELS.get(k, k) for k in keys) or "no metric"
-
-
-def constant_verdicts(results: dict[str, dict]) -> list[str]:
-    """A line for each test set where the refined prediction does not beat the best constant
-    distance on AbsRel, naming the metrics on which each leads. The constant is an oracle chosen
-    on the set's own ground truth to minimise AbsRel, so a short run often trails it there while
-    leading on others; a reader of the table alone could miss either."""
-    lines = []
-    for spec, summary in results.items():
-        model, constant = summary["refined"], summary["constant"]
-        if model["abs_rel"] < constant["abs_rel"]:
-            continue
-        lines.append(
-            f"note: on {spec} the model's AbsRel ({model['abs_rel']:.3f}) does not beat the best constant "
-            f"distance's ({constant['abs_rel']:.3f}), an oracle: the one distance minimising this set's "
-            f"AbsRel. The model leads on {_leads(model, constant)}; the constant on {_leads(constant, model)}. "
-            "More training helps: python -m fova_warp.train --set train.max_minutes=30 (or train.steps "
-            "with train.max_minutes=null)."
-        )
-    return lines
-
-
-def format_results(results: dict[str, dict]) -> str:
-    """The metrics table, then each `constant_verdicts` note as its own Markdown quote: what the
-    report holds and the commands print."""
-    return "\n\n".join([format_table(results), *(f"> {line}" for line in constant_verdicts(results))])
-
-
-def write_results(results: dict[str, dict], out_dir: Path, title: str) -> None:
-    """metrics.json, per-image CSVs, report.md and figure PNGs into `out_dir`."""
-    from fova_warp.figures import write_sample_figures
-
-    out_dir.mkdir(parents=True, exist_ok=True)
-    summaries = {spec: r["summary"] for spec, r in results.items()}
-    (out_dir / "metrics.json").write_text(json.dumps(summaries, indent=2))
-    figure_paths = []
-    for spec, r in results.items():
-        safe = spec.replace(":", "_").replace("/", "_")
-        with open(out_dir / f"per_image_{safe}.csv", "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=list(r["rows"][0]))
-            writer.writeheader()
-            writer.writerows(r["rows"])
-        for k, fig in enumerate(r["figures"]):
-            figure_paths += write_sample_figures(fig, out_dir / "figures", f"{safe}_{k}")
-    report = [f"# {title}", "", "Zero-shot metrics (distance along the ray, metres; per image, then mean):", ""]
-    report += [format_results(summaries), ""]
-    report += [f"![{p.stem}](figures/{p.name})" for p in figure_paths]
-    (out_dir / "report.md").write_text("\n".join(report) + "\n")
-
-
-def evaluate_run(cfg: RunConfig, checkpoint: Path, run_dir: Path) -> dict:
-    """Evaluate a finished training run on its configured test sets and write the report."""
-    model = load_model_from(checkpoint, pick_device(cfg.train.device))
-    device = next(model.parameters()).device
-    results = {spec: evaluate_dataset(model, cfg, spec, device) for spec in cfg.data.test}
-    write_results(results, run_dir, f"Run {run_dir.name}")
-    print(format_results({s: r["summary"] for s, r in results.items()}))
-    return results
-
-
-def load_model_from(checkpoint: str | Path, device: torch.device) -> FovaDepth:
-    """FovaDepth with the weights of a checkpoint, on `device`, in eval mode."""
-    from fova_warp.model import load_model
-
-    return load_model(checkpoint).to(device).eval()
+from fova_warp.evaluation import evaluate_checkpoint, format_results, write_results
+from fova_warp.run_config import EvalConfig, run_config_from_dict
+from fova_warp.schema import ConfigError, from_dict
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -209,16 +36,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             {"clamp": args.clamp, "max_samples": args.max_samples, "figures": cfg.eval.figures},
             "eval",
         )
-        from dataclasses import replace
-
         cfg = replace(cfg, eval=ev)
         specs = args.data or list(cfg.data.test)
         ckpt_path = Path(args.checkpoint)
         run_dir = ckpt_path if ckpt_path.is_dir() else ckpt_path.parent.parent
         out = Path(args.out) if args.out else run_dir / "eval"
-        model = load_model_from(args.checkpoint, pick_device(cfg.train.device))
-        device = next(model.parameters()).device
-        results = {spec: evaluate_dataset(model, cfg, spec, device) for spec in specs}
+        results = evaluate_checkpoint(cfg, args.checkpoint, specs)
     except (ConfigError, FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -15,7 +15,19 @@ import torch
 
 from fova_warp.cameras import Cube, Equirect
 from fova_warp.ops.warping import warp_image
-from fova_warp.viz import cube_cross
+
+# Cube-cross cells (row, column) of faces +X, -X, +Y, -Y, +Z, -Z: left, front, right, back in
+# the middle row, up above front and down below it. Faces are upright views, so none is flipped.
+CROSS_CELLS = ((1, 2), (1, 0), (2, 1), (0, 1), (1, 1), (1, 3))
+
+
+def cube_cross(cube: np.ndarray, background: float = 1.0) -> np.ndarray:
+    """(6, C, W, W) cube -> (C, 3W, 4W) unfolded cross (faces as in CROSS_CELLS)."""
+    _, c, w, _ = cube.shape
+    out = np.full((c, 3 * w, 4 * w), background, dtype=cube.dtype)
+    for face, (r, col) in enumerate(CROSS_CELLS):
+        out[:, r * w : (r + 1) * w, col * w : (col + 1) * w] = cube[face]
+    return out
 
 
 def to_bgr(image: torch.Tensor | np.ndarray) -> np.ndarray:

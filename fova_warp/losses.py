@@ -69,7 +69,7 @@ def distance_loss(
     _check_pair("coarse", coarse, gt)
     gt = gt.detach()
     parts = {"coarse": log_l1(coarse, downsample_nearest(gt, gt.shape[-1] // coarse.shape[-1]))}
-    # Multi-stage models (fova_warp.cascade) supervise each earlier stage too; the last is `coarse`.
+    # Multi-stage models (fova_warp.models.cascade) supervise each earlier stage too; the last is `coarse`.
     for k, stage in enumerate(list(outputs.get("stages") or [])[:-1]):
         _check_pair(f"stages[{k}]", stage, gt)
         parts[f"stage{k}"] = log_l1(stage, downsample_nearest(gt, gt.shape[-1] // stage.shape[-1]))

@@ -10,12 +10,12 @@ import pytest
 import torch
 from test_model import all_valid, box_room
 
-from fova_warp.baselines import PYRAMID_CHANNELS, FCNPyramid, MVSNet360, ResNetPyramid
-from fova_warp.config import ConfigError
 from fova_warp.losses import distance_loss
-from fova_warp.model import ModelConfig, build_model, load_model
+from fova_warp.models import ModelConfig, build_model, load_model
+from fova_warp.models.mvsnet360 import PYRAMID_CHANNELS, FCNPyramid, MVSNet360, ResNetPyramid
 from fova_warp.nets import ErpPadding
-from fova_warp.settings import compose, to_dict
+from fova_warp.run_config import compose, to_dict
+from fova_warp.schema import ConfigError
 
 
 def baseline(**kw) -> ModelConfig:
@@ -111,7 +111,7 @@ def test_baseline_checks_its_config_and_inputs():
 
 
 def test_comparison_gives_every_method_the_same_data_budget_and_size():
-    from fova_warp.compare import DEFAULT_METHODS, METHODS, comparison_rows, format_table, method_config
+    from fova_warp.comparison import DEFAULT_METHODS, METHODS, comparison_rows, format_table, method_config
 
     cfgs = {m: method_config(m, steps=7, device="cpu", max_samples=3) for m in METHODS}
     for cfg in cfgs.values():
@@ -140,7 +140,7 @@ def test_comparison_gives_every_method_the_same_data_budget_and_size():
 
 
 def test_an_interrupted_method_stops_the_whole_comparison(monkeypatch, tmp_path, capsys):
-    import fova_warp.train as train_module
+    import fova_warp.training as train_module
     from fova_warp import compare
 
     calls = []
@@ -158,8 +158,8 @@ def test_an_interrupted_method_stops_the_whole_comparison(monkeypatch, tmp_path,
 
 def _fake_part(root, names, images=3, **config_kwargs):
     """A comparison part as run_compare writes it, with made-up metrics (the merge reads only files)."""
-    from fova_warp.compare import method_config, write_comparison
-    from fova_warp.settings import to_dict
+    from fova_warp.comparison import method_config, write_comparison
+    from fova_warp.run_config import to_dict
 
     keys = ("abs_rel", "sq_rel", "rmse", "delta1", "delta2", "delta3")
     results = {}
@@ -210,11 +210,11 @@ def test_an_interrupted_comparison_resumes_keeping_finished_methods(monkeypatch,
     # training writes what the real one leaves behind — config.yaml, and a checkpoint on SIGTERM.
     import yaml
 
-    import fova_warp.evaluate as evaluate_module
-    import fova_warp.train as train_module
+    import fova_warp.evaluation as evaluate_module
+    import fova_warp.training as train_module
     from fova_warp import compare
     from fova_warp.checkpoint import save_checkpoint
-    from fova_warp.settings import to_dict
+    from fova_warp.run_config import to_dict
 
     calls = []
 

@@ -13,20 +13,13 @@ import torch
 from test_model import all_valid, box_room
 from test_nets_equivariance import randomise_batch_norm
 
-from fova_warp.cascade import (
-    MIN_HALF_WIDTH,
-    CascadeFovaDepth,
-    StageSpace,
-    stage_hypotheses,
-    stage_statistics,
-    upsample_range,
-)
-from fova_warp.config import ConfigError
 from fova_warp.losses import distance_loss
-from fova_warp.model import FovaDepth, ModelConfig, build_model, load_model
+from fova_warp.models import CascadeFovaDepth, FovaDepth, ModelConfig, build_model, load_model
+from fova_warp.models.parts import MIN_HALF_WIDTH, StageSpace, stage_hypotheses, stage_statistics, upsample_range
 from fova_warp.nets import CubeFaces, CubePadMaps, ErpPadding, UpsampleBilinear2d
 from fova_warp.ops.sweep import inverse_distances, reciprocal_tangent_distances
-from fova_warp.settings import compose
+from fova_warp.run_config import compose
+from fova_warp.schema import ConfigError, from_dict
 
 D_MIN, D_MAX = 0.1, 1000.0
 
@@ -276,7 +269,7 @@ def test_cascade_config_checks_name_the_field():
     with pytest.raises(ValueError, match="ERP only"):
         tiny("cube", architecture="360mvsnet", refine=False, cascade_strides=(16, 8, 4), cascade_hypotheses=(8, 8))
     # lists (YAML, checkpoints) become tuples; the fova default ignores the cascade fields
-    cfg = ModelConfig.from_dict({**tiny().to_dict(), "cascade_strides": [8, 4], "cascade_hypotheses": [8]})
+    cfg = from_dict(ModelConfig, {**tiny().to_dict(), "cascade_strides": [8, 4], "cascade_hypotheses": [8]})
     assert cfg == tiny() and isinstance(cfg.cascade_strides, tuple)
     assert type(build_model(ModelConfig(height=32, width=64, cascade_strides=(99,)))) is FovaDepth
     with pytest.raises(ConfigError, match="cascade_hypotheses"):

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from fova_warp.config import ConfigError, from_dict, merge, parse_override, read_yaml, to_dict
+from fova_warp.schema import ConfigError, from_dict, merge, parse_override, read_yaml, to_dict
 
 
 @dataclass(frozen=True)

@@ -1,10 +1,10 @@
-"""The evaluation report's verdict against the best constant distance (fova_warp.evaluate)."""
+"""The evaluation report's verdict against the best constant distance (fova_warp.evaluation)."""
 
 from __future__ import annotations
 
 import math
 
-from fova_warp.evaluate import constant_verdicts, write_results
+from fova_warp.evaluation import constant_verdicts, write_results
 from fova_warp.metrics import METRIC_KEYS
 
 

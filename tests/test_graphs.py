@@ -5,10 +5,10 @@ from __future__ import annotations
 import pytest
 import torch
 
-from fova_warp.config import ConfigError
 from fova_warp.graphs import GraphedInference, GraphedTrainStep, StateSnapshot
 from fova_warp.losses import distance_loss
-from fova_warp.model import FovaDepth, ModelConfig
+from fova_warp.models import FovaDepth, ModelConfig
+from fova_warp.schema import ConfigError
 
 ERP = ModelConfig(canonical="erp", height=64, width=128, num_hypotheses=16)
 cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
@@ -45,8 +45,8 @@ def test_graphs_refuse_cpu_models_and_cube_models():
 
 
 def test_training_with_cuda_graphs_needs_a_gpu(tmp_path):
-    from fova_warp.settings import compose
-    from fova_warp.train import train
+    from fova_warp.run_config import compose
+    from fova_warp.training import train
 
     cfg = compose(
         "small",

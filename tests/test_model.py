@@ -11,7 +11,7 @@ import torch
 
 from fova_warp.checkpoint import save_checkpoint
 from fova_warp.losses import distance_loss
-from fova_warp.model import (
+from fova_warp.models import (
     FovaDepth,
     ModelConfig,
     load_model,
@@ -19,6 +19,7 @@ from fova_warp.model import (
     relative_pose,
 )
 from fova_warp.nets import ViewWeighting, clamp_min_straight_through, soft_argmin
+from fova_warp.schema import from_dict
 
 # ------------------------------------------------------------------ an analytic box-room scene
 
@@ -230,7 +231,7 @@ def test_model_config_checks_its_fields():
         ModelConfig(num_hypotheses=20)
     with pytest.raises(ValueError, match="unknown model preset"):
         model_preset("huge")
-    assert ModelConfig.from_dict(model_preset("small-cube").to_dict()) == model_preset("small-cube")
+    assert from_dict(ModelConfig, model_preset("small-cube").to_dict()) == model_preset("small-cube")
 
 
 def test_forward_checks_its_inputs():

@@ -12,9 +12,10 @@ import torch
 from fova_warp.cameras import save_camera
 from fova_warp.data.folder import FolderDataset
 from fova_warp.data.synth import build_preset
-from fova_warp.predict import main, read_pose
-from fova_warp.settings import compose
-from fova_warp.train import train
+from fova_warp.predict import main
+from fova_warp.prediction import read_pose
+from fova_warp.run_config import compose
+from fova_warp.training import train
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +74,7 @@ def test_predict_writes_every_file_and_beats_the_constant_after_brief_training(f
 def test_predict_rejects_a_corrupt_image_and_a_bad_pose(tmp_path):
     bad = tmp_path / "bad.png"
     bad.write_bytes(b"not a png")
-    from fova_warp.predict import read_image
+    from fova_warp.prediction import read_image
 
     with pytest.raises(ValueError, match="bad.png could not be decoded"):
         read_image(bad)

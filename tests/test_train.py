@@ -17,10 +17,10 @@ import torch
 import torch.multiprocessing as mp
 
 from fova_warp.checkpoint import load_checkpoint, save_checkpoint
-from fova_warp.config import ConfigError
 from fova_warp.data.synth import build_preset
-from fova_warp.settings import compose
-from fova_warp.train import TrainingStopped, _adamw_flags, _set_adamw_flags, train
+from fova_warp.run_config import compose
+from fova_warp.schema import ConfigError
+from fova_warp.training import TrainingStopped, _adamw_flags, _set_adamw_flags, train
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -52,12 +52,20 @@ def _weights(path: Path) -> dict[str, torch.Tensor]:
     return load_checkpoint(path)["model"]
 
 
-def test_short_training_run_lowers_the_loss(tiny_data, tmp_path):
-    from fova_warp.tblog import ScalarWriter  # noqa: F401  (the run logs through it)
+def _scalars(run_dir: Path) -> dict[str, dict[int, float]]:
+    """The run's TensorBoard scalars as TensorBoard itself reads them: tag -> {step: value}."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+    (events,) = (run_dir / "tb").glob("events.out.tfevents.*")  # one writer, one file
+    acc = EventAccumulator(str(events), size_guidance={"scalars": 0})  # 0: keep every event
+    acc.Reload()
+    return {tag: {e.step: e.value for e in acc.Scalars(tag)} for tag in acc.Tags()["scalars"]}
+
+
+def test_short_training_run_lowers_the_loss(tiny_data, tmp_path):
     cfg = _cfg(tiny_data, tmp_path, steps=40, batch_size=2, era="false", log_every=1, checkpoint_every=40)
     losses = []
-    import fova_warp.train as tr
+    import fova_warp.training as tr
 
     original = tr.distance_loss
 
@@ -73,7 +81,15 @@ def test_short_training_run_lowers_the_loss(tiny_data, tmp_path):
         tr.distance_loss = original
     assert np.mean(losses[-8:]) < 0.7 * np.mean(losses[:8]), losses
     assert (tmp_path / "run" / "config.yaml").is_file()
-    assert list((tmp_path / "run" / "tb").glob("events.out.tfevents.*"))
+    # the curves, read back by TensorBoard's own reader: every step (log_every=1), the loss the
+    # step computed, the constant learning rate, the loss's one term (no refinement: coarse only)
+    scalars = _scalars(tmp_path / "run")
+    assert set(scalars) == {"train/loss", "train/lr", "train/steps_per_s", "train/coarse"}
+    assert all(sorted(v) == list(range(1, 41)) for v in scalars.values()), {k: sorted(v) for k, v in scalars.items()}
+    assert [scalars["train/loss"][k] for k in range(1, 41)] == pytest.approx(losses, rel=1e-6)
+    assert scalars["train/coarse"] == pytest.approx(scalars["train/loss"], rel=1e-6)
+    assert all(v == pytest.approx(3e-4) for v in scalars["train/lr"].values())
+    assert all(v > 0 for v in scalars["train/steps_per_s"].values())
 
 
 def test_resume_reproduces_the_uninterrupted_run_bit_for_bit(tiny_data, tmp_path):
@@ -126,8 +142,7 @@ def test_an_optimiser_state_saved_by_a_cuda_run_resumes_on_the_cpu_with_this_run
 def test_a_time_budget_fits_the_schedule_to_the_steps_it_allows(tiny_data, tmp_path, monkeypatch):
     import types
 
-    import fova_warp.train as tr
-    from fova_warp.tblog import read_scalars
+    import fova_warp.training as tr
 
     # a clock that advances 0.05 s per training step (20 steps/s, after 3 slow warm-up steps):
     # the fitted step count is then exact rather than this machine's
@@ -149,8 +164,7 @@ def test_a_time_budget_fits_the_schedule_to_the_steps_it_allows(tiny_data, tmp_p
     # = 87, milestone 44; re-fitted at 26 (2.8 s gone) to 26 + int(0.97 * 3.2 * 20) = 88, milestone
     # 44; at 52 the milestone has fired, so the plan stays
     assert planned == 88 and state["step"] == planned == steps[0]
-    (events,) = (tmp_path / "run" / "tb").glob("events.out.tfevents.*")
-    lr = dict(read_scalars(events)["train/lr"])  # after step k: the rate of step k + 1
+    lr = _scalars(tmp_path / "run")["train/lr"]  # after step k: the rate of step k + 1
     half = round(0.5 * planned)
     assert lr[half - 1] == pytest.approx(3e-4) and lr[half] == pytest.approx(3e-4 * cfg.optim.gamma)
 
@@ -171,7 +185,7 @@ def test_an_ablation_gives_every_run_the_steps_its_first_run_fitted_to_the_budge
 
 
 def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tiny_data, tmp_path, monkeypatch):
-    import fova_warp.train as tr
+    import fova_warp.training as tr
 
     cfg = _cfg(tiny_data, tmp_path, steps=2, checkpoint_every=1)
     train(cfg, tmp_path / "run", progress=False)
@@ -245,10 +259,14 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _ddp_worker(rank: int, world: int, port: int, cfg, run_dir: str) -> None:
+def _init_gloo(rank: int, world: int, port: int) -> None:
     os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE=str(world))
     os.environ["LOCAL_RANK"] = str(rank)
     torch.set_num_threads(1)
+
+
+def _ddp_worker(rank: int, world: int, port: int, cfg, run_dir: str) -> None:
+    _init_gloo(rank, world, port)
     try:
         train(cfg, Path(run_dir), progress=False)
     finally:
@@ -256,25 +274,86 @@ def _ddp_worker(rank: int, world: int, port: int, cfg, run_dir: str) -> None:
             torch.distributed.destroy_process_group()
 
 
+def _first_step_gradients(cfg, rank: int, world: int) -> tuple[float, dict[str, torch.Tensor]]:
+    """The loss and the parameter gradients of training step 0 as `train()` takes it on `rank` of
+    `world` processes (this rank's EpochOrder slice, the canonical warp, the loss, the DDP
+    wrapping), with the model and its inputs in float64."""
+    from fova_warp.data.registry import open_dataset
+    from fova_warp.models import build_model
+    from fova_warp.pipeline import canonical_camera
+    from fova_warp.runtime import init_distributed
+    from fova_warp.training import EpochOrder, distribute, rank_batch, step_loss
+
+    got_rank, got_world, local_rank = init_distributed()
+    assert (got_rank, got_world) == (rank, world)
+    device = torch.device("cpu")
+    torch.manual_seed(cfg.train.seed)  # the same initial weights in every process, as train() seeds
+    dataset = open_dataset(cfg.data.train, cfg.data, split="train", rank=rank, world=world)
+    order = EpochOrder(len(dataset), cfg.train.batch_size, cfg.train.seed, rank, world)
+    camera = canonical_camera(cfg.model.canonical, cfg.model.height, cfg.model.width)
+    model = build_model(cfg.model).double()
+    net = distribute(model, device, local_rank, world)
+    assert isinstance(net, torch.nn.parallel.DistributedDataParallel) == (world > 1)
+    generator = torch.Generator().manual_seed(0)  # unused: no ERA, no jitter
+    canon = rank_batch(dataset, order, 0, cfg, camera, generator, device, dtype=torch.float64)
+    assert canon.images.shape[0] == cfg.train.batch_size // world
+    loss, _ = step_loss(net, canon, freeze_bn=cfg.train.freeze_bn, amp_dtype=None)
+    loss.backward()
+    grads = {n: p.grad.detach().clone() for n, p in model.named_parameters() if p.grad is not None}
+    return loss.item(), grads
+
+
+def _gradient_worker(rank: int, world: int, port: int, cfg, out: str) -> None:
+    _init_gloo(rank, world, port)
+    try:
+        loss, grads = _first_step_gradients(cfg, rank, world)
+        torch.save({"loss": loss, "grads": grads}, Path(out) / f"rank{rank}.pt")
+    finally:
+        if torch.distributed.is_initialized():
+            torch.distributed.destroy_process_group()
+
+
 @pytest.mark.slow
-def test_ddp_with_two_cpu_processes_matches_one_process_on_the_same_global_batch(tiny_data, tmp_path):
-    # ERA and jitter draw from per-rank generators, and batch norm sees per-rank batches:
-    # switch all three off so that both runs compute the same function of the same samples.
-    # float32: bfloat16 autocast (on a CPU with native bfloat16) rounds batch-size-dependent
-    # convolution algorithms differently, far above the tolerance below
-    cfg = _cfg(
-        tiny_data, tmp_path, steps=3, batch_size=2, era="false", freeze_bn="true", amp="false", checkpoint_every=100
-    )
-    single = train(cfg, tmp_path / "one", progress=False)
+def test_ddp_gradients_of_two_processes_are_the_single_process_gradient_of_the_global_batch(
+    tiny_data, tmp_path, monkeypatch
+):
+    """What DDP must guarantee, to float64 rounding on any CPU and thread count: two gloo
+    processes of one sample each all-reduce the gradient of the 2-sample global batch that one
+    process computes (the loss is a mean over samples, so the mean of the ranks' gradients), and
+    their losses average to its loss. Step 0 only: the later weights follow from the gradients,
+    and Adam's update amplifies rounding of near-zero gradients to a full step either way."""
+    # ERA and jitter draw from per-rank generators, and batch norm in training mode normalises
+    # each rank's own batch: off, so that both runs compute the same function of the same samples.
+    cfg = _cfg(tiny_data, tmp_path, batch_size=2, era="false", freeze_bn="true", amp="false")
+    monkeypatch.delenv("WORLD_SIZE", raising=False)
+    loss_one, grads_one = _first_step_gradients(cfg, 0, 1)
+    mp.spawn(_gradient_worker, args=(2, _free_port(), cfg, str(tmp_path)), nprocs=2, join=True)
+    ranks = [torch.load(tmp_path / f"rank{r}.pt", weights_only=True) for r in (0, 1)]
+    assert ranks[0]["loss"] != ranks[1]["loss"]  # the ranks saw different samples
+    assert (ranks[0]["loss"] + ranks[1]["loss"]) / 2 == pytest.approx(loss_one, rel=1e-12, abs=0)
+    for r in ranks:
+        assert r["grads"].keys() == grads_one.keys()
+    one = torch.cat([g.flatten() for g in grads_one.values()])
+    norm = float(one.norm())
+    assert norm > 0
+    for r in ranks:  # the all-reduce leaves every rank the same averaged gradient
+        ddp = torch.cat([r["grads"][k].flatten() for k in grads_one])
+        # float64 rounding of a sum of ~1e5 terms stays below 1e-16 * 1e5 of the gradient's size;
+        # a wrong reduction or a wrong sample is off by the gradient's own size
+        err = float((ddp - one).norm())
+        assert err <= 1e-10 * norm, f"|g_ddp - g_single| = {err:.3e} vs |g_single| = {norm:.3e}"
+
+
+@pytest.mark.slow
+def test_a_two_process_ddp_run_completes_and_writes_a_checkpoint_that_loads(tiny_data, tmp_path):
+    from fova_warp.models import load_model
+
+    cfg = _cfg(tiny_data, tmp_path, steps=2, batch_size=2, checkpoint_every=100)
     mp.spawn(_ddp_worker, args=(2, _free_port(), cfg, str(tmp_path / "two")), nprocs=2, join=True)
-    a = _weights(single)
-    b = _weights(tmp_path / "two" / "checkpoints" / "last.pt")
-    diff = torch.cat([(a[k].double() - b[k].double()).abs().flatten() for k in a if a[k].is_floating_point()])
-    # Adam moves every weight by about lr per step whatever its gradient's size, so a weight whose
-    # gradient is ~0 can take either sign from rounding; all others must agree to rounding.
-    print(f"DDP vs single: max {diff.max():.2e}, 99.9% quantile {np.quantile(diff.numpy(), 0.999):.2e}")
-    assert float(np.quantile(diff.numpy(), 0.999)) < 1e-6
-    assert float(diff.max()) <= 2 * 3 * cfg.optim.lr * 1.01
+    ckpt = tmp_path / "two" / "checkpoints" / "last.pt"
+    assert load_checkpoint(ckpt)["step"] == 2
+    model = load_model(ckpt)
+    assert all(torch.isfinite(p).all() for p in model.parameters())
 
 
 def test_config_errors_name_the_key(tiny_data, tmp_path):

@@ -7,8 +7,10 @@ import numpy as np
 import torch
 
 from fova_warp.cameras import Cube, Equirect, KannalaBrandt
+from fova_warp.canonical_views import checker_pattern_erp, fisheye_190, write_png
+from fova_warp.figures import CROSS_CELLS, cube_cross
 from fova_warp.ops.warping import warp_image
-from fova_warp.viz import CROSS_CELLS, checker_pattern_erp, cube_cross, fisheye_190, main, write_png
+from fova_warp.viz import main
 
 
 def _ray_cross(w: int) -> np.ndarray:

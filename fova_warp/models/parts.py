@@ -1,11 +1,6 @@
-"""Multi-stage (cascade) sphere sweeping: one sweep over [d_min, d_max], then per-pixel hypotheses
-around each stage's estimate, spanning +- lambda deviations of its probability volume (CasMVSNet's
-cascade with UCS-Net's uncertainty-aware ranges, the scheme 360MVSNet uses).
-
-Owns `CascadeFovaDepth` (FovaDepth's networks with one regulariser per stage) and the stage machinery
-it shares with `fova_warp.baselines.MVSNet360`: the config checks, the coordinate the ranges live in
-(`StageSpace`), per-stage statistics and hypotheses, and the sweep-regularise loop `sweep_stages`.
-Every stage runs `build_cost_volume`; later stages pass per-pixel distances to it.
+"""Pieces the models share: input checks, relative poses, input preparation, pooled validity,
+and the multi-stage sweep machinery (the stage coordinate `StageSpace`, per-stage statistics and
+hypotheses, range upsampling, the sweep-regularise loop `sweep_stages`) of the cascade models.
 """
 
 from __future__ import annotations
@@ -13,88 +8,65 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from fova_warp.model import FovaDepth, ModelConfig, relative_pose
-from fova_warp.nets import (
-    CostRegulariser,
-    CubeFaces,
-    ErpPadding,
-    Padding,
-    UpsampleBilinear2d,
-    ViewWeighting,
-    clamp_min_straight_through,
-    upsample_nearest,
-)
+from fova_warp.models.config import STRIDE, ModelConfig
+from fova_warp.nets import CubeFaces, Padding, UpsampleBilinear2d, ViewWeighting
 from fova_warp.ops.sweep import build_cost_volume
 
-__all__ = [
-    "CascadeFovaDepth",
-    "StageSpace",
-    "check_cascade_config",
-    "stage_statistics",
-    "stage_hypotheses",
-    "sweep_stages",
-    "prepare_views",
-    "pooled_valid",
-]
-
-FEATURE_STRIDE = 4  # the finest sweep runs on 1/4-resolution features, as FovaDepth's
-REGULARISER_DIVISOR = 8  # the 3D U-Net halves D, H and W three times
 # A later stage spans at least this fraction of the full range: keeps its hypotheses strictly
 # increasing (and distinct in float32) even when the previous stage is certain.
 MIN_HALF_WIDTH = 1e-4
 
 
-# ------------------------------------------------------------------------------------ config
+def relative_pose(canon_to_world: torch.Tensor) -> torch.Tensor:
+    """`(B, V, 4, 4)` rigid poses -> `(B, V-1, 4, 4)` float64 `src_from_ref = inv(T_src) @ T_ref`.
 
-
-def check_cascade_config(config: ModelConfig) -> None:
-    """ValueError naming the field unless `config`'s cascade fields describe runnable stages.
-
-    Stages: `cascade_strides` (one per stage, powers of two, non-increasing, the last 4) and
-    `num_hypotheses` followed by `cascade_hypotheses` (multiples of 8). Every stage's grid must
-    be a multiple of 8 texels (the regulariser's three halvings). "360mvsnet" also needs an ERP,
-    no refinement, and strides (16, 8, 4) (its feature levels f3, f2, f1).
+    The rigid inverse (R^T, -R^T t) in float64: exact, and no batched LU on the GPU.
     """
-    strides, hyps = tuple(config.cascade_strides), tuple(config.cascade_hypotheses)
-    if config.architecture == "360mvsnet":
-        if config.canonical != "erp":
-            raise ValueError(f"architecture '360mvsnet' runs on an ERP only, got canonical={config.canonical!r}")
-        if config.refine:
-            raise ValueError("architecture '360mvsnet' has no refinement network: set refine to false")
-        if strides != (16, 8, 4):
-            raise ValueError(f"architecture '360mvsnet' sweeps its feature levels at strides (16, 8, 4), got {strides}")
-    if len(strides) < 2 or len(strides) != len(hyps) + 1:
+    pose = canon_to_world.double()
+    rot_t = pose[:, 1:, :3, :3].transpose(-1, -2)
+    inv = torch.zeros_like(pose[:, 1:])
+    inv[..., :3, :3] = rot_t
+    inv[..., :3, 3] = -(rot_t @ pose[:, 1:, :3, 3:]).squeeze(-1)
+    inv[..., 3, 3] = 1.0
+    return inv @ pose[:, :1]
+
+
+def check_inputs(images: torch.Tensor, valid: torch.Tensor, canon_to_world: torch.Tensor, *, canonical: str) -> None:
+    """The models' `forward` input checks: TypeError/ValueError naming the argument and the
+    shape a `canonical` ("erp" or "cube") model expects (see `FovaDepth`)."""
+    is_cube = canonical == "cube"
+    for name, t in (("images", images), ("valid", valid), ("canon_to_world", canon_to_world)):
+        if not isinstance(t, torch.Tensor):
+            raise TypeError(f"{name} must be a torch.Tensor, got {type(t).__name__}")
+    if not images.is_floating_point():
+        raise TypeError(f"images must be floating point, got {images.dtype}")
+    if is_cube:
+        ok = images.dim() == 6 and images.shape[2:4] == (6, 3) and images.shape[-1] == images.shape[-2]
+        want = "(B, V, 6, 3, W, W)"
+    else:
+        ok = images.dim() == 5 and images.shape[2] == 3
+        want = "(B, V, 3, H, W)"
+    if not ok:
+        raise ValueError(f"images must be {want} for a {canonical} model, got {tuple(images.shape)}")
+    b, v = images.shape[:2]
+    h, w = images.shape[-2:]
+    if v < 2:
+        raise ValueError(f"images must hold a reference and at least one source (V >= 2), got V={v}")
+    if h % STRIDE or w % STRIDE:
+        raise ValueError(f"images: height and width must be multiples of {STRIDE}, got {h}x{w}")
+    vshape = (b, v, 6, w, w) if is_cube else (b, v, h, w)
+    if tuple(valid.shape) != vshape:
+        raise ValueError(f"valid must have shape {vshape}, got {tuple(valid.shape)}")
+    if tuple(canon_to_world.shape) != (b, v, 4, 4) or not canon_to_world.is_floating_point():
         raise ValueError(
-            f"cascade_strides needs one entry per stage (at least 2) and cascade_hypotheses one per stage after "
-            f"the first, got cascade_strides={strides}, cascade_hypotheses={hyps}"
+            f"canon_to_world must be floating (B, V, 4, 4) = ({b}, {v}, 4, 4), got "
+            f"{tuple(canon_to_world.shape)} {canon_to_world.dtype}"
         )
-    for s in strides:
-        if isinstance(s, bool) or not isinstance(s, int) or s < FEATURE_STRIDE or s & (s - 1):
-            raise ValueError(f"cascade_strides must be powers of two >= {FEATURE_STRIDE}, got {strides}")
-    if any(a < b for a, b in zip(strides, strides[1:], strict=False)) or strides[-1] != FEATURE_STRIDE:
-        raise ValueError(f"cascade_strides must not increase and must end at {FEATURE_STRIDE}, got {strides}")
-    for n in hyps:
-        if isinstance(n, bool) or not isinstance(n, int) or n < 8 or n % 8:
-            raise ValueError(f"cascade_hypotheses must be multiples of 8 (the regulariser halves D), got {hyps}")
-    for s in strides:
-        h, w = config.height // s, config.width // s
-        if config.height % (REGULARISER_DIVISOR * s) or config.width % (REGULARISER_DIVISOR * s):
-            raise ValueError(
-                f"cascade_strides: the stage at stride {s} sweeps a {h}x{w} grid, not a multiple of "
-                f"{REGULARISER_DIVISOR}; use a canonical size divisible by {REGULARISER_DIVISOR * s} or drop that stage"
-            )
-    if not (math.isfinite(config.uncertainty_scale) and config.uncertainty_scale > 0):
-        raise ValueError(f"uncertainty_scale must be finite and > 0, got {config.uncertainty_scale}")
-    if config.uncertainty_space not in ("sampling", "distance"):
-        raise ValueError(f"uncertainty_space must be 'sampling' or 'distance', got {config.uncertainty_space!r}")
-    if config.mvsnet_features not in ("resnet", "fcn"):
-        raise ValueError(f"mvsnet_features must be 'resnet' or 'fcn', got {config.mvsnet_features!r}")
 
 
 # ------------------------------------------------------------------------ stage hypotheses
@@ -280,87 +252,3 @@ def sweep_stages(
 def densify(x: torch.Tensor, faces: CubeFaces | None) -> torch.Tensor:
     """Sparse cube faces -> `(B, 6, ...)` with NaN on culled faces; ERP tensors pass through."""
     return x if faces is None else faces.scatter(x, float("nan"))
-
-
-# ----------------------------------------------------------------------------------- model
-
-
-class CascadeFovaDepth(FovaDepth):
-    """FovaDepth with a multi-stage sweep (`architecture: cascade`).
-
-    `forward(images, valid, canon_to_world)` as FovaDepth's (same shapes, checks and culling).
-    Stage k sweeps at image stride `cascade_strides[k]` the FeatureNet's 1/4-resolution features
-    average-pooled to that grid (kernel = stride: exact on ERP and on each cube face); stage 0
-    sweeps the `num_hypotheses` global hypotheses, each later stage `cascade_hypotheses[k-1]`
-    per-pixel hypotheses around the previous estimate (`stage_hypotheses`). Each stage has its
-    own MVSNet regulariser (stage 0 is FovaDepth's `regulariser`); the learned view weighting is
-    shared. The last stage (stride 4) is `coarse`, refined as FovaDepth's.
-    Returns FovaDepth's dict plus:
-      stages: per stage the estimate, ERP `(B, 1, H/s, W/s)` / cube `(B, 6, 1, W/s, W/s)`
-        (NaN on culled faces), coarse to fine; the last is `coarse`;
-      stage_distances: per stage the hypotheses, `(D,)` then ERP `(B, D_k, H/s, W/s)` / cube
-        `(B, 6, D_k, W/s, W/s)`; `distances` is the last of them.
-    `fova_warp.losses.distance_loss` adds a log-L1 term for every stage.
-    """
-
-    def __init__(self, config: ModelConfig) -> None:
-        super().__init__(config)
-        check_cascade_config(config)
-        self.stage_regularisers = nn.ModuleList(
-            CostRegulariser(config.groups, config.regulariser_channels) for _ in config.cascade_hypotheses
-        )
-        self.upsample = UpsampleBilinear2d()
-
-    def forward(self, images: torch.Tensor, valid: torch.Tensor, canon_to_world: torch.Tensor) -> dict[str, Any]:
-        self._check_inputs(images, valid, canon_to_world)
-        b, v = images.shape[:2]
-        images, valid, src_from_ref = prepare_views(images, valid, canon_to_world)
-        faces: CubeFaces | None = None
-        if self.is_cube:
-            present = valid.flatten(-2).any(-1)  # (B, V, 6)
-            all_faces = CubeFaces(present.reshape(b * v, 6), self.pad_maps, self.config.cube_padding)
-            feats = all_faces.scatter(self.features(all_faces.gather(images.flatten(0, 1)), all_faces))
-            faces = CubeFaces(present[:, 0], self.pad_maps, self.config.cube_padding)
-            pad: Padding = faces
-            rgb = faces.gather(images[:, 0])
-        else:
-            pad = ErpPadding()
-            feats = self.features(images.flatten(0, 1), pad)
-            rgb = images[:, 0]
-        stage_feats, stage_valid = [], []
-        for stride in self.config.cascade_strides:
-            f = stride // FEATURE_STRIDE
-            pooled = feats if f == 1 else F.avg_pool2d(feats.flatten(0, -4), f)
-            stage_feats.append(pooled.reshape(b, v, *feats.shape[1:-2], *pooled.shape[-2:]))
-            stage_valid.append(pooled_valid(valid[:, 1:], stride))
-        estimates, hypotheses = sweep_stages(
-            stage_feats,
-            stage_valid,
-            src_from_ref,
-            [self.regulariser, *self.stage_regularisers],
-            self.hypotheses,
-            self.config,
-            pad=pad,
-            faces=faces,
-            groups=[self.config.groups] * len(stage_feats),
-            upsample=self.upsample,
-            view_weighting=self.view_weighting,
-        )
-        coarse = estimates[-1]
-        refined = None if self.refinement is None else self._refine(coarse, rgb, pad)
-        stages = [densify(e, faces) for e in estimates]
-        stage_distances = [hypotheses[0], *(densify(h, faces) for h in hypotheses[1:])]
-        return {
-            "coarse": stages[-1],
-            "refined": None if refined is None else densify(refined, faces),
-            "distances": stage_distances[-1],
-            "stages": stages,
-            "stage_distances": stage_distances,
-        }
-
-    def _refine(self, coarse: torch.Tensor, rgb: torch.Tensor, pad: Padding) -> torch.Tensor:
-        """FovaDepth's refinement of a `(N, 1, h, w)` coarse map -> `(N, 1, 4h, 4w)`."""
-        inv0 = upsample_nearest(1.0 / coarse.detach().clamp(min=self.config.d_min), FEATURE_STRIDE)
-        residual = self.refinement(torch.cat([inv0.to(rgb.dtype), rgb], dim=1), pad)
-        inv = self.config.refine_scale * residual.to(inv0.dtype) + inv0
-        return 1.0 / clamp_min_straight_through(inv, 1.0 / self.config.d_max)

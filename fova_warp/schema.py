@@ -1,6 +1,7 @@
-"""Typed configuration: frozen dataclasses read from YAML (safe_load) with strict keys.
+"""Strict configuration loading: frozen dataclasses read from YAML (safe_load), the one strict
+`from_dict` (keys and types checked recursively), deep `merge`, `--set` overrides, `ConfigError`.
 
-A preset is a YAML file shipped in `fova_warp/configs/` (or any path); `--set a.b=value` overrides
+The run's dataclasses live in `fova_warp.run_config`, the model's in `fova_warp.models.config`. A preset is a YAML file shipped in `fova_warp/configs/` (or any path); `--set a.b=value` overrides
 one field. Unknown keys, wrong types and bad values raise `ConfigError` naming the key and, for
 unknown keys, listing the valid ones.
 """

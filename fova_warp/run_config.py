@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from fova_warp.config import ConfigError, from_dict, merge, parse_override, read_yaml, to_dict
-from fova_warp.model import ModelConfig
+from fova_warp.models.config import ModelConfig
+from fova_warp.schema import ConfigError, from_dict, merge, parse_override, read_yaml, to_dict
 
 
 @dataclass(frozen=True)

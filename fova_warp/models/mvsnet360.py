@@ -3,7 +3,7 @@
 360MVSNet is CasMVSNet on ERP images: a three-level feature pyramid, a sweep per level with
 CasMVSNet's per-channel cost and one MVSNet regulariser per stage, reciprocal-tangent hypotheses
 in the first stage (as the paper ran it) and UCS-Net's uncertainty-aware ranges after
-(`fova_warp.cascade`). Features are the paper's upgrade (ResNet34 f1, f2, f3, each reduced by one
+(`fova_warp.models.parts`). Features are the paper's upgrade (ResNet34 f1, f2, f3, each reduced by one
 stride-1 conv to 8, 16, 32 channels) or CasMVSNet's FCN. ERP only; no refinement; ERA is a
 training switch (`train.era`), so the presets `360mvsnet` and `360mvsnet-no-era` differ only there.
 """
@@ -15,8 +15,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from fova_warp.cascade import check_cascade_config, pooled_valid, prepare_views, sweep_stages
-from fova_warp.model import FovaDepth, ModelConfig
+from fova_warp.models.config import ModelConfig, check_cascade_config
+from fova_warp.models.parts import check_inputs, pooled_valid, prepare_views, sweep_stages
 from fova_warp.nets import (
     Conv2d,
     CostRegulariser,
@@ -127,7 +127,6 @@ class MVSNet360(nn.Module):
             raise ValueError(f"MVSNet360 needs architecture '360mvsnet', got {config.architecture!r}")
         check_cascade_config(config)
         self.config = config
-        self.is_cube = False  # FovaDepth's input checks read it
         self.features = ResNetPyramid() if config.mvsnet_features == "resnet" else FCNPyramid()
         self.regularisers = nn.ModuleList(CostRegulariser(c, config.regulariser_channels) for c in PYRAMID_CHANNELS)
         self.upsample = UpsampleBilinear2d()
@@ -138,7 +137,7 @@ class MVSNet360(nn.Module):
             self.weights_reports["features"] = load_resnet34_weights(self.features.backbone, config.resnet_weights)
 
     def forward(self, images: torch.Tensor, valid: torch.Tensor, canon_to_world: torch.Tensor) -> dict[str, Any]:
-        FovaDepth._check_inputs(self, images, valid, canon_to_world)  # the same checks as FovaDepth's
+        check_inputs(images, valid, canon_to_world, canonical="erp")  # the same checks as FovaDepth's
         b, v = images.shape[:2]
         images, valid, src_from_ref = prepare_views(images, valid, canon_to_world)
         pad = ErpPadding()

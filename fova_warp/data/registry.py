@@ -13,10 +13,10 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from fova_warp.config import ConfigError
+from fova_warp.schema import ConfigError
 
 if TYPE_CHECKING:
-    from fova_warp.settings import DataConfig
+    from fova_warp.run_config import DataConfig
 
 # kind -> (module, class); each class takes (root, split=..., views=...)
 _LOADERS = {

@@ -1,0 +1,76 @@
+"""The networks: `ModelConfig` (config.py), FovaDepth (fova.py), its cascade (cascade.py), the
+360MVSNet baseline (mvsnet360.py) and the pieces they share (parts.py).
+
+`MODELS` maps `ModelConfig.architecture` to the class; `build_model` and `load_model` go through it,
+so a new network is one module and one entry here. Checkpoints are dicts read with
+`torch.load(weights_only=True)` (see `fova_warp.checkpoint`): `{"format": ..., "model_config":
+ModelConfig as a plain dict, "model": state_dict, ...}`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from fova_warp.checkpoint import load_checkpoint
+from fova_warp.models.cascade import CascadeFovaDepth
+from fova_warp.models.config import PRESETS, ModelConfig, model_preset
+from fova_warp.models.fova import FovaDepth
+from fova_warp.models.mvsnet360 import MVSNet360
+from fova_warp.models.parts import relative_pose
+from fova_warp.schema import from_dict
+
+__all__ = [
+    "MODELS",
+    "PRESETS",
+    "CascadeFovaDepth",
+    "FovaDepth",
+    "MVSNet360",
+    "ModelConfig",
+    "build_model",
+    "load_model",
+    "model_preset",
+    "relative_pose",
+]
+
+# architecture -> network; every class takes (config) and shares forward(images, valid,
+# canon_to_world) and its output dict
+MODELS: dict[str, type[nn.Module]] = {
+    "fova": FovaDepth,
+    "cascade": CascadeFovaDepth,
+    "360mvsnet": MVSNet360,
+}
+
+
+def build_model(config: ModelConfig) -> nn.Module:
+    """The network `config.architecture` names (`MODELS`): FovaDepth, CascadeFovaDepth or MVSNet360.
+
+    All three share `forward(images, valid, canon_to_world)` and its output dict.
+    """
+    if not isinstance(config, ModelConfig):
+        raise TypeError(f"config must be a ModelConfig, got {type(config).__name__}")
+    return MODELS[config.architecture](config)
+
+
+def load_model(checkpoint: str | Path | dict[str, Any], map_location: str | torch.device = "cpu") -> nn.Module:
+    """The model (`build_model`) rebuilt from a checkpoint file (or its loaded dict), in eval mode.
+
+    The file is read with `torch.load(weights_only=True)`; it must hold `model_config` (a
+    `ModelConfig.to_dict()`) and `model` (the state_dict). `resnet_weights` is not re-read: the
+    state_dict already holds every weight. A `model_config` with unknown keys or wrong types
+    raises `fova_warp.schema.ConfigError` (a ValueError) listing the valid keys.
+    """
+    state = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint, map_location=map_location)
+    for key in ("model_config", "model"):
+        if key not in state:
+            raise ValueError(f"checkpoint has no {key!r} entry (keys: {sorted(state)})")
+    config = dataclasses.replace(
+        from_dict(ModelConfig, dict(state["model_config"]), "model_config"), resnet_weights=None
+    )
+    model = build_model(config)
+    model.load_state_dict(state["model"])
+    return model.to(map_location).eval()

@@ -1,0 +1,440 @@
+"""The training loop library behind `python -m fova_warp.train`: `train()` (one run into a run
+folder: config.yaml, checkpoints/, TensorBoard scalars under tb/), the deterministic data order
+(`EpochOrder`), one step's "this rank's batch -> loss" pieces, the time-budget fitting and the
+stop/interrupt exceptions. Under torchrun every process runs `train()` (DDP, `fova_warp.runtime`).
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from collections import Counter
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+import torch.distributed as dist
+import yaml
+from torch.utils.tensorboard import SummaryWriter
+from tqdm import tqdm
+
+from fova_warp.cameras import Cube, Equirect
+from fova_warp.checkpoint import load_checkpoint, save_checkpoint
+from fova_warp.data.registry import open_dataset
+from fova_warp.data.sample import Batch, collate_samples
+from fova_warp.losses import distance_loss
+from fova_warp.models import build_model
+from fova_warp.pipeline import CanonicalBatch, canonical_camera, to_canonical
+from fova_warp.run_config import RunConfig, to_dict
+from fova_warp.runtime import autocast_dtype, barrier, init_distributed, pick_device
+from fova_warp.schema import ConfigError
+
+
+class TrainingStopped(RuntimeError):
+    """Training cannot go on (e.g. a non-finite loss); the last good checkpoint is kept."""
+
+
+class TrainingInterrupted(TrainingStopped):
+    """SIGINT/SIGTERM: a checkpoint was written; the caller stops too (no evaluation, no next run)."""
+
+
+# ------------------------------------------------------------------------------ time budget
+
+
+# Steps after the start (or resume): the rate is timed from _RATE_FROM (after warm-up); the step
+# count is fitted to train.max_minutes at _PLAN_AT, 2x, 4x, ... as long as the first learning-rate
+# milestone is still ahead (the early steps can be slower than the later ones).
+_RATE_FROM, _PLAN_AT = 3, 13
+
+
+def _is_plan_point(done: int) -> bool:
+    q, r = divmod(done, _PLAN_AT)
+    return r == 0 and q > 0 and q & (q - 1) == 0
+
+
+def _milestones(cfg: RunConfig, total: int) -> list[int]:
+    return sorted({max(1, int(round(m * total))) for m in cfg.optim.milestones})
+
+
+def _fit_budget(
+    cfg: RunConfig, step: int, rate_from: tuple[int, float], started: float, world: int, device: torch.device
+) -> int:
+    """The step count that fits train.max_minutes at the rate measured since `rate_from`.
+
+    A run cut by the clock before its learning-rate milestones never anneals, so the schedule is
+    fitted to the budget instead (rank 0 decides for every process). At most `train.steps`.
+    """
+    now = time.monotonic()
+    rate = (step - rate_from[0]) / max(now - rate_from[1], 1e-9)
+    remaining = 60.0 * cfg.train.max_minutes - (now - started)
+    fit = torch.tensor([min(cfg.train.steps, step + max(1, int(0.97 * remaining * rate)))], device=device)
+    if world > 1:
+        dist.broadcast(fit, src=0)
+    return int(fit)
+
+
+# ------------------------------------------------------------------------------ data order
+
+
+class EpochOrder:
+    """Deterministic sample order: epoch e is a permutation seeded by (seed, e).
+
+    The position (epoch, batch index) is all a resumed run needs to continue on the very batch
+    the interrupted run would have taken next. Each rank takes its slice of every global batch.
+    """
+
+    def __init__(self, size: int, batch_size: int, seed: int, rank: int = 0, world: int = 1) -> None:
+        if size < batch_size:
+            raise ConfigError(f"train.batch_size={batch_size} is larger than the training set ({size} samples)")
+        if batch_size % world:
+            raise ConfigError(f"train.batch_size={batch_size} must be divisible by the {world} processes")
+        self.size, self.batch_size, self.seed, self.rank, self.world = size, batch_size, seed, rank, world
+        self.per_epoch = size // batch_size
+
+    def indices(self, epoch: int, index: int) -> list[int]:
+        gen = torch.Generator().manual_seed(self.seed * 100_003 + epoch)
+        perm = torch.randperm(self.size, generator=gen)
+        start = index * self.batch_size
+        chunk = perm[start : start + self.batch_size]
+        per_rank = self.batch_size // self.world
+        return chunk[self.rank * per_rank : (self.rank + 1) * per_rank].tolist()
+
+    def position(self, step: int) -> tuple[int, int]:
+        return divmod(step, self.per_epoch)
+
+
+def _jitter(batch: Batch, amount: float, gen: torch.Generator) -> Batch:
+    """Brightness/contrast/saturation jitter shared by all views of a sample (the release's ColorJitterBatch)."""
+    if amount <= 0:
+        return batch
+    b = batch.images.shape[0]
+    factors = 1.0 + (torch.rand(b, 3, generator=gen) * 2.0 - 1.0) * amount
+    img = batch.images * factors[:, 0].view(b, 1, 1, 1, 1)
+    mean = img.mean(dim=(-1, -2, -3), keepdim=True)
+    img = (img - mean) * factors[:, 1].view(b, 1, 1, 1, 1) + mean
+    grey = img.mean(dim=-3, keepdim=True)
+    img = (img - grey) * factors[:, 2].view(b, 1, 1, 1, 1) + grey
+    return replace(batch, images=img.clamp(0.0, 1.0))
+
+
+# ------------------------------------------------------------------------------ one step
+
+
+def rank_batch(
+    dataset: torch.utils.data.Dataset,
+    order: EpochOrder,
+    step: int,
+    cfg: RunConfig,
+    camera: Equirect | Cube,
+    generator: torch.Generator,
+    device: torch.device,
+    dtype: torch.dtype | None = None,
+) -> CanonicalBatch:
+    """This process's share of global batch `step`: its `order` slice, colour-jittered and warped
+    into the canonical `camera` (with ERA when `cfg.train.era`), on `device`. `dtype` casts the
+    floating tensors (float64 lets a test compare gradients to float64 rounding)."""
+    epoch, index = order.position(step)
+    batch = collate_samples([dataset[i] for i in order.indices(epoch, index)])
+    batch = _jitter(batch, cfg.data.color_jitter, generator)
+    canon = to_canonical(
+        batch, camera, era=cfg.train.era, generator=generator, normalise=cfg.train.normalise_baseline, device=device
+    )
+    if dtype is None:
+        return canon
+    cast = {k: getattr(canon, k) for k in ("images", "canon_to_world", "gt")}
+    return replace(canon, **{k: None if t is None else t.to(dtype) for k, t in cast.items()})
+
+
+def distribute(model: torch.nn.Module, device: torch.device, local_rank: int, world: int) -> torch.nn.Module:
+    """`model` wrapped in DistributedDataParallel for a `world`-process run (itself for one): the
+    backward pass all-reduces the gradients to their mean over the processes."""
+    if world <= 1:
+        return model
+    # find_unused_parameters: a model variant may leave some parameters out of a step
+    return torch.nn.parallel.DistributedDataParallel(
+        model, device_ids=[local_rank] if device.type == "cuda" else None, find_unused_parameters=True
+    )
+
+
+def step_loss(
+    net: torch.nn.Module, canon: CanonicalBatch, *, freeze_bn: bool, amp_dtype: torch.dtype | None
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """The training forward of one batch and its loss `(loss, parts)` (`distance_loss`).
+
+    `net` runs in training mode, its batch-norm layers in eval mode under `freeze_bn`, inside
+    autocast to `amp_dtype` (None: the inputs' dtype). The caller runs the backward pass.
+    """
+    net.train()
+    if freeze_bn:
+        for m in net.modules():
+            if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                m.eval()
+    device_type = canon.images.device.type
+    with torch.autocast(device_type, dtype=amp_dtype or torch.float32, enabled=amp_dtype is not None):
+        out = net(canon.images, canon.valid, canon.canon_to_world)
+        return distance_loss(out, canon.gt)
+
+
+# ------------------------------------------------------------------------------ the loop
+
+
+class _StopFlag:
+    """SIGINT/SIGTERM ask the loop to checkpoint and leave after the current step; a second SIGINT aborts."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+        self._old: dict[int, object] = {}
+
+    def __enter__(self) -> _StopFlag:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: object) -> None:
+        if self.signal is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.signal = signum
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self._old.items():
+            signal.signal(sig, handler)
+
+
+def _rng_state(era_gen: torch.Generator) -> dict[str, torch.Tensor]:
+    state = {"torch": torch.get_rng_state(), "era": era_gen.get_state()}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state()
+    return state
+
+
+def _stop_if_non_finite(loss, grad_norm, step: int, last_path: Path, run_dir: Path, bar) -> None:
+    """Raise TrainingStopped for a non-finite loss or gradient norm (either may be None: not checked)."""
+    if loss is not None and not torch.isfinite(loss):
+        bar.close()
+        raise TrainingStopped(
+            f"loss became non-finite ({loss.item()}) at step {step}; the last good checkpoint "
+            f"{last_path} is kept (resume with --resume {run_dir} after lowering optim.lr?)"
+        )
+    if grad_norm is not None and not torch.isfinite(grad_norm):
+        bar.close()
+        raise TrainingStopped(
+            f"gradients became non-finite at step {step}; the last good checkpoint {last_path} is kept"
+        )
+
+
+def _plain_lr(state: dict) -> dict:
+    """An optimiser state_dict with float learning rates (a CUDA-graph run keeps them as tensors),
+    so that any run, graphed or not, resumes from it."""
+    for group in state["param_groups"]:
+        if isinstance(group.get("lr"), torch.Tensor):
+            group["lr"] = float(group["lr"])
+    return state
+
+
+def _adamw_flags(device: torch.device, graphs: bool) -> dict:
+    """How AdamW runs here: fused (one kernel per update) on CUDA; on CPU foreach, one multi-tensor
+    pass per update instead of a loop over the tensors; capturable under CUDA graphs."""
+    fused = device.type == "cuda"
+    return {"fused": fused, "foreach": not fused, "capturable": graphs}
+
+
+def _set_adamw_flags(opt: torch.optim.Optimizer, flags: dict, device: torch.device) -> None:
+    """After loading a state_dict saved by another kind of run (CPU or CUDA, with or without
+    CUDA graphs): this run's flags win. AdamW keeps its step counters on the device when fused or
+    capturable, on the CPU otherwise."""
+    for group in opt.param_groups:
+        group.update(flags)
+    on_device = flags["fused"] or flags["capturable"]
+    for state in opt.state.values():
+        if isinstance(state.get("step"), torch.Tensor):
+            state["step"] = state["step"].to(device if on_device else "cpu", torch.float32)
+
+
+def make_run_dir(cfg: RunConfig) -> Path:
+    """A new folder `<runs_dir>/<name>-<time>` (numbered when that exists already)."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    run_dir = Path(cfg.runs_dir) / f"{cfg.name}-{stamp}"
+    n = 1
+    while run_dir.exists():
+        n += 1
+        run_dir = Path(cfg.runs_dir) / f"{cfg.name}-{stamp}-{n}"
+    return run_dir
+
+
+def train(
+    cfg: RunConfig,
+    run_dir: Path,
+    *,
+    resume: bool = False,
+    progress: bool = True,
+) -> Path:
+    """Train `cfg` into `run_dir` (resuming from `run_dir/checkpoints/last.pt` if `resume`).
+
+    Returns the path of the final checkpoint. Raises `TrainingStopped` on a non-finite loss,
+    leaving the last good checkpoint in place.
+    """
+    rank, world, local_rank = init_distributed()
+    device = pick_device(cfg.train.device, local_rank)
+    graphs = cfg.train.cuda_graphs
+    if graphs and (device.type != "cuda" or world > 1 or cfg.model.canonical != "erp" or cfg.train.freeze_bn):
+        raise ConfigError(
+            "train.cuda_graphs needs one CUDA device, an ERP model (model.canonical: erp) and "
+            f"train.freeze_bn false; got device {device}, {world} process(es), canonical {cfg.model.canonical!r}"
+        )
+    ckpt_dir = run_dir / "checkpoints"
+    if rank == 0:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+
+    torch.manual_seed(cfg.train.seed)
+    dataset = open_dataset(cfg.data.train, cfg.data, split="train", rank=rank, world=world)
+    order = EpochOrder(len(dataset), cfg.train.batch_size, cfg.train.seed, rank, world)
+    camera = canonical_camera(cfg.model.canonical, cfg.model.height, cfg.model.width)
+
+    model = build_model(cfg.model).to(device)
+    adamw = _adamw_flags(device, graphs)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay, **adamw)
+    total = cfg.train.steps  # re-fitted to train.max_minutes early in the run (_fit_budget), at most this
+    sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=_milestones(cfg, total), gamma=cfg.optim.gamma)
+    amp_dtype = None if graphs else autocast_dtype(cfg.train.amp, device)  # graphs: bfloat16, no scaler
+    use_scaler = amp_dtype == torch.float16  # bfloat16 has float32's range: no loss scaling
+    scaler = torch.amp.GradScaler("cuda", enabled=use_scaler)
+    era_gen = torch.Generator().manual_seed(cfg.train.seed * 7919 + rank)
+
+    step = 0
+    seconds_before = 0.0  # training-loop time of the segments before a resume
+    fit_budget = cfg.train.max_minutes is not None
+    if resume:
+        state = load_checkpoint(ckpt_dir / "last.pt", map_location="cpu")
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        _set_adamw_flags(opt, adamw, device)
+        sched.load_state_dict(state["scheduler"])
+        scaler.load_state_dict(state["scaler"])
+        torch.set_rng_state(state["rng"]["torch"])
+        era_gen.set_state(state["rng"]["era"])
+        if "cuda" in state["rng"] and torch.cuda.is_available():
+            torch.cuda.set_rng_state(state["rng"]["cuda"])
+        step = int(state["step"])
+        seconds_before = float(state.get("train_seconds", 0.0))
+        if state.get("planned_steps") is not None:  # the interrupted run had fitted its budget:
+            total = min(int(state["planned_steps"]), total)  # keep its plan and its moved milestones
+            fit_budget = False
+    net = distribute(model, device, local_rank, world)
+
+    def checkpoint(path_step: int) -> Path:
+        path = ckpt_dir / "last.pt"
+        if rank == 0:
+            save_checkpoint(
+                {
+                    "run_config": to_dict(cfg),
+                    "model_config": to_dict(cfg.model),
+                    "model": model.state_dict(),
+                    "optimizer": _plain_lr(opt.state_dict()),
+                    "scheduler": sched.state_dict(),
+                    "scaler": scaler.state_dict(),
+                    "rng": _rng_state(era_gen),
+                    "step": path_step,
+                    "planned_steps": total if total != cfg.train.steps else None,
+                    "train_seconds": seconds_before + time.monotonic() - started,  # every segment's loop
+                },
+                path,
+            )
+        barrier(world)
+        return path
+
+    writer = SummaryWriter(str(run_dir / "tb")) if rank == 0 else None
+    bar = tqdm(total=total, initial=step, desc="train", unit="step", disable=not progress or rank != 0)
+    started = time.monotonic()
+    first_step = step
+    last_path = ckpt_dir / "last.pt"
+    graphed = None
+    rate_from: tuple[int, float] | None = None
+    try:
+        with _StopFlag() as stop:
+            while step < total:
+                canon = rank_batch(dataset, order, step, cfg, camera, era_gen, device)
+                if graphs:
+                    if graphed is None:
+                        from fova_warp.graphs import GraphedTrainStep
+
+                        graphed = GraphedTrainStep(
+                            model,
+                            opt,
+                            canon.images,
+                            canon.valid,
+                            canon.canon_to_world,
+                            canon.gt,
+                            autocast_dtype=torch.bfloat16 if cfg.train.amp else None,
+                            grad_clip=cfg.optim.grad_clip,
+                        )
+                    # the step (update included) has run when the loss is seen: a non-finite one
+                    # stops the run before the next checkpoint, so the last good one is kept
+                    loss, parts, grad_norm = graphed(canon.images, canon.valid, canon.canon_to_world, canon.gt)
+                    _stop_if_non_finite(loss, grad_norm, step, last_path, run_dir, bar)
+                else:
+                    loss, parts = step_loss(net, canon, freeze_bn=cfg.train.freeze_bn, amp_dtype=amp_dtype)
+                    _stop_if_non_finite(loss, None, step, last_path, run_dir, bar)
+                    opt.zero_grad(set_to_none=True)
+                    scaler.scale(loss).backward()
+                    scaler.unscale_(opt)
+                    grads = [p.grad for p in model.parameters() if p.grad is not None]
+                    grad_norm = torch.nn.utils.get_total_norm(grads)
+                    if cfg.optim.grad_clip is not None:
+                        torch.nn.utils.clip_grads_with_norm_(model.parameters(), cfg.optim.grad_clip, grad_norm)
+                    if not use_scaler:  # the scaler skips steps with non-finite gradients itself
+                        _stop_if_non_finite(None, grad_norm, step, last_path, run_dir, bar)
+                    scaler.step(opt)
+                    scaler.update()
+                sched.step()
+                step += 1
+                bar.update(1)
+                bar.set_postfix(loss=f"{loss.item():.4f}")
+                if writer is not None and (step % cfg.train.log_every == 0 or step == 1):
+                    elapsed = time.monotonic() - started
+                    scalars = {"train/loss": loss.item(), "train/lr": sched.get_last_lr()[0]}
+                    scalars["train/steps_per_s"] = (step - first_step) / max(elapsed, 1e-9)
+                    if device.type == "cuda":
+                        scalars["train/peak_mem_gib"] = torch.cuda.max_memory_allocated(device) / 2**30
+                    scalars.update({f"train/{k}": float(v) for k, v in parts.items()})
+                    for tag, value in scalars.items():
+                        writer.add_scalar(tag, value, step)
+                out_of_time = cfg.train.max_minutes is not None and (
+                    time.monotonic() - started > 60.0 * cfg.train.max_minutes
+                )
+                if world > 1 and cfg.train.max_minutes is not None:  # every rank stops on the same step
+                    flag = torch.tensor([float(out_of_time)], device=device)
+                    dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+                    out_of_time = bool(flag.item())
+                done = step - first_step
+                if fit_budget and done == _RATE_FROM:
+                    rate_from = (step, time.monotonic())
+                # re-fit while no milestone has fired (a slow start must not lock in a short plan)
+                if rate_from is not None and _is_plan_point(done) and step < min(sched.milestones, default=total):
+                    new_total = _fit_budget(cfg, step, rate_from, started, world, device)
+                    if new_total != total:
+                        total = new_total
+                        # a milestone already passed would never fire: it moves to the next step
+                        sched.milestones = Counter(max(m, step + 1) for m in _milestones(cfg, total))
+                        bar.total = total
+                        if rank == 0:
+                            bar.write(
+                                f"train.max_minutes={cfg.train.max_minutes:g}: {total} of {cfg.train.steps} steps "
+                                "fit at this machine's rate; learning-rate milestones moved to "
+                                f"{sorted(sched.milestones)}"
+                            )
+                if step % cfg.train.checkpoint_every == 0 or step == total or stop.signal or out_of_time:
+                    last_path = checkpoint(step)
+                if stop.signal is not None:
+                    name = signal.Signals(stop.signal).name
+                    raise TrainingInterrupted(
+                        f"{name}: checkpoint at step {step} in {last_path}; resume with --resume {run_dir}"
+                    )
+                if out_of_time:
+                    print(f"train.max_minutes reached at step {step}; checkpoint {last_path}")
+                    break
+    finally:  # a stopped run keeps its curves too
+        bar.close()
+        if writer is not None:
+            writer.close()
+    return last_path
