@@ -1,9 +1,10 @@
 """Strict configuration loading: frozen dataclasses read from YAML (safe_load), the one strict
 `from_dict` (keys and types checked recursively), deep `merge`, `--set` overrides, `ConfigError`.
 
-The run's dataclasses live in `fova_warp.run_config`, the model's in `fova_warp.models.config`. A preset is a YAML file shipped in `fova_warp/configs/` (or any path); `--set a.b=value` overrides
-one field. Unknown keys, wrong types and bad values raise `ConfigError` naming the key and, for
-unknown keys, listing the valid ones.
+The run's dataclasses live in `fova_warp.run_config`, the model's in `fova_warp.models.config`.
+A preset is a YAML file shipped in `fova_warp/configs/` (or any path); `--set a.b=value`
+overrides one field. Unknown keys, wrong types and bad values raise `ConfigError` naming the key
+and, for unknown keys, listing the valid ones.
 """
 
 from __future__ import annotations

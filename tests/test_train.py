@@ -330,7 +330,9 @@ def test_ddp_gradients_of_two_processes_are_the_single_process_gradient_of_the_g
     mp.spawn(_gradient_worker, args=(2, _free_port(), cfg, str(tmp_path)), nprocs=2, join=True)
     ranks = [torch.load(tmp_path / f"rank{r}.pt", weights_only=True) for r in (0, 1)]
     assert ranks[0]["loss"] != ranks[1]["loss"]  # the ranks saw different samples
-    assert (ranks[0]["loss"] + ranks[1]["loss"]) / 2 == pytest.approx(loss_one, rel=1e-12, abs=0)
+    # distance_loss sums in float32 (log_l1 casts): the mean of the ranks' losses meets the
+    # global batch's to the float32 rounding of that mean (2^-24 relative; a few ulps here)
+    assert (ranks[0]["loss"] + ranks[1]["loss"]) / 2 == pytest.approx(loss_one, rel=2**-21, abs=0)
     for r in ranks:
         assert r["grads"].keys() == grads_one.keys()
     one = torch.cat([g.flatten() for g in grads_one.values()])

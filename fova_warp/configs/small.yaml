@@ -1,14 +1,14 @@
 # The CPU default: trained on the embedded synthetic pinhole set with ERA, evaluated zero-shot on
-# synthetic ERP and fisheye views, in about 13 minutes on two cores. The paper's feature net,
-# sweep and regulariser on a 192x384 canonical ERP, D=32, without the refinement network (on a
-# CPU it would be ~80 % of a step): the model learns to match only once a pinhole view covers
-# enough feature texels to resolve its parallax, so canonical pixels are what the budget buys
-# (bench/RESULTS.md: at 256x512 it beats the best constant on every metric after 1500 GPU steps).
+# synthetic ERP and fisheye views, within train.max_minutes on a small CPU. The paper's feature
+# net, sweep and regulariser on a 192x384 canonical ERP, D=32, without the refinement network (on
+# a CPU it would take most of each step): the model learns to match only once a pinhole view
+# covers enough feature texels to resolve its parallax, so canonical pixels are what the budget
+# buys (bench/RESULTS.md has the size at which it beats the best constant).
 # Metric distances: the synthetic data is metric throughout, and a model that has not yet learned
 # to match cannot recover metric scale from baseline-normalised distances. Hypotheses over
 # [0.25, 20] m, the synthetic rooms' range (0.29-13.8 m), not the release's [0.1, 1000] planes for
 # baseline units: at the start every hypothesis is a plausible distance, and twice as many fall
-# in 1-8 m. The step count is fitted to max_minutes (train.py), so the schedule anneals in time.
+# in 1-8 m. The step count is fitted to max_minutes (training.py), so the schedule anneals in time.
 name: small
 model:
   canonical: erp
