@@ -8,7 +8,7 @@ import torch
 
 from fova_warp.data.folder import FolderDataset
 from fova_warp.data.sample import collate_samples
-from fova_warp.data.synth import build_preset
+from fova_warp.data.prerender import build_preset
 from fova_warp.models import relative_pose
 from fova_warp.ops.sweep import build_cost_volume, reciprocal_tangent_distances
 from fova_warp.pipeline import canonical_camera, to_canonical

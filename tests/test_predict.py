@@ -11,7 +11,7 @@ import torch
 
 from fova_warp.cameras import save_camera
 from fova_warp.data.folder import FolderDataset
-from fova_warp.data.synth import build_preset
+from fova_warp.data.prerender import build_preset
 from fova_warp.predict import main
 from fova_warp.prediction import read_pose
 from fova_warp.run_config import compose

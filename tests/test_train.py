@@ -17,7 +17,7 @@ import torch
 import torch.multiprocessing as mp
 
 from fova_warp.checkpoint import load_checkpoint, save_checkpoint
-from fova_warp.data.synth import build_preset
+from fova_warp.data.prerender import build_preset
 from fova_warp.run_config import compose
 from fova_warp.schema import ConfigError
 from fova_warp.training import TrainingStopped, _adamw_flags, _set_adamw_flags, train

@@ -35,7 +35,7 @@ def open_dataset(spec: str, cfg: DataConfig, *, split: str, rank: int = 0, world
         raise ConfigError(f"dataset {spec!r} must look like kind:where with kind one of {list(KINDS)}")
     if kind == "synthetic":
         from fova_warp.data.folder import FolderDataset
-        from fova_warp.data.synth import build_preset
+        from fova_warp.data.prerender import build_preset
 
         size = cfg.train_size if split == "train" else cfg.test_size
         out = Path(cfg.cache) / (where if size is None else f"{where}-n{size}")
