@@ -35,6 +35,7 @@ from fova_warp.nets import (
     upsample_nearest,
 )
 from fova_warp.ops.sweep import build_cost_volume, inverse_distances, reciprocal_tangent_distances
+from fova_warp.release_compat import release_erp_cost_volume, release_hypotheses
 
 LOG = logging.getLogger(__name__)
 STRIDE = 32  # the refinement encoder's total stride; the sweep runs at 1/4, the regulariser to 1/32
@@ -103,6 +104,10 @@ class ModelConfig:
     """cascade/360mvsnet: later ranges uniform in the first stage's spacing ("sampling") or in distance."""
     mvsnet_features: Literal["resnet", "fcn"] = "resnet"
     """360mvsnet: ResNet34 f1-f3 reduced to 8/16/32 channels, or CasMVSNet's FCN."""
+    release_compat: bool = False
+    """Compute the function of the authors' release (its checkpoints load through
+    `fova_warp.release`): its hypotheses, refinement units and ERP padding and sweep
+    (docs/release-checkpoints.md lists every difference)."""
 
     def __post_init__(self) -> None:
         for name in ("height", "width", "num_hypotheses", "groups", "regulariser_channels"):
@@ -203,11 +208,15 @@ class FovaDepth(nn.Module):
             w = config.width
             pairs = [(w, 3)] + [(w >> k, 1) for k in range(6) if (w >> k) << k == w]
             self.pad_maps = CubePadMaps(pairs)
-        self.features = FeatureNet(feature_mixing=config.mixing)
+        release = config.release_compat
+        seam = not (release and not self.is_cube)  # the release's ERP pools, upsamples and 3D convs ignore the seam
+        self.features = FeatureNet(feature_mixing=config.mixing, seam_pool=seam)
         self.view_weighting = ViewWeighting(config.groups) if config.view_weighting == "auto" else None
-        self.regulariser = CostRegulariser(config.groups, config.regulariser_channels)
-        self.refinement = RefinementNet(in_channels=4) if config.refine else None
+        self.regulariser = CostRegulariser(config.groups, config.regulariser_channels, seam_padding=seam)
+        self.refinement = RefinementNet(in_channels=4, release=release, seam=seam) if config.refine else None
         make = reciprocal_tangent_distances if config.sampling == "reciprocal_tangent" else inverse_distances
+        if release:
+            make = release_hypotheses
         self.register_buffer("hypotheses", make(config.d_min, config.d_max, config.num_hypotheses), persistent=False)
         self.weights_reports: dict[str, WeightsReport] = {}
         if config.resnet_weights is not None:
@@ -285,7 +294,8 @@ class FovaDepth(nn.Module):
         # With one source the weighting is the identity; it still runs in training so that every
         # parameter takes part in the graph (DDP requires it; the gradient is exactly 0).
         per_view = self.view_weighting is not None and (v > 2 or self.training)
-        volume, seen = build_cost_volume(
+        sweep = release_erp_cost_volume if self.config.release_compat and not self.is_cube else build_cost_volume
+        volume, seen = sweep(
             feats[:, 0],
             feats[:, 1:],
             src_from_ref,

@@ -18,12 +18,13 @@ class FeatureNet(nn.Module):
     convs of kernel = stride = 1, 2, 4 to 32 + 32 + 64 channels at 1/4 and are concatenated. A
     transposed conv with kernel == stride writes each output texel from exactly one input
     texel, so it needs no padding rule and is exactly shift-equivariant. `feature_mixing` adds the
-    cube model's 1x1 conv after the concatenation.
+    cube model's 1x1 conv after the concatenation. `seam_pool=False`: the release's ERP max-pool
+    (see `ResNet34`).
     """
 
-    def __init__(self, feature_mixing: bool = False) -> None:
+    def __init__(self, feature_mixing: bool = False, seam_pool: bool = True) -> None:
         super().__init__()
-        self.backbone = ResNet34(in_channels=3, num_layers=3)
+        self.backbone = ResNet34(in_channels=3, num_layers=3, seam_pool=seam_pool)
         self.head1 = nn.ConvTranspose2d(64, 32, kernel_size=1, stride=1)
         self.head2 = nn.ConvTranspose2d(128, 32, kernel_size=2, stride=2)
         self.head3 = nn.ConvTranspose2d(256, 64, kernel_size=4, stride=4)

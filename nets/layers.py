@@ -46,25 +46,37 @@ class Conv3d(nn.Conv3d):
 
 class MaxPool2d(nn.Module):
     """`(N, C, H, W)` -> `(N, C, H/s, W/s)`; neighbours' real values in the padding (cube culled
-    neighbours give 0, harmless after a ReLU), -inf where the rule has no neighbour."""
+    neighbours give 0, harmless after a ReLU), -inf where the rule has no neighbour.
 
-    def __init__(self, kernel_size: int = 3, stride: int = 2) -> None:
+    `seam=False` ignores the padding rule (-inf on every side): the release's ERP max-pool.
+    """
+
+    def __init__(self, kernel_size: int = 3, stride: int = 2, seam: bool = True) -> None:
         super().__init__()
         self.kernel_size = kernel_size
         self.stride = stride
+        self.seam = seam
 
     def forward(self, x: torch.Tensor, pad: Padding | None = None) -> torch.Tensor:
-        x, rest = pad_or_default(pad, x, self.kernel_size // 2)
+        x, rest = pad_or_default(pad if self.seam else None, x, self.kernel_size // 2)
         return F.max_pool2d(x, self.kernel_size, self.stride, rest)
 
 
 class UpsampleBilinear2d(nn.Module):
     """`(N, C, H, W)` -> `(N, C, 2H, 2W)`, bilinear (align_corners=False) across seams: pad 1 from
-    the rule, upsample x2, crop 2 where padded (borders without a neighbour clamp, as torch)."""
+    the rule, upsample x2, crop 2 where padded (borders without a neighbour clamp, as torch).
+
+    `seam=False` ignores the padding rule (torch's clamped borders everywhere): the release's ERP
+    upsampling.
+    """
+
+    def __init__(self, seam: bool = True) -> None:
+        super().__init__()
+        self.seam = seam
 
     def forward(self, x: torch.Tensor, pad: Padding | None = None) -> torch.Tensor:
         h, w = x.shape[-2:]
-        xp, (rh, rw) = pad_or_default(pad, x, 1)
+        xp, (rh, rw) = pad_or_default(pad if self.seam else None, x, 1)
         y = F.interpolate(xp, scale_factor=2.0, mode="bilinear", align_corners=False)
         ch, cw = 2 * (1 - rh), 2 * (1 - rw)
         return y[..., ch : ch + 2 * h, cw : cw + 2 * w]

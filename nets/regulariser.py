@@ -36,11 +36,14 @@ class CostRegulariser(nn.Module):
     """MVSNet 3D U-Net: `(N, G, D, H, W)` cost volume -> `(N, 1, D, H, W)` logits.
 
     D, H and W must be divisible by 8. Channels base, 2 base, 4 base, 8 base at 1, 1/2, 1/4, 1/8;
-    skips are additions. Layer names follow MVSNet (conv0..conv11, prob).
+    skips are additions. Layer names follow MVSNet (conv0..conv11, prob). `seam_padding=False`
+    ignores the padding rule (zeros on all three axes): the release's ERP regulariser, whose
+    circular pad lost its mode and pads zeros.
     """
 
-    def __init__(self, in_channels: int = 8, base: int = 8) -> None:
+    def __init__(self, in_channels: int = 8, base: int = 8, seam_padding: bool = True) -> None:
         super().__init__()
+        self.seam_padding = seam_padding
         b = base
         self.conv0 = ConvBnReLU3d(in_channels, b)
         self.conv1 = ConvBnReLU3d(b, 2 * b, stride=2)
@@ -55,6 +58,7 @@ class CostRegulariser(nn.Module):
         self.prob = Conv3d(b, 1, 3, bias=True)
 
     def forward(self, volume: torch.Tensor, pad: Padding | None = None) -> torch.Tensor:
+        pad = pad if self.seam_padding else None
         c0 = self.conv0(volume, pad)
         c2 = self.conv2(self.conv1(c0, pad), pad)
         c4 = self.conv4(self.conv3(c2, pad), pad)

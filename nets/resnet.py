@@ -64,11 +64,12 @@ class ResNet34(nn.Module):
 
     `forward(x (N, in_channels, H, W), pad) -> [f1, ..., f_num_layers]` with f_k of
     `CHANNELS_PER_LAYER[k-1]` channels at resolution 1/2^(k+1) (H, W divisible by 2^(num_layers+1)).
+    `seam_pool=False` gives the max-pool torch's own padding instead of the rule's (the release's ERP).
     """
 
     CONV_BN = (("conv1", "bn1"),)
 
-    def __init__(self, in_channels: int = 3, num_layers: int = 4) -> None:
+    def __init__(self, in_channels: int = 3, num_layers: int = 4, seam_pool: bool = True) -> None:
         super().__init__()
         if not 1 <= num_layers <= 4:
             raise ValueError(f"num_layers must be in 1..4, got {num_layers}")
@@ -76,7 +77,7 @@ class ResNet34(nn.Module):
         self.conv1 = Conv2d(in_channels, 64, 7, stride=2)
         self.bn1 = nn.BatchNorm2d(64)
         self.relu = nn.ReLU(inplace=True)
-        self.maxpool = MaxPool2d(3, 2)
+        self.maxpool = MaxPool2d(3, 2, seam=seam_pool)
         inplanes = 64
         for k in range(num_layers):
             planes = CHANNELS_PER_LAYER[k]
