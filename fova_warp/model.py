@@ -20,6 +20,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from fova_warp.nets import (
+    FACE_AXES,
+    RELEASE_FACE_AXES,
     CostRegulariser,
     CubeFaces,
     CubePadMaps,
@@ -35,7 +37,7 @@ from fova_warp.nets import (
     upsample_nearest,
 )
 from fova_warp.ops.sweep import build_cost_volume, inverse_distances, reciprocal_tangent_distances
-from fova_warp.release_compat import release_erp_cost_volume, release_hypotheses
+from fova_warp.release_compat import release_cube_cost_volume, release_erp_cost_volume, release_hypotheses
 
 LOG = logging.getLogger(__name__)
 STRIDE = 32  # the refinement encoder's total stride; the sweep runs at 1/4, the regulariser to 1/32
@@ -134,6 +136,8 @@ class ModelConfig:
             raise ValueError(f"view_weighting must be 'auto' or 'mean', got {self.view_weighting!r}")
         if self.architecture not in ("fova", "cascade", "360mvsnet"):
             raise ValueError(f"architecture must be 'fova', 'cascade' or '360mvsnet', got {self.architecture!r}")
+        if self.release_compat and self.architecture != "fova":
+            raise ValueError(f"release_compat applies to architecture 'fova' only, got {self.architecture!r}")
         # YAML and checkpoints hand lists; keep the frozen config hashable and comparable.
         object.__setattr__(self, "cascade_strides", tuple(self.cascade_strides))
         object.__setattr__(self, "cascade_hypotheses", tuple(self.cascade_hypotheses))
@@ -207,7 +211,7 @@ class FovaDepth(nn.Module):
         if self.is_cube:
             w = config.width
             pairs = [(w, 3)] + [(w >> k, 1) for k in range(6) if (w >> k) << k == w]
-            self.pad_maps = CubePadMaps(pairs)
+            self.pad_maps = CubePadMaps(pairs, RELEASE_FACE_AXES if config.release_compat else FACE_AXES)
         release = config.release_compat
         seam = not (release and not self.is_cube)  # the release's ERP pools, upsamples and 3D convs ignore the seam
         self.features = FeatureNet(feature_mixing=config.mixing, seam_pool=seam)
@@ -264,6 +268,9 @@ class FovaDepth(nn.Module):
         self, images: torch.Tensor, valid: torch.Tensor, canon_to_world: torch.Tensor
     ) -> dict[str, torch.Tensor | None]:
         self._check_inputs(images, valid, canon_to_world)
+        flip = self.config.release_compat and self.is_cube  # the release's faces are upside down
+        if flip:
+            images, valid = images.flip(-2), valid.flip(-2)
         b, v = images.shape[:2]
         valid = valid.bool()
         images = torch.where(valid.unsqueeze(-3), torch.nan_to_num(images, nan=0.0), 0.0)
@@ -294,7 +301,9 @@ class FovaDepth(nn.Module):
         # With one source the weighting is the identity; it still runs in training so that every
         # parameter takes part in the graph (DDP requires it; the gradient is exactly 0).
         per_view = self.view_weighting is not None and (v > 2 or self.training)
-        sweep = release_erp_cost_volume if self.config.release_compat and not self.is_cube else build_cost_volume
+        sweep = build_cost_volume
+        if self.config.release_compat:
+            sweep = release_cube_cost_volume if self.is_cube else release_erp_cost_volume
         volume, seen = sweep(
             feats[:, 0],
             feats[:, 1:],
@@ -322,6 +331,8 @@ class FovaDepth(nn.Module):
         if to_dense is not None:
             coarse = to_dense(coarse, float("nan"))
             refined = None if refined is None else to_dense(refined, float("nan"))
+        if flip:
+            coarse, refined = coarse.flip(-2), None if refined is None else refined.flip(-2)
         return {"coarse": coarse, "refined": refined, "distances": self.hypotheses}
 
     # --------------------------------------------------------------------------- inference

@@ -1,6 +1,7 @@
-"""The authors' release's own functions where ours differ on purpose: its depth hypotheses and its ERP
-sweep (torch `grid_sample`). `ModelConfig(release_compat=True)` uses them so that the release's
-checkpoints (`fova_warp.release`) compute what they were trained to compute. Torch only.
+"""The authors' release's own functions where ours differ on purpose: its depth hypotheses, its ERP
+sweep (torch `grid_sample`) and its cube sweep (ours on its face orientation, without masks).
+`ModelConfig(release_compat=True)` uses them so that the release's checkpoints
+(`fova_warp.release`) compute what they were trained to compute.
 """
 
 from __future__ import annotations
@@ -9,6 +10,8 @@ import math
 
 import torch
 import torch.nn.functional as F
+
+from fova_warp.ops.sweep import build_cost_volume
 
 RELEASE_PI = 3.14159  # the release's truncated pi, in its hypotheses only
 SWEEP_CHUNK = 8  # hypotheses sampled at once: bounds the (B, C, chunk, h, w) temporary
@@ -107,3 +110,20 @@ def release_erp_cost_volume(
     lead = (b, v) if per_view else (b,)
     valid = torch.ones(*lead, d, h, w, dtype=torch.bool, device=ref_feat.device)
     return volume, valid
+
+
+def release_cube_cost_volume(
+    ref_feat: torch.Tensor,
+    src_feats: torch.Tensor,
+    src_from_ref: torch.Tensor,
+    distances: torch.Tensor,
+    *,
+    src_valid: torch.Tensor | None = None,
+    **options,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """`build_cost_volume` on cube faces in the release's orientation (`RELEASE_FACE_AXES`: rows
+    flipped from ours), like the release: seamless bilinear and no validity mask (`src_valid` is
+    ignored; culled faces hold zero features and are sampled as zeros). Same shapes and options.
+    """
+    volume, valid = build_cost_volume(ref_feat.flip(-2), src_feats.flip(-2), src_from_ref, distances, **options)
+    return volume.flip(-2), valid.flip(-2)

@@ -11,12 +11,13 @@ from .layers import (
     fold_batch_norms,
     upsample_nearest,
 )
-from .padding import CubeFaces, CubePadMaps, ErpPadding, Padding, cube_pad_index
+from .padding import FACE_AXES, RELEASE_FACE_AXES, CubeFaces, CubePadMaps, ErpPadding, Padding, cube_pad_index
 from .refinement import FusionBlock, RefinementNet, ResidualConvUnit
 from .regulariser import CostRegulariser, ViewWeighting, soft_argmin
 from .resnet import ResNet34, WeightsReport, load_resnet34_weights
 
 __all__ = [
+    "FACE_AXES",
     "FEATURE_CHANNELS",
     "Conv2d",
     "Conv3d",
@@ -28,6 +29,7 @@ __all__ = [
     "FusionBlock",
     "MaxPool2d",
     "Padding",
+    "RELEASE_FACE_AXES",
     "RefinementNet",
     "ResNet34",
     "ResidualConvUnit",

@@ -25,6 +25,9 @@ FACE_AXES = (
     ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),
     ((-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, -1.0)),
 )
+# The authors' release (nvTorchCam's OpenGL cube-map table) has the same faces in the same order,
+# each stored upside down relative to ours: its rows run along our -image y.
+RELEASE_FACE_AXES = tuple((x, tuple(-c for c in y), z) for x, y, z in FACE_AXES)
 
 
 class Padding(Protocol):
@@ -81,18 +84,19 @@ def border_coordinates(w: int, p: int) -> tuple[torch.Tensor, torch.Tensor]:
     return yx[:, 0], yx[:, 1]
 
 
-def cube_pad_index(w: int, p: int) -> tuple[torch.Tensor, torch.Tensor]:
+def cube_pad_index(w: int, p: int, face_axes: tuple = FACE_AXES) -> tuple[torch.Tensor, torch.Tensor]:
     """Nearest-neighbour source of every padding texel of every face.
 
     Returns `src_face (6, K) int64` and `src_texel (6, K) int64` (row * w + column of the source
     face) for the K = (w+2p)^2 - w^2 ring texels in `border_coordinates` order. The centre of a
     ring texel on the extended face plane is a ray; it belongs to the face whose axis is closest
     (ties to the lowest face, as everywhere in the package), and the texel of that face containing
-    the ray is the source. Computed in float64.
+    the ray is the source. Computed in float64. `face_axes`: each face's (image x, image y,
+    axis) rows, `FACE_AXES` (ours) or `RELEASE_FACE_AXES` (the release's orientation).
     """
     if w < 1 or p < 1:
         raise ValueError(f"cube padding needs w >= 1 and p >= 1, got w={w}, p={p}")
-    axes = torch.tensor(FACE_AXES, dtype=torch.float64)  # (6, 3, 3)
+    axes = torch.tensor(face_axes, dtype=torch.float64)  # (6, 3, 3)
     rows, cols = border_coordinates(w, p)
     a = (2.0 * cols.double() + 1.0) / w - 1.0
     b = (2.0 * rows.double() + 1.0) / w - 1.0
@@ -116,13 +120,14 @@ class CubePadMaps(nn.Module):
     function of (w, p) and stay out of checkpoints.
     """
 
-    def __init__(self, pairs: Iterable[tuple[int, int]] = ()) -> None:
+    def __init__(self, pairs: Iterable[tuple[int, int]] = (), face_axes: tuple = FACE_AXES) -> None:
         super().__init__()
+        self.face_axes = face_axes
         for w, p in pairs:
             self._build(w, p, torch.device("cpu"))
 
     def _build(self, w: int, p: int, device: torch.device) -> None:
-        src_face, src_texel = cube_pad_index(w, p)
+        src_face, src_texel = cube_pad_index(w, p, self.face_axes)
         self.register_buffer(f"face_w{w}_p{p}", src_face.to(device), persistent=False)
         self.register_buffer(f"texel_w{w}_p{p}", src_texel.to(device), persistent=False)
 

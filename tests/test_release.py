@@ -20,7 +20,18 @@ import torch
 import torch.nn.functional as F
 
 from fova_warp.model import FovaDepth, ModelConfig, relative_pose
-from fova_warp.nets import CostRegulariser, MaxPool2d, RefinementNet, ResidualConvUnit, UpsampleBilinear2d
+from fova_warp.nets import (
+    FACE_AXES,
+    RELEASE_FACE_AXES,
+    CostRegulariser,
+    CubeFaces,
+    CubePadMaps,
+    MaxPool2d,
+    RefinementNet,
+    ResidualConvUnit,
+    ResNet34,
+    UpsampleBilinear2d,
+)
 from fova_warp.nets.padding import ErpPadding
 from fova_warp.release import (
     KEY_SETS,
@@ -164,7 +175,8 @@ def test_release_modes_are_off_by_default_and_leave_our_networks_unchanged():
     up = UpsampleBilinear2d()
     full = F.interpolate(torch.cat([x[..., -1:], x, x[..., :1]], -1), scale_factor=2.0, mode="bilinear")
     torch.testing.assert_close(up(x, pad), full[..., 2:-2])
-    assert CostRegulariser().seam_padding and isinstance(RefinementNet().out_conv3, torch.nn.Conv2d)
+    assert CostRegulariser().seam_padding and type(RefinementNet().out_conv3) is torch.nn.Conv2d
+    assert ResNet34().maxpool.seam and CubePadMaps().face_axes == FACE_AXES
     default = FovaDepth(ModelConfig(height=64, width=128, num_hypotheses=8))
     assert torch.all(default.hypotheses[1:] > default.hypotheses[:-1])  # increasing, ours
     assert sum(p.numel() for p in FovaDepth(ModelConfig()).parameters()) == 37_296_379
@@ -298,3 +310,56 @@ def test_formula_reproduces_the_readme_check_values():
         [0.05421359, 0.19868681, 0.24971451, 0.18329757],
         rtol=1e-6,
     )
+
+
+# ---------------------------------------------------------------------------------- cube
+
+
+def test_release_face_orientation_is_ours_upside_down():
+    """The release's faces (nvTorchCam, OpenGL table): face f's pixel at (column x, row y) in
+    (-1, 1)^2 looks along +X (1, -y, -x), -X (-1, -y, x), +Y (x, 1, y), -Y (x, -1, -y),
+    +Z (x, -y, 1), -Z (-x, -y, -1). Ours, with RELEASE_FACE_AXES, give the same rays."""
+    release = {
+        0: lambda x, y: (1, -y, -x),
+        1: lambda x, y: (-1, -y, x),
+        2: lambda x, y: (x, 1, y),
+        3: lambda x, y: (x, -1, -y),
+        4: lambda x, y: (x, -y, 1),
+        5: lambda x, y: (-x, -y, -1),
+    }
+    for f, ray in release.items():
+        ax, ay, az = (np.array(r) for r in RELEASE_FACE_AXES[f])
+        ox, oy, oz = (np.array(r) for r in FACE_AXES[f])
+        for x, y in ((0.3, -0.7), (-0.5, 0.2)):
+            np.testing.assert_array_equal(x * ax + y * ay + az, ray(x, y))
+            np.testing.assert_array_equal(x * ox - y * oy + oz, ray(x, y))  # our row -y
+
+
+@pytest.mark.parametrize("w,p", [(8, 1), (8, 3), (32, 1), (4, 3)])
+def test_release_orientation_padding_is_the_mirror_of_ours(w, p):
+    """Exact for power-of-two faces; at other widths a ring texel whose ray lies on a texel
+    boundary of its source face may round to either side (a tie, as in any nearest lookup)."""
+    x = torch.randn(2, 6, 3, w, w)
+    present = torch.ones(2, 6, dtype=torch.bool)
+    ours = CubeFaces(present, CubePadMaps()).pad(x.flatten(0, 1), p)[0]
+    theirs = CubeFaces(present, CubePadMaps(face_axes=RELEASE_FACE_AXES)).pad(x.flip(-2).flatten(0, 1), p)[0]
+    torch.testing.assert_close(theirs, ours.flip(-2), rtol=0, atol=0)
+
+
+def test_release_cube_model_runs_on_our_cube_layout():
+    """No cube golden exists (the release's cube forward needs CUDA and nvdiffrast): this checks
+    that a converted cube model runs on our layout, culls, and that its orientation is not moot."""
+    model = load_release_checkpoint(formula_state_dict("cube-3image"), height=32, width=32)
+    assert model.pad_maps.face_axes == RELEASE_FACE_AXES
+    images = torch.rand(1, 3, 6, 3, 32, 32)
+    valid = torch.ones(1, 3, 6, 32, 32, dtype=torch.bool)
+    valid[:, :, 5] = False  # a culled back face
+    pose = torch.eye(4).repeat(1, 3, 1, 1)
+    pose[0, 1, 0, 3], pose[0, 2, 2, 3] = 1.0, -0.8
+    model.refinement = None  # the refinement's share of the orientation is the regulariser's
+    with torch.no_grad():
+        out = model(images, valid, pose)
+        flipped = model(images.flip(-2), valid.flip(-2), pose)
+    assert out["coarse"].shape == (1, 6, 1, 8, 8)
+    assert torch.isfinite(out["coarse"][:, :5]).all() and torch.isnan(out["coarse"][:, 5]).all()
+    assert not torch.allclose(out["coarse"][:, :5], flipped["coarse"][:, :5].flip(-2))  # orientation matters
