@@ -108,8 +108,8 @@ class ModelConfig:
     """360mvsnet: ResNet34 f1-f3 reduced to 8/16/32 channels, or CasMVSNet's FCN."""
     release_compat: bool = False
     """Compute the function of the authors' release (its checkpoints load through
-    `fova_warp.release`): its hypotheses, refinement units and ERP padding and sweep
-    (docs/release-checkpoints.md lists every difference)."""
+    `fova_warp.release`): its hypotheses, refinement units, ERP padding and sweep, and cube face
+    orientation (docs/release-checkpoints.md lists every difference)."""
 
     def __post_init__(self) -> None:
         for name in ("height", "width", "num_hypotheses", "groups", "regulariser_channels"):
