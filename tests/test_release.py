@@ -363,3 +363,15 @@ def test_release_cube_model_runs_on_our_cube_layout():
     assert out["coarse"].shape == (1, 6, 1, 8, 8)
     assert torch.isfinite(out["coarse"][:, :5]).all() and torch.isnan(out["coarse"][:, 5]).all()
     assert not torch.allclose(out["coarse"][:, :5], flipped["coarse"][:, :5].flip(-2))  # orientation matters
+
+
+def test_release_mode_survives_our_checkpoint_format():
+    from fova_warp.model import load_model
+
+    model = FovaDepth(ModelConfig(height=64, width=128, num_hypotheses=16, release_compat=True))
+    again = load_model(model.checkpoint_state())
+    assert again.config.release_compat and torch.equal(again.hypotheses, model.hypotheses)
+    assert again.hypotheses[0] > again.hypotheses[-1]  # the release's order, far to near
+    assert again.refinement.refinenet1.rcu.release and not again.regulariser.seam_padding
+    with pytest.raises(ValueError, match="release_compat"):
+        ModelConfig(release_compat=True, architecture="cascade")
