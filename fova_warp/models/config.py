@@ -65,6 +65,10 @@ class ModelConfig:
     """cascade/360mvsnet: later ranges uniform in the first stage's spacing ("sampling") or in distance."""
     mvsnet_features: Literal["resnet", "fcn"] = "resnet"
     """360mvsnet: ResNet34 f1-f3 reduced to 8/16/32 channels, or CasMVSNet's FCN."""
+    release_compat: bool = False
+    """Compute the function of the authors' release (its checkpoints load through
+    `fova_warp.release`): its hypotheses, refinement units, ERP padding and sweep, and cube face
+    orientation (docs/release-checkpoints.md lists every difference)."""
 
     def __post_init__(self) -> None:
         for name in ("height", "width", "num_hypotheses", "groups", "regulariser_channels"):
@@ -91,6 +95,8 @@ class ModelConfig:
             raise ValueError(f"view_weighting must be 'auto' or 'mean', got {self.view_weighting!r}")
         if self.architecture not in ("fova", "cascade", "360mvsnet"):
             raise ValueError(f"architecture must be 'fova', 'cascade' or '360mvsnet', got {self.architecture!r}")
+        if self.release_compat and self.architecture != "fova":
+            raise ValueError(f"release_compat applies to architecture 'fova' only, got {self.architecture!r}")
         # YAML and checkpoints hand lists; keep the frozen config hashable and comparable.
         object.__setattr__(self, "cascade_strides", tuple(self.cascade_strides))
         object.__setattr__(self, "cascade_hypotheses", tuple(self.cascade_hypotheses))

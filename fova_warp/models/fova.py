@@ -15,6 +15,8 @@ from torch import nn
 from fova_warp.models.config import FEATURE_STRIDE, ModelConfig
 from fova_warp.models.parts import check_inputs, pooled_valid, prepare_views
 from fova_warp.nets import (
+    FACE_AXES,
+    RELEASE_FACE_AXES,
     CostRegulariser,
     CubeFaces,
     CubePadMaps,
@@ -30,6 +32,7 @@ from fova_warp.nets import (
     upsample_nearest,
 )
 from fova_warp.ops.sweep import build_cost_volume, inverse_distances, reciprocal_tangent_distances
+from fova_warp.release_compat import release_cube_cost_volume, release_erp_cost_volume, release_hypotheses
 
 LOG = logging.getLogger(__name__)
 
@@ -62,12 +65,16 @@ class FovaDepth(nn.Module):
         if self.is_cube:
             w = config.width
             pairs = [(w, 3)] + [(w >> k, 1) for k in range(6) if (w >> k) << k == w]
-            self.pad_maps = CubePadMaps(pairs)
-        self.features = FeatureNet(feature_mixing=config.mixing)
+            self.pad_maps = CubePadMaps(pairs, RELEASE_FACE_AXES if config.release_compat else FACE_AXES)
+        release = config.release_compat
+        seam = not (release and not self.is_cube)  # the release's ERP pools, upsamples and 3D convs ignore the seam
+        self.features = FeatureNet(feature_mixing=config.mixing, seam_pool=seam)
         self.view_weighting = ViewWeighting(config.groups) if config.view_weighting == "auto" else None
-        self.regulariser = CostRegulariser(config.groups, config.regulariser_channels)
-        self.refinement = RefinementNet(in_channels=4) if config.refine else None
+        self.regulariser = CostRegulariser(config.groups, config.regulariser_channels, seam_padding=seam)
+        self.refinement = RefinementNet(in_channels=4, release=release, seam=seam) if config.refine else None
         make = reciprocal_tangent_distances if config.sampling == "reciprocal_tangent" else inverse_distances
+        if release:
+            make = release_hypotheses
         self.register_buffer("hypotheses", make(config.d_min, config.d_max, config.num_hypotheses), persistent=False)
         self.weights_reports: dict[str, WeightsReport] = {}
         if config.resnet_weights is not None:
@@ -84,6 +91,9 @@ class FovaDepth(nn.Module):
         self, images: torch.Tensor, valid: torch.Tensor, canon_to_world: torch.Tensor
     ) -> dict[str, torch.Tensor | None]:
         check_inputs(images, valid, canon_to_world, canonical=self.config.canonical)
+        flip = self.config.release_compat and self.is_cube  # the release's faces are upside down
+        if flip:
+            images, valid = images.flip(-2), valid.flip(-2)
         b, v = images.shape[:2]
         images, valid, src_from_ref = prepare_views(images, valid, canon_to_world)
         feat_valid = pooled_valid(valid, FEATURE_STRIDE)
@@ -109,7 +119,10 @@ class FovaDepth(nn.Module):
         # With one source the weighting is the identity; it still runs in training so that every
         # parameter takes part in the graph (DDP requires it; the gradient is exactly 0).
         per_view = self.view_weighting is not None and (v > 2 or self.training)
-        volume, seen = build_cost_volume(
+        sweep = build_cost_volume
+        if self.config.release_compat:
+            sweep = release_cube_cost_volume if self.is_cube else release_erp_cost_volume
+        volume, seen = sweep(
             feats[:, 0],
             feats[:, 1:],
             src_from_ref,
@@ -136,6 +149,8 @@ class FovaDepth(nn.Module):
         if to_dense is not None:
             coarse = to_dense(coarse, float("nan"))
             refined = None if refined is None else to_dense(refined, float("nan"))
+        if flip:
+            coarse, refined = coarse.flip(-2), None if refined is None else refined.flip(-2)
         return {"coarse": coarse, "refined": refined, "distances": self.hypotheses}
 
     # --------------------------------------------------------------------------- inference
