@@ -42,6 +42,7 @@ from fova_warp.graphs import GraphedInference, GraphedTrainStep
 from fova_warp.losses import distance_loss
 from fova_warp.models import FovaDepth, ModelConfig, model_preset
 from fova_warp.ops.sweep import build_cost_volume, inverse_distances, reciprocal_tangent_distances
+from fova_warp.release import KEY_SETS, release_config
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests"))
 from factories import random_rotations  # noqa: E402  (the tests' factories)
@@ -63,6 +64,11 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--channels-last", action="store_true", help="Conv2d weights in channels_last (experiment)")
     p.add_argument("--channels-last-3d", action="store_true", help="Conv3d weights in channels_last_3d (experiment)")
     p.add_argument("--no-graphs", action="store_true", help="skip the CUDA-graph rows")
+    p.add_argument(
+        "--release",
+        action="store_true",
+        help="also time the erp_scannet release configuration (release-compatible mode) beside our preset",
+    )
     p.add_argument("--no-train", action="store_true")
     p.add_argument("--no-infer", action="store_true")
     p.add_argument(
@@ -331,13 +337,13 @@ def fmt(x: float | None, spec: str = ".1f") -> str:
     return "-" if x is None else format(x, spec)
 
 
-COLUMNS = "kind  size        mode              B  dtype     ms       min ms   peak GiB  sweep ms  sweep %  status"
+COLUMNS = "kind        size        mode              B  dtype     ms       min ms   peak GiB  sweep ms  sweep %  status"
 
 
 def table_line(r: dict) -> str:
     share = 100 * r["sweep_share"] if "sweep_share" in r else None
     return (
-        f"{r['kind']:<5} {r['size']:<11} {r['mode']:<17} {r['batch']:<2} {r['dtype']:<8} "
+        f"{r['kind']:<11} {r['size']:<11} {r['mode']:<17} {r['batch']:<2} {r['dtype']:<8} "
         f"{fmt(r.get('ms')):>8} {fmt(r.get('min_ms')):>8} {fmt(r.get('peak_gib'), '.2f'):>9} "
         f"{fmt(r.get('sweep_ms'), '.2f'):>9} {fmt(share):>8}  {r['status']}"
     )
@@ -347,6 +353,10 @@ def plan(args, device: torch.device) -> list[tuple[ModelConfig, str, int, str]]:
     """(config, mode, batch, dtype) in priority order: batch-1 rows of both kinds before larger batches."""
     cfgs = [model_preset(n) for n in SIZES[args.sizes]]
     cfgs = [c for c in cfgs if c.canonical in args.kinds]
+    if args.release:
+        ours = next((c for c in cfgs if c.canonical == "erp"), None)
+        if ours is not None:  # the release's ERP model at our preset's size, so the rows compare
+            cfgs.insert(cfgs.index(ours) + 1, release_config(KEY_SETS["erp-2image"], ours.height, ours.width))
     infer_dtypes = ("float32", "float16") if device.type == "cuda" else ("float32",)
     train_dtype = args.train_dtype if device.type == "cuda" else "float32"
     first, later = [], []
@@ -402,7 +412,8 @@ def main() -> int:
     rows = []
     for cfg, mode, b, dtype in plan(args, device):
         size = f"6x{cfg.width}x{cfg.width}" if cfg.canonical == "cube" else f"{cfg.height}x{cfg.width}"
-        row = {"kind": cfg.canonical, "size": size, "D": cfg.num_hypotheses, "mode": mode, "batch": b, "dtype": dtype}
+        kind = cfg.canonical + ("-release" if cfg.release_compat else "")
+        row = {"kind": kind, "size": size, "D": cfg.num_hypotheses, "mode": mode, "batch": b, "dtype": dtype}
         if args.budget_s is not None and time.monotonic() - started > args.budget_s:
             row["status"] = "skipped (time budget)"
         elif mode.startswith("infer"):
