@@ -320,8 +320,6 @@ def test_projection_of_non_finite_values_stays_on_valid_texels():
 
     from fova_warp.kernels import sweep as sk
 
-    # (n, 8) int arrays, not arrays of vec8i: a CPU build on an AVX-512 host crashed storing those
-    # 32-byte elements (both tests here; no product kernel has such an array)
     @wp.kernel(enable_backward=False)
     def taps_of(
         rot: wp.array(dtype=wp.mat33f),
@@ -331,14 +329,13 @@ def test_projection_of_non_finite_values_stays_on_valid_texels():
         width: int,
         height: int,
         valid: wp.array2d(dtype=wp.uint8),
-        faces: wp.array2d(dtype=wp.int32),
-        texels: wp.array2d(dtype=wp.int32),
+        faces: wp.array(dtype=sk.vec8i),
+        texels: wp.array(dtype=sk.vec8i),
     ):
         i = wp.tid()
         seen, f, t, w, corner = sk.view_taps(cube, rot[i], trans[i], point[i], width, height, valid, 0, 1)
-        for k in range(8):
-            faces[i, k] = f[k]
-            texels[i, k] = t[k]
+        faces[i] = f
+        texels[i] = t
 
     bad = (float("nan"), float("inf"), -float("inf"), 3.0e38)
     rng = np.random.default_rng(0)
@@ -360,8 +357,8 @@ def test_projection_of_non_finite_values_stays_on_valid_texels():
     for cube, width, height in ((0, 8, 4), (1, 4, 4)):
         rows = 6 if cube else 1
         valid = wp.array(np.ones((rows, width * height), np.uint8), dtype=wp.uint8)
-        faces = wp.zeros((n, 8), dtype=wp.int32)
-        texels = wp.zeros((n, 8), dtype=wp.int32)
+        faces = wp.zeros(n, dtype=sk.vec8i)
+        texels = wp.zeros(n, dtype=sk.vec8i)
         wp.launch(
             taps_of,
             dim=n,
@@ -417,7 +414,7 @@ def test_lean_erp_projection_matches_view_taps():
         valid: wp.array2d(dtype=wp.uint8),
         has_valid: int,
         seen: wp.array2d(dtype=wp.int32),
-        texels: wp.array3d(dtype=wp.int32),
+        texels: wp.array2d(dtype=sk.vec8i),
         weights: wp.array2d(dtype=wp.vec4f),
     ):
         i = wp.tid()
@@ -425,9 +422,8 @@ def test_lean_erp_projection_matches_view_taps():
         s1, f1, t1, w1, c1 = sk.erp_view_taps_lean(rot[i], trans[i], point[i], width, height, valid, 0, has_valid)
         seen[i, 0] = wp.where(s0, 1, 0)
         seen[i, 1] = wp.where(s1, 1, 0)
-        for k in range(8):
-            texels[i, 0, k] = t0[k]
-            texels[i, 1, k] = t1[k]
+        texels[i, 0] = t0
+        texels[i, 1] = t1
         weights[i, 0] = w0
         weights[i, 1] = w1
 
@@ -448,7 +444,7 @@ def test_lean_erp_projection_matches_view_taps():
         for has_valid in (0, 1):
             mask = (rng.random((1, width * height)) > 0.1).astype(np.uint8)
             seen = wp.zeros((n, 2), dtype=wp.int32)
-            texels = wp.zeros((n, 2, 8), dtype=wp.int32)
+            texels = wp.zeros((n, 2), dtype=sk.vec8i)
             weights = wp.zeros((n, 2), dtype=wp.vec4f)
             wp.launch(
                 both,
