@@ -496,12 +496,12 @@ def _dispatch_twice(
 def test_dispatch_funcs_run_inside_another_kernel(name, rng):
     cam = CASES[name]()
     d = directions_up_to(0.99 * field_of_view(cam), 200, rng)
-    back, ok = wp.zeros(len(d), dtype=wp.vec3d), wp.zeros(len(d), dtype=wp.bool)
-    prm = wp.array(cam.params(torch.float64).numpy()[None], dtype=wp.float64)
+    back, ok = wp.zeros(len(d), dtype=wp.vec3d, device="cpu"), wp.zeros(len(d), dtype=wp.bool, device="cpu")
+    prm = wp.array(cam.params(torch.float64).numpy()[None], dtype=wp.float64, device="cpu")
     wp.launch(
         _dispatch_twice,
         dim=len(d),
-        inputs=[cam.model_id, prm, wp.array(d, dtype=wp.vec3d)],
+        inputs=[cam.model_id, prm, wp.array(d, dtype=wp.vec3d, device="cpu")],
         outputs=[back, ok],
         device="cpu",
     )
@@ -533,8 +533,14 @@ def test_cube_face_math_agrees_with_kernels_spherical_ties_included(rng):
     d = rng.normal(size=(3000, 3))
     edges = [[1, 1, 0], [1, -1, 0], [-1, 0, 1], [0, -1, -1], [1, 1, 1], [-1, -1, -1], [1, -1, 1], [0, 0, -1]]
     d = np.concatenate([d, np.array(edges, float)])
-    face, ab = wp.zeros(len(d), dtype=int), wp.zeros(len(d), dtype=wp.vec2d)
-    wp.launch(_cube_reference, dim=len(d), inputs=[wp.array(d, dtype=wp.vec3d)], outputs=[face, ab], device="cpu")
+    face, ab = wp.zeros(len(d), dtype=int, device="cpu"), wp.zeros(len(d), dtype=wp.vec2d, device="cpu")
+    wp.launch(
+        _cube_reference,
+        dim=len(d),
+        inputs=[wp.array(d, dtype=wp.vec3d, device="cpu")],
+        outputs=[face, ab],
+        device="cpu",
+    )
     cube = Cube(16)
     pix, dist, valid = cube.project(t64(d))
     assert valid.all()

@@ -56,11 +56,11 @@ def _wrap_edges(
 def _run_roundtrip(d: np.ndarray):
     n = len(d)
     outs = [
-        wp.zeros(n, dtype=wp.vec2d),
-        wp.zeros(n, dtype=wp.vec3d),
-        wp.zeros(n, dtype=int),
-        wp.zeros(n, dtype=wp.vec2d),
-        wp.zeros(n, dtype=wp.vec3d),
+        wp.zeros(n, dtype=wp.vec2d, device="cpu"),
+        wp.zeros(n, dtype=wp.vec3d, device="cpu"),
+        wp.zeros(n, dtype=int, device="cpu"),
+        wp.zeros(n, dtype=wp.vec2d, device="cpu"),
+        wp.zeros(n, dtype=wp.vec3d, device="cpu"),
     ]
     wp.launch(_roundtrip, dim=n, inputs=[wp.array(d, dtype=wp.vec3d)], outputs=outs, device="cpu")
     return [o.numpy() for o in outs]
@@ -105,7 +105,7 @@ def test_cube_ties_go_to_lowest_face_index():
 
 def test_cube_edge_wrap_lands_on_every_neighbour_border_texel_once_per_edge():
     w = 8
-    out = wp.zeros((6, 4 * w, 3), dtype=int)
+    out = wp.zeros((6, 4 * w, 3), dtype=int, device="cpu")
     wp.launch(_wrap_edges, dim=(6, w, 4), inputs=[w], outputs=[out], device="cpu")
     res = out.numpy().reshape(-1, 3)
     # every target is an edge texel of another face, and all 6*4*w targets are distinct

@@ -356,16 +356,16 @@ def test_projection_of_non_finite_values_stays_on_valid_texels():
     n = len(rots)
     for cube, width, height in ((0, 8, 4), (1, 4, 4)):
         rows = 6 if cube else 1
-        valid = wp.array(np.ones((rows, width * height), np.uint8), dtype=wp.uint8)
-        faces = wp.zeros(n, dtype=sk.vec8i)
-        texels = wp.zeros(n, dtype=sk.vec8i)
+        valid = wp.array(np.ones((rows, width * height), np.uint8), dtype=wp.uint8, device="cpu")
+        faces = wp.zeros(n, dtype=sk.vec8i, device="cpu")
+        texels = wp.zeros(n, dtype=sk.vec8i, device="cpu")
         wp.launch(
             taps_of,
             dim=n,
             inputs=[
-                wp.array(np.array(rots, np.float32), dtype=wp.mat33f),
-                wp.array(np.array(transs, np.float32), dtype=wp.vec3f),
-                wp.array(np.array(points, np.float32), dtype=wp.vec3f),
+                wp.array(np.array(rots, np.float32), dtype=wp.mat33f, device="cpu"),
+                wp.array(np.array(transs, np.float32), dtype=wp.vec3f, device="cpu"),
+                wp.array(np.array(points, np.float32), dtype=wp.vec3f, device="cpu"),
                 cube,
                 width,
                 height,
@@ -443,19 +443,19 @@ def test_lean_erp_projection_matches_view_taps():
     for width, height in ((16, 8), (64, 32), (256, 96)):
         for has_valid in (0, 1):
             mask = (rng.random((1, width * height)) > 0.1).astype(np.uint8)
-            seen = wp.zeros((n, 2), dtype=wp.int32)
-            texels = wp.zeros((n, 2), dtype=sk.vec8i)
-            weights = wp.zeros((n, 2), dtype=wp.vec4f)
+            seen = wp.zeros((n, 2), dtype=wp.int32, device="cpu")
+            texels = wp.zeros((n, 2), dtype=sk.vec8i, device="cpu")
+            weights = wp.zeros((n, 2), dtype=wp.vec4f, device="cpu")
             wp.launch(
                 both,
                 dim=n,
                 inputs=[
-                    wp.array(rots.astype(np.float32), dtype=wp.mat33f),
-                    wp.array(trans.astype(np.float32), dtype=wp.vec3f),
-                    wp.array(points.astype(np.float32), dtype=wp.vec3f),
+                    wp.array(rots.astype(np.float32), dtype=wp.mat33f, device="cpu"),
+                    wp.array(trans.astype(np.float32), dtype=wp.vec3f, device="cpu"),
+                    wp.array(points.astype(np.float32), dtype=wp.vec3f, device="cpu"),
                     width,
                     height,
-                    wp.array(mask, dtype=wp.uint8),
+                    wp.array(mask, dtype=wp.uint8, device="cpu"),
                     has_valid,
                 ],
                 outputs=[seen, texels, weights],
