@@ -1,25 +1,7 @@
-"""`python -m fova_warp.compare`: the paper's Table 2 (its Matterport360 comparison) on the embedded
-synthetic benchmark.
+"""`python -m fova_warp.compare`: the paper's Table 2 on the embedded synthetic benchmark.
 
-Every method trains on the same data (the synthetic pinhole training set) for the same number of
-steps with the same batch size, seed and canonical resolution, then is evaluated zero-shot on the
-synthetic ERP test set, the Matterport360 stand-in (distances in metres, per image then
-averaged). Rows: 360MVSNet-FCN, 360MVSNet-ResNet (both without ERA, as 360MVSNet trains),
-360MVSNet-ResNet-ERA, ours on the cube and on the ERP without and with refinement (+R), and our
-cascade. MODE is not re-implemented here (`fova_warp.rectify` prepares its inputs).
-"Ours X" without +R is the coarse output of the model trained with refinement: the refinement
-sees the coarse map detached, so (without gradient clipping) training it leaves the coarse branch
-as it would be alone. Writes `compare.md` (one table per test set) and `compare.json` into
-`<runs_dir>/compare-<time>/`, beside each method's run folder.
-
-    python -m fova_warp.compare --budget-steps 3 --max-samples 2 --device cpu   # a smoke run
-    python -m fova_warp.compare --device cuda                                   # the presets' budget
-    python -m fova_warp.compare --merge runs/compare-A runs/compare-B           # one table of parts
-
-A comparison too long for one session runs as parts (`--methods`, same budget and size), and
-`--merge` joins their compare.json files into one table; it refuses parts trained differently.
-SIGINT/SIGTERM stop the whole comparison with the running method checkpointed; the same command
-with `--resume <its folder>` keeps the finished methods and continues the stopped one.
+The CLI of `fova_warp.comparison`, whose docstring says what is compared, how, what is written and
+how parts merge and resume.
 """
 
 from __future__ import annotations

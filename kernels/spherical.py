@@ -1,6 +1,6 @@
 """Direction math of the two canonical representations, ERP and cube map, as `wp.func`s.
 
-Conventions (DESIGN.md): OpenCV camera axes; normalised coordinates as grid_sample with
+Conventions (docs/conventions.md): OpenCV camera axes; normalised coordinates as grid_sample with
 align_corners=False; ERP u = lon/pi, v = 2*theta/pi - 1 with row 0 looking up (-y); cube faces
 +X, -X, +Y, -Y, +Z, -Z, each an upright 90 degree pinhole view. Every function is generic over
 float32/float64 so the tests can run the same code in float64. Texel indices are integers with

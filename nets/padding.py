@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-# Rows: image x, image y, optical axis of each face (DESIGN.md's table; +X, -X, +Y, -Y, +Z, -Z).
+# Rows: image x, image y, optical axis of each face (docs/conventions.md's table; +X, -X, +Y, -Y, +Z, -Z).
 # A copy of fova_warp.cameras.cube.FACE_AXES, the authority (nets/ may not import Warp); a test pins them equal.
 FACE_AXES = (
     ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0), (1.0, 0.0, 0.0)),

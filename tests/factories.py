@@ -1,5 +1,5 @@
 """Input factories the tests and the benchmarks share (bench/ imports these, never the other way
-round): random rotations and poses, feature maps, and the cube-face table of DESIGN.md.
+round): random rotations and poses, feature maps, and the cube-face table of docs/conventions.md.
 """
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-# rows: image x, image y, optical axis of faces +X, -X, +Y, -Y, +Z, -Z (docs/ and DESIGN.md's table)
+# rows: image x, image y, optical axis of faces +X, -X, +Y, -Y, +Z, -Z (docs/conventions.md's table)
 FACE_AXES_LIST = [
     [[0, 0, -1], [0, 1, 0], [1, 0, 0]],
     [[0, 0, 1], [0, 1, 0], [-1, 0, 0]],

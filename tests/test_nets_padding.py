@@ -11,7 +11,7 @@ from factories import face_axes_np
 
 from fova_warp.nets import Conv2d, Conv3d, CubeFaces, CubePadMaps, ErpPadding, MaxPool2d, UpsampleBilinear2d
 
-# DESIGN.md's cube table, typed once in tests/factories.py apart from the library's: columns
+# docs/conventions.md's cube table, typed once in tests/factories.py apart from the library's: columns
 # (image x, image y, optical axis) per face.
 FACES = face_axes_np()
 

@@ -23,7 +23,7 @@ def random_pair(gen: torch.Generator, batch: int = 3) -> torch.Tensor:
 
 
 def erp_directions(h: int, w: int) -> np.ndarray:
-    """(h, w, 3) float64 unit rays of the ERP pixel centres (DESIGN.md: u = lon/pi, v = 2 theta/pi - 1)."""
+    """(h, w, 3) float64 unit rays of the ERP pixel centres (docs/conventions.md: u = lon/pi, v = 2 theta/pi - 1)."""
     v = (2 * np.arange(h) + 1) / h - 1
     u = (2 * np.arange(w) + 1) / w - 1
     theta, lon = ((v + 1) * np.pi / 2)[:, None], (u * np.pi)[None, :]

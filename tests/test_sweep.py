@@ -1,6 +1,6 @@
 """build_cost_volume against a float64 pure-torch twin that materialises the warped volume.
 
-The twin has its own ERP and cube math (DESIGN.md's formulas and face table, nothing from
+The twin has its own ERP and cube math (docs/conventions.md's formulas and face table, nothing from
 kernels/): it lifts every reference pixel to every hypothesis, projects into each source,
 gathers the four bilinear taps with longitude wrap, pole crossing and cube face crossing, and
 fuses the full (B, V, C, D, N) volume in torch.

@@ -1,6 +1,6 @@
 """Cube-map camera in torch: a "pixel" is (face index, a, b) with (a, b) normalised face coordinates.
 
-Faces +X, -X, +Y, -Y, +Z, -Z, each an upright 90 degree pinhole view (DESIGN.md's table); a
+Faces +X, -X, +Y, -Y, +Z, -Z, each an upright 90 degree pinhole view (docs/conventions.md's table); a
 direction equally close to several faces belongs to the lowest face index. The same math runs
 in the kernels as `kernels/spherical.py`'s cube functions (the tests pin the agreement).
 """
@@ -13,7 +13,7 @@ import torch
 
 from .base import check_keys, check_size, check_tensor, pixel_centres
 
-# rows: image x, image y, optical axis of each face, in camera coordinates (DESIGN.md)
+# rows: image x, image y, optical axis of each face, in camera coordinates (docs/conventions.md)
 # The authority for the cube's faces; nets/padding.py copies it and tests/test_cameras.py pins them equal.
 FACE_AXES = (
     ((0, 0, -1), (0, 1, 0), (1, 0, 0)),

@@ -1,4 +1,4 @@
-"""Equirectangular (ERP) camera over the full sphere (DESIGN.md: u = lon/pi, v = 2 theta/pi - 1)."""
+"""Equirectangular (ERP) camera over the full sphere (docs/conventions.md: u = lon/pi, v = 2 theta/pi - 1)."""
 
 from __future__ import annotations
 

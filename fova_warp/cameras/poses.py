@@ -1,7 +1,7 @@
 """Pose files: our 4x4/3x4 text, KITTI pose lines and COLMAP images.txt, read as cam_to_world.
 
 `load_poses` tells the formats apart and returns float64 (4, 4) cam_to_world matrices (OpenCV
-camera frame, DESIGN.md); every rotation is checked to be orthonormal. `check_sources_in_front`
+camera frame, docs/conventions.md); every rotation is checked to be orthonormal. `check_sources_in_front`
 warns about the usual sign of a world_to_cam pose given as cam_to_world.
 """
 

@@ -114,7 +114,7 @@ _sample_cube.register_autograd(_cube_backward, setup_context=_cube_setup)
 def sample_cube(cube: torch.Tensor, dirs: torch.Tensor, mode: str = "bilinear") -> torch.Tensor:
     """Sample a cube map at directions, seamlessly across faces and corners.
 
-    cube: (B, 6, C, W, W) float16/32/64, faces +X, -X, +Y, -Y, +Z, -Z (DESIGN.md); float16 is
+    cube: (B, 6, C, W, W) float16/32/64, faces +X, -X, +Y, -Y, +Z, -Z (docs/conventions.md); float16 is
         computed in float32 and returned as float16.
     dirs: (B, N, 3) floating, any non-zero length (cast to cube's dtype); zero or non-finite
         directions give NaN.
@@ -194,7 +194,7 @@ def sample_erp(erp: torch.Tensor, uv: torch.Tensor, mode: str = "bilinear") -> t
     """Sample an equirectangular map at normalised coordinates, wrapping in longitude and over the poles.
 
     erp: (B, C, H, W) float16/32/64 with W even (a tap over a pole moves half the width); row 0
-        looks up, the centre column forward (DESIGN.md); float16 is computed in float32.
+        looks up, the centre column forward (docs/conventions.md); float16 is computed in float32.
     uv: (B, N, 2) floating (cast to erp's dtype), normalised like grid_sample(align_corners=False):
         u = lon/pi wraps with period 2, v = 2*colatitude/pi - 1 continues over a pole past +-1;
         non-finite coordinates give NaN.
