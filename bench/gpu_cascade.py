@@ -27,9 +27,20 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from gpu_model import Timer, fmt, guarded, peak_gib, random_inputs, reset_peak, write_json  # noqa: E402
+from gpu_model import (  # noqa: E402
+    Timer,
+    eager_train_step,
+    fmt,
+    guarded,
+    open_run,
+    peak_gib,
+    print_table,
+    random_inputs,
+    reset_peak,
+    run_name,
+    write_json,
+)
 
-from fova_warp.losses import distance_loss  # noqa: E402
 from fova_warp.models import ModelConfig, build_model  # noqa: E402
 
 SIZES = {"paper": {"erp": (384, 1024), "cube": (256, 256)}, "small": {"erp": (128, 256), "cube": (64, 64)}}
@@ -71,16 +82,8 @@ def bench_train(cfg: ModelConfig, device: torch.device, timer: Timer, args) -> d
     amp = device.type == "cuda"
     model = build_model(cfg).to(device).train()
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-4, foreach=True)
-    scaler = torch.amp.GradScaler(device.type, enabled=amp)
-    images, valid, poses, gt = random_inputs(cfg, 1, args.views, device, torch.Generator().manual_seed(0))
-
-    def step() -> None:
-        with torch.autocast(device.type, dtype=torch.float16, enabled=amp):
-            loss, _ = distance_loss(model(images, valid, poses), gt)
-        opt.zero_grad(set_to_none=True)
-        scaler.scale(loss).backward()
-        scaler.step(opt)
-        scaler.update()
+    inputs = random_inputs(cfg, 1, args.views, device, torch.Generator().manual_seed(0))
+    step = eager_train_step(model, opt, inputs, amp)
 
     step()  # cuDNN autotuning, Warp module loads, AdamW state
     reset_peak(device)
@@ -155,26 +158,10 @@ def main() -> int:
     args = parse_args()
     if args.quick:
         args.iters, args.warmup = 2, 1
-    device = torch.device(args.device)
-    if device.type == "cuda" and not torch.cuda.is_available():
-        print(
-            "CUDA is not available: run on a GPU machine, or pass --device cpu --sizes small --quick for a smoke run."
-        )
+    opened = open_run("gpu_cascade", args, COLUMNS, "--device cpu --sizes small --quick", sizes=SIZES[args.sizes])
+    if opened is None:
         return 2
-    torch.backends.cudnn.benchmark = True
-    timer = Timer(device)
-    import warp
-
-    header = {
-        "device": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
-        "torch": torch.__version__,
-        "warp": warp.__version__,
-        "views": args.views,
-        "iters": args.iters,
-        "sizes": SIZES[args.sizes],
-    }
-    print("gpu_cascade:", header, flush=True)
-    print(COLUMNS, flush=True)
+    device, timer, header = opened
     started = time.monotonic()
     rows: list[dict] = []
     for kind, variant, refine, mode, dtype in plan(args, device):
@@ -199,15 +186,12 @@ def main() -> int:
         write_json(header, rows, "gpu_cascade.json")  # a timeout still leaves what was measured
     add_ratios(rows)
     write_json(header, rows, "gpu_cascade.json")
-    print(
-        f"\nCascade vs single-stage on {header['device']} (torch {header['torch']}, warp {header['warp']}), "
-        f"{args.views} views, batch 1, median of {args.iters} ({time.monotonic() - started:.0f} s); "
-        "x time / x mem: over FovaDepth in the same kind, mode, dtype and refinement"
+    title = (
+        f"Cascade vs single-stage on {run_name(header)}, {args.views} views, batch 1, median of {args.iters} "
+        f"({time.monotonic() - started:.0f} s); x time / x mem: over FovaDepth in the same kind, mode, dtype "
+        "and refinement"
     )
-    print(COLUMNS)
-    print("-" * len(COLUMNS))
-    for r in rows:
-        print(table_line(r))
+    print_table(title, COLUMNS, map(table_line, rows))
     return 0
 
 

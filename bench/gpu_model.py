@@ -183,15 +183,12 @@ def sweep_ms(cfg: ModelConfig, b: int, v: int, dtype: torch.dtype, backward: boo
         return statistics.median(timer(run, args.iters, args.warmup))
 
 
-def bench_train(
-    cfg: ModelConfig, b: int, device: torch.device, timer: Timer, args, graph: bool = False, fused: bool = False
-) -> dict:
-    gen = torch.Generator().manual_seed(0)
-    amp = args.train_dtype == "float16" and device.type == "cuda"
-    model = build(cfg, device, args).train()
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-4)
+def eager_train_step(model, opt, inputs: tuple, amp: bool) -> Callable[[], None]:
+    """One eager training step on fixed inputs (images, valid, poses, gt): distance loss, in
+    float16 autocast with loss scaling when `amp`, then the optimiser's step."""
+    images, valid, poses, gt = inputs
+    device = images.device
     scaler = torch.amp.GradScaler(device.type, enabled=amp)
-    images, valid, poses, gt = random_inputs(cfg, b, args.views, device, gen)
 
     def step() -> None:
         with torch.autocast(device.type, dtype=torch.float16, enabled=amp):
@@ -201,13 +198,23 @@ def bench_train(
         scaler.step(opt)
         scaler.update()
 
+    return step
+
+
+def bench_train(
+    cfg: ModelConfig, b: int, device: torch.device, timer: Timer, args, graph: bool = False, fused: bool = False
+) -> dict:
+    gen = torch.Generator().manual_seed(0)
+    amp = args.train_dtype == "float16" and device.type == "cuda"
+    model = build(cfg, device, args).train()
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-4)
+    images, valid, poses, gt = random_inputs(cfg, b, args.views, device, gen)
+    step = eager_train_step(model, opt, (images, valid, poses, gt), amp)
     if graph:
         # fused: one kernel per update instead of foreach's dozen passes over the 37 M weights
         opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-4, capturable=True, fused=fused)
         graphed = GraphedTrainStep(model, opt, images, valid, poses, gt, autocast_dtype=torch.bfloat16)
-
-        def step() -> None:  # noqa: F811  (the graphed replacement of the eager step)
-            graphed(images, valid, poses, gt)
+        step = functools.partial(graphed, images, valid, poses, gt)
 
     step()  # first step: cuDNN autotuning, Warp module load, AdamW state
     reset_peak(device)
@@ -373,18 +380,15 @@ def write_json(header: dict, rows: list[dict], name: str = "gpu_model.json") -> 
             json.dump({"header": header, "rows": rows}, f, indent=1)
 
 
-def main() -> int:
-    args = parse_args()
-    if args.quick:
-        args.iters, args.warmup = 3, 1
-    if not args.budget_s:
-        args.budget_s = None
+def open_run(name: str, args, columns: str, smoke: str, **settings) -> tuple[torch.device, Timer, dict] | None:
+    """A GPU benchmark's start: its device (None, said why, where CUDA is missing; `smoke`: the
+    options of a CPU smoke run), timer and header (card, versions, `settings`), printed with the
+    table's columns."""
     device = torch.device(args.device)
     if device.type == "cuda" and not torch.cuda.is_available():
-        print("CUDA is not available: run on a GPU machine, or pass --device cpu --sizes small for a smoke run.")
-        return 2
+        print(f"CUDA is not available: run on a GPU machine, or pass {smoke} for a smoke run.")
+        return None
     torch.backends.cudnn.benchmark = True
-    timer = Timer(device)
     import warp
 
     header = {
@@ -392,12 +396,45 @@ def main() -> int:
         "torch": torch.__version__,
         "warp": warp.__version__,
         "views": args.views,
-        "channels_last": args.channels_last,
-        "channels_last_3d": args.channels_last_3d,
+        **settings,
         "iters": args.iters,
     }
-    print("gpu_model:", header, flush=True)
-    print(COLUMNS, flush=True)
+    print(f"{name}:", header, flush=True)
+    print(columns, flush=True)
+    return device, Timer(device), header
+
+
+def run_name(header: dict) -> str:
+    """The card and versions of a run, for its table's title."""
+    return f"{header['device']} (torch {header['torch']}, warp {header['warp']})"
+
+
+def print_table(title: str, columns: str, lines) -> None:
+    """A benchmark's closing table: its title, columns and one line a row."""
+    print(f"\n{title}")
+    print(columns)
+    print("-" * len(columns))
+    for line in lines:
+        print(line)
+
+
+def main() -> int:
+    args = parse_args()
+    if args.quick:
+        args.iters, args.warmup = 3, 1
+    if not args.budget_s:
+        args.budget_s = None
+    opened = open_run(
+        "gpu_model",
+        args,
+        COLUMNS,
+        "--device cpu --sizes small",
+        channels_last=args.channels_last,
+        channels_last_3d=args.channels_last_3d,
+    )
+    if opened is None:
+        return 2
+    device, timer, header = opened
     started = time.monotonic()
     rows = []
     for cfg, mode, b, dtype in plan(args, device):
@@ -419,14 +456,8 @@ def main() -> int:
         print(table_line(row), flush=True)
         write_json(header, rows)  # a timeout still leaves what was measured
 
-    print(
-        f"\nFovaDepth on {header['device']} (torch {header['torch']}, warp {header['warp']}), "
-        f"{args.views} views, median of {args.iters} ({time.monotonic() - started:.0f} s)"
-    )
-    print(COLUMNS)
-    print("-" * len(COLUMNS))
-    for r in rows:
-        print(table_line(r))
+    title = f"FovaDepth on {run_name(header)}, {args.views} views, median of {args.iters}"
+    print_table(f"{title} ({time.monotonic() - started:.0f} s)", COLUMNS, map(table_line, rows))
     for r in rows:
         if "stages_ms" in r:
             stages = ", ".join(f"{k} {v:.2f}" for k, v in r["stages_ms"].items())

@@ -192,6 +192,32 @@ def image_taps(uv: Any, w: int, h: int, nearest: int):
 # ------------------------------------------------------------------------------------ kernels
 
 
+@wp.func
+def gather_taps(
+    grid: wp.array4d(dtype=Any), base: int, fs: Any, xs: Any, ys: Any, wts: Any, count: int, ok: bool, c: int
+):
+    """Channel c of a sample from its taps: sum_k wts[k] * grid[base + fs[k], c, ys[k], xs[k]];
+    NaN where the sample is not `ok`. A tap of zero weight is skipped, so that a NaN neighbour
+    does not poison the sample."""
+    zero = type(wts[0])(0.0)
+    if not ok:
+        return type(zero)(wp.nan)
+    acc = zero
+    for k in range(count):
+        if wts[k] != zero:
+            acc += wts[k] * grid[base + fs[k], c, ys[k], xs[k]]
+    return acc
+
+
+@wp.func
+def scatter_taps(
+    grad: wp.array4d(dtype=Any), base: int, fs: Any, xs: Any, ys: Any, wts: Any, count: int, c: int, g: Any
+):
+    """The adjoint of `gather_taps` for one channel: adds wts[k] * g into each tap's texel."""
+    for k in range(count):
+        wp.atomic_add(grad, base + fs[k], c, ys[k], xs[k], wts[k] * g)
+
+
 @wp.kernel
 def sample_cube_fwd(
     cube: wp.array4d(dtype=Any),
@@ -203,16 +229,8 @@ def sample_cube_fwd(
     b, n = wp.tid()
     d = dirs[b, n]
     ok, count, fs, xs, ys, wts = cube_taps(d, cube.shape[2], nearest)
-    base = b * 6
     for c in range(cube.shape[1]):
-        acc = type(d[0])(0.0)
-        if ok:
-            for k in range(count):
-                if wts[k] != type(d[0])(0.0):  # a zero-weight NaN neighbour must not poison the sample
-                    acc += wts[k] * cube[base + fs[k], c, ys[k], xs[k]]
-        else:
-            acc = type(d[0])(wp.nan)
-        out[b, c, n] = acc
+        out[b, c, n] = gather_taps(cube, b * 6, fs, xs, ys, wts, count, ok, c)
 
 
 @wp.kernel
@@ -226,12 +244,9 @@ def sample_cube_bwd(
     b, n = wp.tid()
     d = dirs[b, n]
     ok, count, fs, xs, ys, wts = cube_taps(d, grad_cube.shape[2], nearest)
-    base = b * 6
     if ok:
         for c in range(grad_out.shape[1]):
-            g = grad_out[b, c, n]
-            for k in range(count):
-                wp.atomic_add(grad_cube, base + fs[k], c, ys[k], xs[k], wts[k] * g)
+            scatter_taps(grad_cube, b * 6, fs, xs, ys, wts, count, c, grad_out[b, c, n])
 
 
 @wp.kernel
@@ -246,14 +261,7 @@ def sample_erp_fwd(
     p = uv[b, n]
     ok, count, xs, ys, wts = erp_taps(p, erp.shape[3], erp.shape[2], nearest)
     for c in range(erp.shape[1]):
-        acc = type(p[0])(0.0)
-        if ok:
-            for k in range(count):
-                if wts[k] != type(p[0])(0.0):
-                    acc += wts[k] * erp[b, c, ys[k], xs[k]]
-        else:
-            acc = type(p[0])(wp.nan)
-        out[b, c, n] = acc
+        out[b, c, n] = gather_taps(erp, b, wp.vec4i(0, 0, 0, 0), xs, ys, wts, count, ok, c)
 
 
 @wp.kernel
@@ -269,9 +277,7 @@ def sample_erp_bwd(
     ok, count, xs, ys, wts = erp_taps(p, grad_erp.shape[3], grad_erp.shape[2], nearest)
     if ok:
         for c in range(grad_out.shape[1]):
-            g = grad_out[b, c, n]
-            for k in range(count):
-                wp.atomic_add(grad_erp, b, c, ys[k], xs[k], wts[k] * g)
+            scatter_taps(grad_erp, b, wp.vec4i(0, 0, 0, 0), xs, ys, wts, count, c, grad_out[b, c, n])
 
 
 for _s, _v2, _v3 in ((wp.float32, wp.vec2f, wp.vec3f), (wp.float64, wp.vec2d, wp.vec3d)):

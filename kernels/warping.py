@@ -68,26 +68,26 @@ def src_taps(model: int, prm: wp.array(dtype=Any), p: Any, h: int, w: int, neare
 @wp.func
 def warp_taps(
     src_model: int,
-    src_prm: wp.array(dtype=Any),
-    src_h: int,
-    src_w: int,
+    src_prm: wp.array2d(dtype=Any),
+    src_size: wp.vec2i,
     dst_model: int,
-    dst_prm: wp.array(dtype=Any),
-    rot: Any,
+    dst_prm: wp.array2d(dtype=Any),
+    dst_to_src: wp.array(dtype=Any),
     plane: int,
     i: int,
     j: int,
-    dst_h: int,
-    dst_w: int,
+    dst_size: wp.vec2i,
     nearest: int,
 ):
-    """Destination texel (plane, i, j) -> (ok, count, source planes, xs, ys, weights)."""
+    """Destination texel (plane, i, j) of sample b = plane // (6 or 1), through row b of the
+    parameters and rotations; sizes are (H, W) -> (ok, count, source planes, xs, ys, weights)."""
     nf = 1
     if dst_model == MODEL_CUBE:
         nf = 6
     b = plane // nf
-    d, ok_d = dst_ray(dst_model, dst_prm, plane % nf, i, j, dst_h, dst_w, rot[0, 0])
-    ok, count, fs, xs, ys, wts = src_taps(src_model, src_prm, rot * d, src_h, src_w, nearest)
+    rot = dst_to_src[b]
+    d, ok_d = dst_ray(dst_model, dst_prm[b], plane % nf, i, j, dst_size[0], dst_size[1], rot[0, 0])
+    ok, count, fs, xs, ys, wts = src_taps(src_model, src_prm[b], rot * d, src_size[0], src_size[1], nearest)
     base = b
     if src_model == MODEL_CUBE:
         base = b * 6
@@ -114,37 +114,14 @@ def warp_image_fwd(
     threads; one launch from row 0 on CUDA)."""
     q, i, j = wp.tid()
     i = row0 + i
-    nf = 1
-    if dst_model == MODEL_CUBE:
-        nf = 6
-    b = q // nf
-    rot = dst_to_src[b]
+    src_size = wp.vec2i(src.shape[2], src.shape[3])
+    dst_size = wp.vec2i(out.shape[2], out.shape[3])
     ok, count, planes, xs, ys, wts = warp_taps(
-        src_model,
-        src_prm[b],
-        src.shape[2],
-        src.shape[3],
-        dst_model,
-        dst_prm[b],
-        rot,
-        q,
-        i,
-        j,
-        out.shape[2],
-        out.shape[3],
-        nearest,
+        src_model, src_prm, src_size, dst_model, dst_prm, dst_to_src, q, i, j, dst_size, nearest
     )
     valid[q, i, j] = ok
-    zero = type(rot[0, 0])(0.0)
     for c in range(out.shape[1]):
-        acc = zero
-        if ok:
-            for k in range(count):
-                if wts[k] != zero:  # a zero-weight NaN neighbour must not poison the sample
-                    acc += wts[k] * src[planes[k], c, ys[k], xs[k]]
-        else:
-            acc = type(zero)(wp.nan)
-        out[q, c, i, j] = acc
+        out[q, c, i, j] = smp.gather_taps(src, 0, planes, xs, ys, wts, count, ok, c)
 
 
 @wp.kernel
@@ -160,31 +137,14 @@ def warp_image_bwd(
     grad_src: wp.array4d(dtype=Any),
 ):
     q, i, j = wp.tid()
-    nf = 1
-    if dst_model == MODEL_CUBE:
-        nf = 6
-    b = q // nf
-    rot = dst_to_src[b]
+    src_size = wp.vec2i(grad_src.shape[2], grad_src.shape[3])
+    dst_size = wp.vec2i(grad_out.shape[2], grad_out.shape[3])
     ok, count, planes, xs, ys, wts = warp_taps(
-        src_model,
-        src_prm[b],
-        grad_src.shape[2],
-        grad_src.shape[3],
-        dst_model,
-        dst_prm[b],
-        rot,
-        q,
-        i,
-        j,
-        grad_out.shape[2],
-        grad_out.shape[3],
-        nearest,
+        src_model, src_prm, src_size, dst_model, dst_prm, dst_to_src, q, i, j, dst_size, nearest
     )
     if ok:
         for c in range(grad_out.shape[1]):
-            g = grad_out[q, c, i, j]
-            for k in range(count):
-                wp.atomic_add(grad_src, planes[k], c, ys[k], xs[k], wts[k] * g)
+            smp.scatter_taps(grad_src, 0, planes, xs, ys, wts, count, c, grad_out[q, c, i, j])
 
 
 for _s, _m in ((wp.float32, wp.mat33f), (wp.float64, wp.mat33d)):

@@ -104,33 +104,19 @@ def test_opencv_filestorage_radtan_projects_like_cv2_projectpoints(tmp_path, rng
 
 
 def test_opencv_filestorage_fisheye_projects_like_cv2_fisheye(tmp_path, rng):
-    flagged = write_storage(
-        tmp_path / "fisheye.yaml",
-        image_width=1280,
-        image_height=960,
-        fisheye_model=1,
-        camera_matrix=FISHEYE_K,
-        distortion_coefficients=FISHEYE_D.reshape(4, 1),
-    )
-    by_name = write_storage(
-        tmp_path / "named.yaml",
-        image_width=1280,
-        image_height=960,
-        distortion_model="equidistant",
-        K=FISHEYE_K,
-        D=FISHEYE_D.reshape(4, 1),
-    )
-    by_count = write_storage(
-        tmp_path / "count.yaml",
-        image_width=1280,
-        image_height=960,
-        camera_matrix=FISHEYE_K,
-        distortion_coefficients=FISHEYE_D,
-    )
+    # the three ways a file says it is a fisheye: a flag, the model's name, four coefficients
+    column = FISHEYE_D.reshape(4, 1)
+    layouts = {
+        "fisheye.yaml": {"fisheye_model": 1, "camera_matrix": FISHEYE_K, "distortion_coefficients": column},
+        "named.yaml": {"distortion_model": "equidistant", "K": FISHEYE_K, "D": column},
+        "count.yaml": {"camera_matrix": FISHEYE_K, "distortion_coefficients": FISHEYE_D},
+    }
+    size = {"image_width": 1280, "image_height": 960}
+    paths = [write_storage(tmp_path / name, **size, **keys) for name, keys in layouts.items()]
     d = rng.normal(size=(300, 3))
     d[:, 2] = np.abs(d[:, 2]) + 0.3  # within ~73 degrees of the axis
     ref = cv2.fisheye.projectPoints(d.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), FISHEYE_K, FISHEYE_D)[0]
-    for path in (flagged, by_name, by_count):
+    for path in paths:
         cam = load_camera(path)
         assert isinstance(cam, KannalaBrandt), path
         assert (cam.k1, cam.k2, cam.k3, cam.k4) == tuple(FISHEYE_D)

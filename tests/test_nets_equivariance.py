@@ -35,13 +35,19 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("name", sorted(CASES))
-def test_erp_network_is_exactly_equivariant_to_longitude_shifts_by_its_stride(name):
+def case_inputs(name: str):
+    """A case's network (float64, eval, random BatchNorm statistics) and input, seeded, with its
+    stride and downsampling."""
     factory, shape, stride, down = CASES[name]
     gen = torch.Generator().manual_seed(3)
     net = randomise_batch_norm(factory().double().eval(), gen)
-    x = torch.randn(shape, generator=gen, dtype=torch.float64)
-    for k in (1, shape[-1] // stride - 1):
+    return net, torch.randn(shape, generator=gen, dtype=torch.float64), stride, down
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_erp_network_is_exactly_equivariant_to_longitude_shifts_by_its_stride(name):
+    net, x, stride, down = case_inputs(name)
+    for k in (1, x.shape[-1] // stride - 1):
         err, scale = shift_error(net, x, k * stride, k * stride // down, ErpPadding())
         assert scale > 1e-3
         assert err <= 1e-9 * max(1.0, scale), f"{name}: shift {k * stride} breaks equivariance by {err}"
@@ -50,9 +56,6 @@ def test_erp_network_is_exactly_equivariant_to_longitude_shifts_by_its_stride(na
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_zero_padded_network_is_not_equivariant(name):
     """The control: the same net with plain zero padding feels the seam."""
-    factory, shape, stride, down = CASES[name]
-    gen = torch.Generator().manual_seed(3)
-    net = randomise_batch_norm(factory().double().eval(), gen)
-    x = torch.randn(shape, generator=gen, dtype=torch.float64)
+    net, x, stride, down = case_inputs(name)
     err, scale = shift_error(net, x, stride, stride // down, None)
     assert err > 1e-4 * scale

@@ -89,6 +89,20 @@ def pixel_centres(n: int, dtype: torch.dtype, device: Any) -> torch.Tensor:
 # --------------------------------------------------------------------------- Warp launches
 
 
+def _launch_camera(kernel, model_id: int, prm: torch.Tensor, points_per_camera: int, x: torch.Tensor, vectors: list):
+    """Launch a camera kernel over the N rows of x with `vectors` (tensors of x's dtype, each with
+    the length of its Warp vectors, 2 or 3, or 0 for scalars) between the arguments every camera
+    kernel starts and ends with -> (valid (N,) bool, Newton iterations (N,) int32)."""
+    n = x.shape[0]
+    valid = torch.empty(n, dtype=torch.bool, device=x.device)
+    iterations = torch.empty(n, dtype=torch.int32, device=x.device)
+    if n:
+        typed = [(t, _VEC[x.dtype][length - 2]) if length else t for t, length in vectors]
+        inputs = [model_id, prm, points_per_camera, *typed, valid, iterations]
+        launch_tensors(kernel, n, inputs, wp_device(x), launch_stream(x))
+    return valid, iterations
+
+
 def launch_project(model_id: int, prm: torch.Tensor, points: torch.Tensor, points_per_camera: int):
     """points (N, 3) contiguous, prm (B, NUM_PARAMS) same dtype/device, N = B * points_per_camera.
 
@@ -97,35 +111,16 @@ def launch_project(model_id: int, prm: torch.Tensor, points: torch.Tensor, point
     n = points.shape[0]
     pixels = torch.empty(n, 2, dtype=points.dtype, device=points.device)
     distance = torch.empty(n, dtype=points.dtype, device=points.device)
-    valid = torch.empty(n, dtype=torch.bool, device=points.device)
-    iterations = torch.empty(n, dtype=torch.int32, device=points.device)
-    if n:
-        v2, v3 = _VEC[points.dtype]
-        launch_tensors(
-            K.project_kernel,
-            n,
-            [model_id, prm, points_per_camera, (points, v3), (pixels, v2), distance, valid, iterations],
-            wp_device(points),
-            launch_stream(points),
-        )
+    vectors = [(points, 3), (pixels, 2), (distance, 0)]  # (distance, 0): a scalar per row
+    valid, iterations = _launch_camera(K.project_kernel, model_id, prm, points_per_camera, points, vectors)
     return pixels, distance, valid, iterations
 
 
 def launch_unproject(model_id: int, prm: torch.Tensor, pixels: torch.Tensor, points_per_camera: int):
     """pixels (N, 2) contiguous -> (dirs (N, 3), valid (N,), Newton iterations (N,) int32)."""
-    n = pixels.shape[0]
-    dirs = torch.empty(n, 3, dtype=pixels.dtype, device=pixels.device)
-    valid = torch.empty(n, dtype=torch.bool, device=pixels.device)
-    iterations = torch.empty(n, dtype=torch.int32, device=pixels.device)
-    if n:
-        v2, v3 = _VEC[pixels.dtype]
-        launch_tensors(
-            K.unproject_kernel,
-            n,
-            [model_id, prm, points_per_camera, (pixels, v2), (dirs, v3), valid, iterations],
-            wp_device(pixels),
-            launch_stream(pixels),
-        )
+    dirs = torch.empty(pixels.shape[0], 3, dtype=pixels.dtype, device=pixels.device)
+    vectors = [(pixels, 2), (dirs, 3)]
+    valid, iterations = _launch_camera(K.unproject_kernel, model_id, prm, points_per_camera, pixels, vectors)
     return dirs, valid, iterations
 
 

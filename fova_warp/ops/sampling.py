@@ -28,6 +28,15 @@ def mode_flag(mode: str) -> int:
     return _MODES[mode]
 
 
+def _run(op, grid: torch.Tensor, coords: torch.Tensor, mode: str) -> torch.Tensor:
+    """A checked sampling call: `op` (`_sample_cube` or `_sample_erp`) at `coords` (no gradient),
+    in grid's dtype; float16 is computed in float32."""
+    nearest = mode_flag(mode)
+    if grid.dtype == torch.float16:
+        return op(grid.float(), coords.detach().float(), nearest).half()
+    return op(grid, coords.detach().to(grid.dtype), nearest)
+
+
 def _vec_arg(t: torch.Tensor, table: dict) -> tuple[torch.Tensor, type]:
     # vec dtypes need a contiguous trailing axis; everything else keeps torch's strides.
     if t.stride(-1) != 1:
@@ -126,10 +135,7 @@ def sample_cube(cube: torch.Tensor, dirs: torch.Tensor, mode: str = "bilinear") 
     if cube.shape[3] != cube.shape[4]:
         raise ValueError(f"cube faces must be square (B, 6, C, W, W), got {tuple(cube.shape)}")
     check_tensor("dirs", dirs, (cube.shape[0], None, 3), device=cube.device)
-    nearest = mode_flag(mode)
-    if cube.dtype == torch.float16:
-        return sample_cube(cube.float(), dirs, mode).half()
-    return _sample_cube(cube, dirs.detach().to(cube.dtype), nearest)
+    return _run(_sample_cube, cube, dirs, mode)
 
 
 # ---------------------------------------------------------------------------------- ERP op
@@ -205,7 +211,4 @@ def sample_erp(erp: torch.Tensor, uv: torch.Tensor, mode: str = "bilinear") -> t
     if erp.shape[3] % 2:
         raise ValueError(f"erp width must be even (pole crossing shifts by W/2), got {erp.shape[3]}")
     check_tensor("uv", uv, (erp.shape[0], None, 2), device=erp.device)
-    nearest = mode_flag(mode)
-    if erp.dtype == torch.float16:
-        return sample_erp(erp.float(), uv, mode).half()
-    return _sample_erp(erp, uv.detach().to(erp.dtype), nearest)
+    return _run(_sample_erp, erp, uv, mode)

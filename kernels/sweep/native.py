@@ -223,31 +223,27 @@ def load_f16x1_row(a: wp.array(dtype=wp.float16), base: int, k: int, stride: int
 
 # Vector atomic adds of `width` consecutive float32 elements starting at i: one 16- or 8-byte
 # reduction on sm_90 and later (Hopper), element-wise atomics on older GPUs, which lack it.
-@wp.func_native(
-    ON_CUDA.format(
+def _red_snippet(width: int) -> str:
+    """The native body of `red_f32x<width>` (width 2 or 4)."""
+    operands = ", ".join(f"%{k + 1}" for k in range(width))
+    values = ", ".join(f'"f"(v[{k}])' for k in range(width))
+    element_wise = f"for (int k = 0; k < {width}; ++k)"
+    return ON_CUDA.format(
         cuda="#if __CUDA_ARCH__ >= 900\n"
-        'asm volatile("red.global.add.v4.f32 [%0], {%1, %2, %3, %4};" :: "l"(a.data + i), '
-        '"f"(v[0]), "f"(v[1]), "f"(v[2]), "f"(v[3]) : "memory");\n'
+        f'asm volatile("red.global.add.v{width}.f32 [%0], {{{operands}}};" :: "l"(a.data + i), '
+        f'{values} : "memory");\n'
         "#else\n"
-        "for (int k = 0; k < 4; ++k) atomicAdd(a.data + i + k, v[k]);\n"
+        f"{element_wise} atomicAdd(a.data + i + k, v[k]);\n"
         "#endif",
-        cpu="for (int k = 0; k < 4; ++k) a.data[i + k] += v[k];",
+        cpu=f"{element_wise} a.data[i + k] += v[k];",
     )
-)
+
+
+@wp.func_native(_red_snippet(4))
 def red_f32x4(a: wp.array(dtype=wp.float32), i: int, v: wp.vec4f): ...
 
 
-@wp.func_native(
-    ON_CUDA.format(
-        cuda="#if __CUDA_ARCH__ >= 900\n"
-        'asm volatile("red.global.add.v2.f32 [%0], {%1, %2};" :: "l"(a.data + i), '
-        '"f"(v[0]), "f"(v[1]) : "memory");\n'
-        "#else\n"
-        "for (int k = 0; k < 2; ++k) atomicAdd(a.data + i + k, v[k]);\n"
-        "#endif",
-        cpu="for (int k = 0; k < 2; ++k) a.data[i + k] += v[k];",
-    )
-)
+@wp.func_native(_red_snippet(2))
 def red_f32x2(a: wp.array(dtype=wp.float32), i: int, v: wp.vec2f): ...
 
 
