@@ -19,7 +19,6 @@ JSON goes to $OUT/gpu_cascade.json when OUT is set.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -29,14 +28,13 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from gpu_model import (  # noqa: E402
     Timer,
+    eager_infer,
     eager_train_step,
     fmt,
     guarded,
     open_run,
-    peak_gib,
     print_table,
     random_inputs,
-    reset_peak,
     run_name,
     write_json,
 )
@@ -85,25 +83,14 @@ def bench_train(cfg: ModelConfig, device: torch.device, timer: Timer, args) -> d
     inputs = random_inputs(cfg, 1, args.views, device, torch.Generator().manual_seed(0))
     step = eager_train_step(model, opt, inputs, amp)
 
-    step()  # cuDNN autotuning, Warp module loads, AdamW state
-    reset_peak(device)
-    times = timer(step, args.iters, args.warmup)
-    return {"ms": statistics.median(times), "min_ms": min(times), "peak_gib": peak_gib(device)}
+    return timer.measure(step, args)
 
 
 def bench_infer(cfg: ModelConfig, dtype: str, device: torch.device, timer: Timer, args) -> dict:
     amp = dtype == "float16"
     model = build_model(cfg).to(device).eval()
     images, valid, poses, _ = random_inputs(cfg, 1, args.views, device, torch.Generator().manual_seed(0))
-
-    def infer() -> None:
-        with torch.no_grad(), torch.autocast(device.type, dtype=torch.float16, enabled=amp):
-            model(images, valid, poses)
-
-    infer()
-    reset_peak(device)
-    times = timer(infer, args.iters, args.warmup)
-    return {"ms": statistics.median(times), "min_ms": min(times), "peak_gib": peak_gib(device)}
+    return timer.measure(eager_infer(model, (images, valid, poses), amp), args)
 
 
 def plan(args, device: torch.device) -> list[tuple[str, str, bool, str, str]]:

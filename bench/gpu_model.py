@@ -78,6 +78,7 @@ class Timer:
     """Median wall time of a callable: CUDA events on the GPU, perf_counter on the CPU."""
 
     def __init__(self, device: torch.device) -> None:
+        self.device = device
         self.cuda = device.type == "cuda"
 
     def sync(self) -> None:
@@ -102,6 +103,15 @@ class Timer:
                 fn()
                 times.append((time.perf_counter() - t0) * 1e3)
         return times
+
+    def measure(self, fn: Callable[[], object], args) -> dict:
+        """A row's time and memory: median and min ms of `fn` over args.iters calls after
+        args.warmup, and their peak memory, once a first untimed call has done what happens once
+        (cuDNN autotuning, Warp module loads, optimiser state)."""
+        fn()
+        reset_peak(self.device)
+        times = self(fn, args.iters, args.warmup)
+        return {"ms": statistics.median(times), "min_ms": min(times), "peak_gib": peak_gib(self.device)}
 
 
 def reset_peak(device: torch.device) -> None:
@@ -201,6 +211,18 @@ def eager_train_step(model, opt, inputs: tuple, amp: bool) -> Callable[[], None]
     return step
 
 
+def eager_infer(model, inputs: tuple, amp: bool) -> Callable[[], None]:
+    """One inference forward on fixed inputs (images, valid, poses), without gradients, in float16
+    autocast when `amp`."""
+    images, valid, poses = inputs
+
+    def infer() -> None:
+        with torch.no_grad(), torch.autocast(images.device.type, dtype=torch.float16, enabled=amp):
+            model(images, valid, poses)
+
+    return infer
+
+
 def bench_train(
     cfg: ModelConfig, b: int, device: torch.device, timer: Timer, args, graph: bool = False, fused: bool = False
 ) -> dict:
@@ -216,10 +238,7 @@ def bench_train(
         graphed = GraphedTrainStep(model, opt, images, valid, poses, gt, autocast_dtype=torch.bfloat16)
         step = functools.partial(graphed, images, valid, poses, gt)
 
-    step()  # first step: cuDNN autotuning, Warp module load, AdamW state
-    reset_peak(device)
-    times = timer(step, args.iters, args.warmup)
-    return {"ms": statistics.median(times), "min_ms": min(times), "peak_gib": peak_gib(device)}
+    return timer.measure(step, args)
 
 
 class StageTimer:
@@ -278,19 +297,10 @@ def bench_infer(
 
     if graph:
         graphed = GraphedInference(model, images, valid, poses, autocast_dtype=torch.float16 if amp else None)
-
-        def infer() -> None:
-            graphed(images, valid, poses)
+        infer = functools.partial(graphed, images, valid, poses)
     else:
-
-        def infer() -> None:
-            with torch.no_grad(), torch.autocast(device.type, dtype=torch.float16, enabled=amp):
-                model(images, valid, poses)
-
-    infer()
-    reset_peak(device)
-    times = timer(infer, args.iters, args.warmup)
-    row = {"ms": statistics.median(times), "min_ms": min(times), "peak_gib": peak_gib(device)}
+        infer = eager_infer(model, (images, valid, poses), amp)
+    row = timer.measure(infer, args)
     if device.type == "cuda" and not graph:  # hooks fire only while a graph is captured
         stages = StageTimer(model)
         start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)

@@ -9,7 +9,17 @@ from typing import Any
 
 import warp as wp
 
-from .geometry import count_seen, culled, ref_ray, tap_sample, tap_scatter, unflatten, view_taps, write_culled
+from .geometry import (
+    count_seen,
+    culled,
+    face_count,
+    ref_ray,
+    source_view_taps,
+    tap_sample,
+    tap_scatter,
+    unflatten,
+    write_culled,
+)
 
 # Backward passes are hand-written scatter kernels, so no adjoint code is generated here.
 wp.set_module_options({"enable_backward": False})
@@ -43,9 +53,7 @@ def sweep_gwc_fwd(
 
     A launch covers threads start .. start + dim - 1 of the whole sweep (the op splits one
     sweep into several CPU launches that run in parallel; one launch on CUDA)."""
-    num_faces = 1
-    if cube != 0:
-        num_faces = 6
+    num_faces = face_count(cube)
     b, f, d, p = unflatten(start + wp.tid(), ref.shape[2], distances.shape[2], num_faces)
     if culled(ref_faces, has_faces, b * num_faces + f):
         write_culled(out, valid, b, f, d, p, num_views, num_faces, per_view)
@@ -63,10 +71,8 @@ def sweep_gwc_fwd(
             scale = scale / type(dist)(n)
     first = bool(True)  # noqa: UP018 (Warp: mutated in a loop, so declared dynamic)
     for v in range(num_views):
-        bv = b * num_views + v
-        srow = bv * num_faces
-        seen, faces, texels, w, corner = view_taps(
-            cube, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
+        srow, seen, faces, texels, w, corner = source_view_taps(
+            cube, rot, trans, point, width, height, src_valid, b, v, num_views, num_faces, has_valid
         )
         if num_views == 1:
             n = wp.where(seen, 1, 0)
@@ -123,9 +129,7 @@ def sweep_variance_fwd(
     summed over a group's channels this is (1/n - 1/n^2) sum_v <y_v, y_v> - (2/n^2)
     sum_{v<w} <y_v, y_w>, so only two sources' taps are ever live at once.
     """
-    num_faces = 1
-    if cube != 0:
-        num_faces = 6
+    num_faces = face_count(cube)
     b, f, d, p = unflatten(start + wp.tid(), ref.shape[2], distances.shape[2], num_faces)
     if culled(ref_faces, has_faces, b * num_faces + f):
         write_culled(out, valid, b, f, d, p, num_views, num_faces, per_view)
@@ -139,10 +143,8 @@ def sweep_variance_fwd(
     inv_cg = one / type(dist)(cg)
     if per_view != 0:
         for v in range(num_views):
-            bv = b * num_views + v
-            srow = bv * num_faces
-            seen, faces, texels, w, corner = view_taps(
-                cube, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
+            srow, seen, faces, texels, w, corner = source_view_taps(
+                cube, rot, trans, point, width, height, src_valid, b, v, num_views, num_faces, has_valid
             )
             orow = srow + f
             valid[orow, d, p] = wp.where(seen, wp.uint8(1), wp.uint8(0))
@@ -162,17 +164,13 @@ def sweep_variance_fwd(
     valid[rrow, d, p] = wp.where(n > 1, wp.uint8(1), wp.uint8(0))
     first = bool(True)  # noqa: UP018 (Warp: mutated in a loop, so declared dynamic)
     for v in range(num_views):
-        bv = b * num_views + v
-        srow = bv * num_faces
-        seen, faces, texels, w, corner = view_taps(
-            cube, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
+        srow, seen, faces, texels, w, corner = source_view_taps(
+            cube, rot, trans, point, width, height, src_valid, b, v, num_views, num_faces, has_valid
         )
         if seen:
             for u in range(v, num_views):
-                bu = b * num_views + u
-                urow = bu * num_faces
-                seen_u, faces_u, texels_u, w_u, corner_u = view_taps(
-                    cube, rot[bu], trans[bu], point, width, height, src_valid, urow, has_valid
+                urow, seen_u, faces_u, texels_u, w_u, corner_u = source_view_taps(
+                    cube, rot, trans, point, width, height, src_valid, b, u, num_views, num_faces, has_valid
                 )
                 if seen_u:
                     coef = cross
@@ -225,9 +223,7 @@ def sweep_gwc_bwd(
     grad_src: wp.array3d(dtype=Any),
 ):
     """Adjoint of `sweep_gwc_fwd` w.r.t. ref and src (gradient buffers in the compute dtype)."""
-    num_faces = 1
-    if cube != 0:
-        num_faces = 6
+    num_faces = face_count(cube)
     b, f, d, p = unflatten(start + wp.tid(), ref.shape[2], distances.shape[2], num_faces)
     if culled(ref_faces, has_faces, b * num_faces + f):
         return
@@ -241,10 +237,8 @@ def sweep_gwc_bwd(
         if n > 0:
             scale = scale / type(dist)(n)
     for v in range(num_views):
-        bv = b * num_views + v
-        srow = bv * num_faces
-        seen, faces, texels, w, corner = view_taps(
-            cube, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
+        srow, seen, faces, texels, w, corner = source_view_taps(
+            cube, rot, trans, point, width, height, src_valid, b, v, num_views, num_faces, has_valid
         )
         orow = rrow
         if per_view != 0:
@@ -285,9 +279,7 @@ def sweep_variance_bwd(
     """Adjoint of `sweep_variance_fwd`: d var / d x_i = 2 (x_i - mean) / n per channel, written
     with y_v = sample_v - ref as d/d sample_v = (2/n) ((1 - 1/n) y_v - (1/n) sum_{u != v} y_u) and
     d/d ref = -(2/n^2) sum_v y_v."""
-    num_faces = 1
-    if cube != 0:
-        num_faces = 6
+    num_faces = face_count(cube)
     b, f, d, p = unflatten(start + wp.tid(), ref.shape[2], distances.shape[2], num_faces)
     if culled(ref_faces, has_faces, b * num_faces + f):
         return
@@ -299,10 +291,8 @@ def sweep_variance_bwd(
     inv_cg = one / type(dist)(cg)
     if per_view != 0:
         for v in range(num_views):
-            bv = b * num_views + v
-            srow = bv * num_faces
-            seen, faces, texels, w, corner = view_taps(
-                cube, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
+            srow, seen, faces, texels, w, corner = source_view_taps(
+                cube, rot, trans, point, width, height, src_valid, b, v, num_views, num_faces, has_valid
             )
             if seen:
                 for g in range(groups):
@@ -319,17 +309,13 @@ def sweep_variance_bwd(
     nf = type(dist)(n)
     two_n = type(dist)(2.0) / nf * inv_cg
     for v in range(num_views):
-        bv = b * num_views + v
-        srow = bv * num_faces
-        seen, faces, texels, w, corner = view_taps(
-            cube, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
+        srow, seen, faces, texels, w, corner = source_view_taps(
+            cube, rot, trans, point, width, height, src_valid, b, v, num_views, num_faces, has_valid
         )
         if seen:
             for u in range(num_views):
-                bu = b * num_views + u
-                urow = bu * num_faces
-                seen_u, faces_u, texels_u, w_u, corner_u = view_taps(
-                    cube, rot[bu], trans[bu], point, width, height, src_valid, urow, has_valid
+                urow, seen_u, faces_u, texels_u, w_u, corner_u = source_view_taps(
+                    cube, rot, trans, point, width, height, src_valid, b, u, num_views, num_faces, has_valid
                 )
                 if seen_u:
                     for g in range(groups):

@@ -160,6 +160,39 @@ def tap_scatter(
 
 
 @wp.func
+def face_count(cube: int):
+    """Faces of an image: 6 for a cube map, 1 for an ERP."""
+    if cube != 0:
+        return 6
+    return 1
+
+
+@wp.func
+def source_view_taps(
+    cube: int,
+    rot: wp.array(dtype=Any),
+    trans: wp.array(dtype=Any),
+    point: Any,
+    width: int,
+    height: int,
+    src_valid: wp.array2d(dtype=wp.uint8),
+    b: int,
+    v: int,
+    num_views: int,
+    num_faces: int,
+    has_valid: int,
+):
+    """`view_taps` of source v of sample b (poses rot/trans[b * V + v]) -> (that source's first
+    face row, seen, faces, texels, weights, corner)."""
+    bv = b * num_views + v
+    srow = bv * num_faces
+    seen, faces, texels, w, corner = view_taps(
+        cube, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
+    )
+    return srow, seen, faces, texels, w, corner
+
+
+@wp.func
 def count_seen(
     cube: int,
     rot: wp.array(dtype=Any),
@@ -175,9 +208,8 @@ def count_seen(
 ):
     n = int(0)  # noqa: UP018 (Warp: mutated in a loop, so declared dynamic)
     for v in range(num_views):
-        bv = b * num_views + v
-        seen, faces, texels, w, corner = view_taps(
-            cube, rot[bv], trans[bv], point, width, height, src_valid, bv * num_faces, has_valid
+        srow, seen, faces, texels, w, corner = source_view_taps(
+            cube, rot, trans, point, width, height, src_valid, b, v, num_views, num_faces, has_valid
         )
         if seen:
             n += 1

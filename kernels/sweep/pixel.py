@@ -9,7 +9,7 @@ from typing import Any
 
 import warp as wp
 
-from .geometry import count_seen, culled, ref_ray, view_taps, write_culled
+from .geometry import count_seen, culled, face_count, ref_ray, source_view_taps, write_culled
 
 # Backward passes are hand-written scatter kernels, so no adjoint code is generated here.
 wp.set_module_options({"enable_backward": False})
@@ -132,9 +132,7 @@ def pixel_kernels(width: int) -> tuple[wp.Kernel, wp.Kernel]:
         out: wp.array4d(dtype=Any),
         valid: wp.array3d(dtype=wp.uint8),
     ):
-        num_faces = 1
-        if cube != 0:
-            num_faces = 6
+        num_faces = face_count(cube)
         npix = ref.shape[1]
         num_d = distances.shape[2]
         b, f, p = unflatten_pixel(start + wp.tid(), npix, num_faces)
@@ -157,10 +155,8 @@ def pixel_kernels(width: int) -> tuple[wp.Kernel, wp.Kernel]:
             acc = zero_g
             n = int(0)  # noqa: UP018 (Warp: mutated in a loop, so declared dynamic)
             for v in range(num_views):
-                bv = b * num_views + v
-                srow = bv * num_faces
-                seen, faces, texels, w, corner = view_taps(
-                    cube, rot[bv], trans[bv], point, width_, height, src_valid, srow, has_valid
+                srow, seen, faces, texels, w, corner = source_view_taps(
+                    cube, rot, trans, point, width_, height, src_valid, b, v, num_views, num_faces, has_valid
                 )
                 if seen:
                     n += 1
@@ -214,9 +210,7 @@ def pixel_kernels(width: int) -> tuple[wp.Kernel, wp.Kernel]:
         grad_ref: wp.array3d(dtype=Any),
         grad_src: wp.array3d(dtype=Any),
     ):
-        num_faces = 1
-        if cube != 0:
-            num_faces = 6
+        num_faces = face_count(cube)
         npix = ref.shape[1]
         num_d = distances.shape[2]
         b, f, p = unflatten_pixel(start + wp.tid(), npix, num_faces)
@@ -240,10 +234,8 @@ def pixel_kernels(width: int) -> tuple[wp.Kernel, wp.Kernel]:
                 if n > 1:
                     sc = scale / type(s)(n)
             for v in range(num_views):
-                bv = b * num_views + v
-                srow = bv * num_faces
-                seen, faces, texels, w, corner = view_taps(
-                    cube, rot[bv], trans[bv], point, width_, height, src_valid, srow, has_valid
+                srow, seen, faces, texels, w, corner = source_view_taps(
+                    cube, rot, trans, point, width_, height, src_valid, b, v, num_views, num_faces, has_valid
                 )
                 if seen:
                     orow = rrow
