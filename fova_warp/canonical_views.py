@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from fova_warp.cameras import Cube, Equirect, KannalaBrandt, load_camera
+from fova_warp.data.folder import decode_image_file
 from fova_warp.figures import cube_cross
 from fova_warp.ops.warping import era_rotations, warp_image, warp_to_canonical
 
@@ -80,21 +81,40 @@ def write_png(path: Path, rgb: np.ndarray) -> Path:
     return path
 
 
-def load_input(image_path: str, calib_path: str) -> tuple[torch.Tensor, object]:
-    """An image file and its calibration -> `(1, 3, H, W)` float32 RGB and its camera (resized to the image)."""
-    bgr = cv2.imread(image_path, cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise SystemExit(f"--image: cannot read {image_path}")
+def load_input(image_path: str | Path, calib_path: str | Path) -> tuple[torch.Tensor, object]:
+    """An image file and its calibration -> `(1, 3, H, W)` float32 RGB and its camera.
+
+    DatasetFileError names an unreadable or truncated image, CalibrationError a malformed
+    calibration; an image whose size is not the calibration's is refused (ValueError naming both
+    sizes), as `predict` refuses it: a calibration of another resolution may be of another camera.
+    """
+    bgr = decode_image_file(Path(image_path), flags=cv2.IMREAD_COLOR)
     rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).astype(np.float32) / 255
     camera = load_camera(calib_path)
     h, w = rgb.shape[:2]
     if (camera.width, camera.height) != (w, h):
-        camera = camera.resized(w, h)  # normalised intrinsics: the same rays at the image's size
+        raise ValueError(
+            f"image {image_path} is {h}x{w} (H, W) but its calibration {calib_path} is "
+            f"{camera.height}x{camera.width}; resize the calibration with camera.resized(...)"
+        )
     return torch.from_numpy(rgb.transpose(2, 0, 1).copy())[None], camera
+
+
+# The largest ERP height: the test pattern is a (2 size, 4 size) ERP built in float64 working
+# arrays (about 0.3 KB a pixel at its peak, some 3 GB at 2048), and a larger view shows nothing
+# a screen could.
+MAX_SIZE = 2048
+
+
+def check_view_size(size: int) -> None:
+    """ValueError unless `size` (the ERP height) is an even integer in [4, MAX_SIZE]."""
+    if isinstance(size, bool) or not isinstance(size, int) or size < 4 or size % 2 or size > MAX_SIZE:
+        raise ValueError(f"size must be an even integer in [4, {MAX_SIZE}] (the ERP height), got {size!r}")
 
 
 def synthetic_input(size: int) -> tuple[torch.Tensor, object]:
     """The labelled sphere pattern seen by `fisheye_190(size)`: `(1, 3, size, size)` and the camera."""
+    check_view_size(size)
     pattern = torch.from_numpy(checker_pattern_erp(2 * size, 4 * size))[None]
     camera = fisheye_190(size)
     fisheye, _ = warp_image(pattern, Equirect(4 * size, 2 * size), camera)
@@ -105,6 +125,7 @@ def write_canonical_views(image: torch.Tensor, camera: object, out: Path, *, siz
     """`image (1, 3, H, W)` from `camera` -> input.png, erp.png and cube.png (a cross), and their
     `_era` twins under one random ERA rotation seeded by `seed`; returns the paths written.
     The ERP is `size` x 2 `size`, the cube faces `size` / 2."""
+    check_view_size(size)
     written = [write_png(out / "input.png", image[0].numpy())]
     pose = torch.eye(4, dtype=torch.float64)[None]
     era = era_rotations(1, generator=torch.Generator().manual_seed(seed))

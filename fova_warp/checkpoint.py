@@ -16,6 +16,10 @@ import torch
 FORMAT = "fova_warp/1"
 
 
+class CheckpointError(ValueError):
+    """A checkpoint file that cannot be read or does not fit its model; the message names the file."""
+
+
 def save_checkpoint(state: dict[str, Any], path: str | Path) -> Path:
     """Write `state` to `path` through a temporary file and a rename, so a crash never leaves half a
     file at `path`. A process killed mid-write (SIGKILL) cannot remove its temporary file; the next
@@ -50,7 +54,7 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:
-        raise ValueError(f"checkpoint {path} could not be read ({type(exc).__name__}: {exc})") from exc
+        raise CheckpointError(f"checkpoint {path} could not be read ({type(exc).__name__}: {exc})") from exc
     if not isinstance(state, dict) or state.get("format") != FORMAT:
-        raise ValueError(f"checkpoint {path} is not a fova_warp checkpoint (expected format {FORMAT!r})")
+        raise CheckpointError(f"checkpoint {path} is not a fova_warp checkpoint (expected format {FORMAT!r})")
     return state

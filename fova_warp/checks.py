@@ -13,6 +13,17 @@ import torch
 
 FLOATS = (torch.float16, torch.float32, torch.float64)
 GEOMETRY_FLOATS = (torch.float32, torch.float64)
+# Where the Warp kernels run: a tensor elsewhere (meta, mps, ...) has no memory they can read.
+KERNEL_DEVICES = ("cpu", "cuda")
+
+
+def check_device(name: str, t: torch.Tensor) -> torch.Tensor:
+    """Check `t` lives on a device the kernels run on (`KERNEL_DEVICES`)."""
+    if t.device.type not in KERNEL_DEVICES:
+        raise ValueError(
+            f"{name} must be on a {' or '.join(KERNEL_DEVICES)} device (the kernels run there), got {t.device}"
+        )
+    return t
 
 
 def check_tensor(
@@ -26,6 +37,7 @@ def check_tensor(
         raise ValueError(f"{name} must have shape {want}, got {tuple(t.shape)}")
     if t.dtype not in dtypes:
         raise TypeError(f"{name} must have dtype in {[str(d) for d in dtypes]}, got {t.dtype}")
+    check_device(name, t)
     if device is not None and t.device != device:
         raise ValueError(f"{name} must be on {device} like the other inputs, got {t.device}")
     return t

@@ -20,6 +20,15 @@ from fova_warp.run_config import EvalConfig, run_config_from_dict
 from fova_warp.schema import ConfigError, from_dict
 
 
+def _default_out(checkpoint: Path) -> Path:
+    """Where results go without --out: in the run folder (given itself, or its checkpoints/X.pt),
+    else beside the checkpoint file (never the working directory)."""
+    if checkpoint.is_dir():
+        return checkpoint / "eval"
+    folder = checkpoint.parent
+    return (folder.parent if folder.name == "checkpoints" else folder) / "eval"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m fova_warp.evaluate", description=__doc__.split("\n")[0])
     p.add_argument("--checkpoint", required=True, help="a checkpoint file or a run folder")
@@ -38,9 +47,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         cfg = replace(cfg, eval=ev)
         specs = args.data or list(cfg.data.test)
-        ckpt_path = Path(args.checkpoint)
-        run_dir = ckpt_path if ckpt_path.is_dir() else ckpt_path.parent.parent
-        out = Path(args.out) if args.out else run_dir / "eval"
+        out = Path(args.out) if args.out else _default_out(Path(args.checkpoint))
         results = evaluate_checkpoint(cfg, args.checkpoint, specs)
     except (ConfigError, FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -7,13 +7,25 @@ optional `--config FILE`, and `--set key.path=value` overrides, applied in that 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from fova_warp.data.presets import PRESETS
 from fova_warp.models.config import ModelConfig
 from fova_warp.schema import ConfigError, from_dict, merge, parse_override, read_yaml, to_dict
+
+
+def _positive(key: str, value: float) -> None:
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{key} must be finite and > 0, got {value}")
+
+
+def _at_least(key: str, value: int, low: int) -> None:
+    if value < low:
+        raise ValueError(f"{key} must be >= {low}, got {value}")
 
 
 @dataclass(frozen=True)
@@ -35,6 +47,33 @@ class DataConfig:
     color_jitter: float = 0.2
     """Brightness/contrast/saturation jitter range shared by the views of a sample (0 disables)."""
 
+    def __post_init__(self) -> None:
+        if self.num_views < 2:
+            raise ValueError(f"num_views must be >= 2 (a reference and a source), got {self.num_views}")
+        _at_least("workers", self.workers, 0)
+        for key in ("train_size", "test_size"):
+            if getattr(self, key) is not None:
+                _at_least(key, getattr(self, key), 1)
+        if not 0 <= self.color_jitter < 1:
+            raise ValueError(f"color_jitter must be in [0, 1), got {self.color_jitter}")
+        for key, spec in [("train", self.train), *((f"test[{i}]", s) for i, s in enumerate(self.test))]:
+            self._check_spec(key, spec)
+
+    def _check_spec(self, key: str, spec: str) -> None:
+        """A `kind:where` spec; a synthetic one must name a preset with at least `num_views` views
+        (what else a dataset holds is only known once it is opened)."""
+        kind, sep, where = spec.partition(":")
+        if not sep or not where:
+            raise ValueError(f"{key} must look like kind:where (synthetic:PRESET, folder:PATH, ...), got {spec!r}")
+        if kind != "synthetic":
+            return
+        if where not in PRESETS:
+            raise ValueError(f"{key}: unknown synthetic preset {where!r}; valid presets: {', '.join(sorted(PRESETS))}")
+        if PRESETS[where].num_views < self.num_views:
+            raise ValueError(
+                f"num_views={self.num_views} but {key} {spec!r} has {PRESETS[where].num_views} views per sample"
+            )
+
 
 @dataclass(frozen=True)
 class OptimConfig:
@@ -49,6 +88,17 @@ class OptimConfig:
     """Learning-rate factor at each milestone."""
     grad_clip: float | None = None
     """Clip the gradient norm to this value (None: no clipping)."""
+
+    def __post_init__(self) -> None:
+        _positive("lr", self.lr)
+        _positive("gamma", self.gamma)
+        if self.grad_clip is not None:
+            _positive("grad_clip", self.grad_clip)
+        if not (math.isfinite(self.weight_decay) and self.weight_decay >= 0):
+            raise ValueError(f"weight_decay must be finite and >= 0, got {self.weight_decay}")
+        for i, m in enumerate(self.milestones):
+            if not 0 < m <= 1:
+                raise ValueError(f"milestones[{i}] must be a fraction of the steps in (0, 1], got {m}")
 
 
 @dataclass(frozen=True)
@@ -100,6 +150,13 @@ class EvalConfig:
     figures: int = 1
     """Figure PNGs written per test set."""
 
+    def __post_init__(self) -> None:
+        _at_least("figures", self.figures, 0)
+        if self.max_samples is not None:
+            _at_least("max_samples", self.max_samples, 1)
+        if self.clamp is not None and not 0 <= self.clamp[0] < self.clamp[1]:
+            raise ValueError(f"clamp must be [lo, hi] with 0 <= lo < hi, got {list(self.clamp)}")
+
 
 @dataclass(frozen=True)
 class RunConfig:
@@ -135,5 +192,26 @@ def run_config_from_dict(data: dict) -> RunConfig:
     return from_dict(RunConfig, data, "saved config")
 
 
+# What `--resume RUN --set KEY=VALUE` may change: the learning rate (to recover from a diverging
+# run) and how long the run goes on. Everything else would make the checkpoint's state mean
+# something else (another model, other data), so it needs a new run.
+RESUMABLE_KEYS = ("optim.lr", "train.steps", "train.max_minutes")
+
+
+def resume_overrides(cfg: RunConfig, overrides: Sequence[str]) -> RunConfig:
+    """A resumed run's `cfg` with `key=value` overrides of `RESUMABLE_KEYS` applied (validated
+    like `compose`); ConfigError naming any other key."""
+    merged = to_dict(cfg)
+    for text in overrides:
+        update = parse_override(text)
+        key = text.split("=", 1)[0].strip()
+        if key not in RESUMABLE_KEYS:
+            raise ConfigError(
+                f"--set {key}: a resumed run can change only {', '.join(RESUMABLE_KEYS)}; start a new run instead"
+            )
+        merged = merge(merged, update)
+    return from_dict(RunConfig, merged, "config")
+
+
 __all__ = ["RunConfig", "DataConfig", "OptimConfig", "TrainConfig", "EvalConfig", "compose", "ConfigError"]
-__all__ += ["run_config_from_dict", "to_dict"]
+__all__ += ["RESUMABLE_KEYS", "resume_overrides", "run_config_from_dict", "to_dict"]

@@ -16,9 +16,10 @@ from pathlib import Path
 import yaml
 
 from fova_warp.ablation import run_ablation
-from fova_warp.checkpoint import load_checkpoint
+from fova_warp.checkpoint import CheckpointError, load_checkpoint
+from fova_warp.data.folder import DatasetFileError
 from fova_warp.evaluation import evaluate_run
-from fova_warp.run_config import compose, run_config_from_dict, to_dict
+from fova_warp.run_config import compose, resume_overrides, run_config_from_dict, to_dict
 from fova_warp.runtime import process_rank, shutdown_distributed
 from fova_warp.schema import ConfigError
 from fova_warp.training import TrainingInterrupted, TrainingStopped, make_run_dir, train
@@ -30,7 +31,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--data", default=None, help="dataset preset (synthetic, scannet, ddad, matterport360, kitti360)")
     p.add_argument("--config", default=None, help="a YAML file merged over the presets")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run from its last checkpoint")
+    p.add_argument(
+        "--resume",
+        default=None,
+        metavar="RUN_DIR",
+        help="continue a run from its last checkpoint (--set may change optim.lr, train.steps, train.max_minutes)",
+    )
     p.add_argument("--ablation", choices=["era", "cube_padding", "sampling"], default=None)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="seeds of an --ablation")
     p.add_argument("--no-eval", action="store_true", help="skip the zero-shot evaluation at the end")
@@ -44,9 +50,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.resume:
             run_dir = Path(args.resume)
             state = load_checkpoint(run_dir / "checkpoints" / "last.pt")
-            cfg = run_config_from_dict(state["run_config"])
-            if args.overrides:
-                raise ConfigError("--set cannot change a resumed run; start a new run instead")
+            cfg = resume_overrides(run_config_from_dict(state["run_config"]), args.overrides)
         else:
             cfg = compose(args.preset, args.data, args.config, args.overrides)
             run_dir = None
@@ -66,7 +70,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except TrainingInterrupted as exc:  # a clean stop asked for by the user: exit 0, evaluate nothing
         print(exc)
         return 0
-    except (ConfigError, TrainingStopped, FileNotFoundError) as exc:
+    except (ConfigError, TrainingStopped, FileNotFoundError, CheckpointError, DatasetFileError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     finally:

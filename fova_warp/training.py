@@ -9,6 +9,7 @@ from __future__ import annotations
 import signal
 import time
 from collections import Counter
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -20,12 +21,13 @@ from tqdm import tqdm
 
 from fova_warp.cameras import Cube, Equirect
 from fova_warp.checkpoint import load_checkpoint, save_checkpoint
+from fova_warp.data.folder import DatasetFileError
 from fova_warp.data.registry import open_dataset
 from fova_warp.data.sample import Batch, collate_samples
 from fova_warp.losses import distance_loss
 from fova_warp.models import build_model
 from fova_warp.pipeline import CanonicalBatch, canonical_camera, to_canonical
-from fova_warp.run_config import RunConfig, to_dict
+from fova_warp.run_config import RESUMABLE_KEYS, RunConfig, to_dict
 from fova_warp.runtime import autocast_dtype, barrier, init_distributed, pick_device
 from fova_warp.schema import ConfigError
 
@@ -207,19 +209,75 @@ def _rng_state(era_gen: torch.Generator) -> dict[str, torch.Tensor]:
     return state
 
 
-def _stop_if_non_finite(loss, grad_norm, step: int, last_path: Path, run_dir: Path, bar) -> None:
+def recovery_hint(cfg: RunConfig, last_path: Path, run_dir: Path, history: Sequence[dict] = ()) -> str:
+    """What a stopped run keeps and the command that continues it with a lower learning rate
+    (a new run when no good checkpoint was written yet): the rate a resume raised it from, if one
+    did (`history`), else a tenth of this one."""
+    earlier = [h["old"] for h in history if h["key"] == "optim.lr" and h["old"] is not None and h["old"] < cfg.optim.lr]
+    lower = f"optim.lr={earlier[-1] if earlier else cfg.optim.lr / 10:g}"
+    if last_path.is_file():
+        return (
+            f"the last good checkpoint {last_path} is kept; continue it with a lower learning rate: "
+            f"python -m fova_warp.train --resume {run_dir} --set {lower}"
+        )
+    return f"no good checkpoint was written; start a new run with a lower learning rate (--set {lower})"
+
+
+def _stop_if_non_finite(loss, grad_norm, step: int, hint: Callable[[], str], bar) -> None:
     """Raise TrainingStopped for a non-finite loss or gradient norm (either may be None: not checked)."""
     if loss is not None and not torch.isfinite(loss):
         bar.close()
-        raise TrainingStopped(
-            f"loss became non-finite ({loss.item()}) at step {step}; the last good checkpoint "
-            f"{last_path} is kept (resume with --resume {run_dir} after lowering optim.lr?)"
-        )
+        raise TrainingStopped(f"loss became non-finite ({loss.item()}) at step {step}; {hint()}")
     if grad_norm is not None and not torch.isfinite(grad_norm):
         bar.close()
-        raise TrainingStopped(
-            f"gradients became non-finite at step {step}; the last good checkpoint {last_path} is kept"
-        )
+        raise TrainingStopped(f"gradients became non-finite at step {step}; {hint()}")
+
+
+# A checkpoint is kept only while every parameter stays within this factor of the initial
+# weights' largest magnitude (and at least of 1): a diverging step (too high a learning rate) can
+# leave finite but huge weights whose next loss is the first non-finite one, and such weights must
+# never replace the last good checkpoint. Healthy training moves weights by far less.
+_WEIGHT_GROWTH = 1e4
+
+
+def weight_bound(model: torch.nn.Module) -> float:
+    """The largest |parameter| a kept checkpoint may hold, from `model`'s initial weights."""
+    largest = max((float(p.detach().abs().max()) for p in model.parameters() if p.numel()), default=0.0)
+    return _WEIGHT_GROWTH * max(1.0, largest)
+
+
+def weights_problem(model: torch.nn.Module, bound: float) -> str | None:
+    """Why `model`'s state must not be checkpointed (non-finite values, a parameter above
+    `bound`), or None when it is sane."""
+    for name, t in model.state_dict().items():
+        if t.is_floating_point() and t.numel() and not bool(torch.isfinite(t).all()):
+            return f"{name} holds non-finite values"
+    largest = max((float(p.detach().abs().max()) for p in model.parameters() if p.numel()), default=0.0)
+    if largest > bound:
+        return f"max |param| is {largest:.3g}, above {bound:.3g} ({_WEIGHT_GROWTH:g}x the initial weights' largest)"
+    return None
+
+
+def _config_changes(saved: dict, cfg: RunConfig, step: int) -> list[dict]:
+    """The `RESUMABLE_KEYS` a resumed run changes, as checkpoint history entries."""
+    now = to_dict(cfg)
+    changes = []
+    for key in RESUMABLE_KEYS:
+        part, name = key.split(".")
+        old, new = saved.get(part, {}).get(name), now[part][name]
+        if old != new:
+            changes.append({"step": step, "key": key, "old": old, "new": new})
+    return changes
+
+
+def _set_lr(opt: torch.optim.Optimizer, sched: torch.optim.lr_scheduler.MultiStepLR, lr: float) -> None:
+    """A resumed run's new base learning rate, decayed by the milestones already passed."""
+    passed = sum(n for m, n in sched.milestones.items() if m <= sched.last_epoch)
+    for group in opt.param_groups:
+        group["initial_lr"] = lr
+        group["lr"] = lr * sched.gamma**passed
+    sched.base_lrs = [lr] * len(opt.param_groups)
+    sched._last_lr = [group["lr"] for group in opt.param_groups]
 
 
 def _plain_lr(state: dict) -> dict:
@@ -270,8 +328,11 @@ def train(
 ) -> Path:
     """Train `cfg` into `run_dir` (resuming from `run_dir/checkpoints/last.pt` if `resume`).
 
-    Returns the path of the final checkpoint. Raises `TrainingStopped` on a non-finite loss,
-    leaving the last good checkpoint in place.
+    Returns the path of the final checkpoint. Raises `TrainingStopped` on a non-finite loss or
+    gradient, or weights that are no longer sane (`weights_problem`), leaving the last good
+    checkpoint in place; its message names the resume command that lowers `optim.lr`. A resume
+    may change `RESUMABLE_KEYS` (a new `optim.lr` replaces the schedule's base rate); each change
+    is appended to the checkpoint's `history` as `{step, key, old, new}`.
     """
     rank, world, local_rank = init_distributed()
     device = pick_device(cfg.train.device, local_rank)
@@ -282,16 +343,19 @@ def train(
             f"train.freeze_bn false; got device {device}, {world} process(es), canonical {cfg.model.canonical!r}"
         )
     ckpt_dir = run_dir / "checkpoints"
-    if rank == 0:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
 
     torch.manual_seed(cfg.train.seed)
-    dataset = open_dataset(cfg.data.train, cfg.data, split="train", rank=rank, world=world)
+    try:
+        dataset = open_dataset(cfg.data.train, cfg.data, split="train", rank=rank, world=world)
+    except (ConfigError, DatasetFileError):
+        raise
+    except ValueError as exc:  # e.g. data.num_views above the folder's group size
+        raise ConfigError(f"data.train={cfg.data.train!r}: {exc}") from exc
     order = EpochOrder(len(dataset), cfg.train.batch_size, cfg.train.seed, rank, world)
     camera = canonical_camera(cfg.model.canonical, cfg.model.height, cfg.model.width)
 
     model = build_model(cfg.model).to(device)
+    bound = weight_bound(model)
     adamw = _adamw_flags(device, graphs)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay, **adamw)
     total = cfg.train.steps  # re-fitted to train.max_minutes early in the run (_fit_budget), at most this
@@ -304,6 +368,7 @@ def train(
     step = 0
     seconds_before = 0.0  # training-loop time of the segments before a resume
     fit_budget = cfg.train.max_minutes is not None
+    history: list[dict] = []
     if resume:
         state = load_checkpoint(ckpt_dir / "last.pt", map_location="cpu")
         model.load_state_dict(state["model"])
@@ -320,10 +385,26 @@ def train(
         if state.get("planned_steps") is not None:  # the interrupted run had fitted its budget:
             total = min(int(state["planned_steps"]), total)  # keep its plan and its moved milestones
             fit_budget = False
+        changes = _config_changes(state.get("run_config", {}), cfg, step)
+        if any(c["key"] == "optim.lr" for c in changes):
+            _set_lr(opt, sched, cfg.optim.lr)
+        history = [*state.get("history", []), *changes]
+    # the run folder appears only once the run can start: a failed start leaves nothing behind
+    if rank == 0:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
     net = distribute(model, device, local_rank, world)
 
     def checkpoint(path_step: int) -> Path:
         path = ckpt_dir / "last.pt"
+        # every rank checks (DDP keeps their weights equal), so all stop together before the barrier
+        problem = weights_problem(model, bound)
+        if problem is not None:
+            bar.close()
+            raise TrainingStopped(
+                f"the weights after step {path_step} are not sane ({problem}), so no checkpoint was "
+                f"written for them; {hint()}"
+            )
         if rank == 0:
             save_checkpoint(
                 {
@@ -337,6 +418,7 @@ def train(
                     "step": path_step,
                     "planned_steps": total if total != cfg.train.steps else None,
                     "train_seconds": seconds_before + time.monotonic() - started,  # every segment's loop
+                    "history": history,  # the keys a resume changed: [{step, key, old, new}, ...]
                 },
                 path,
             )
@@ -348,6 +430,7 @@ def train(
     started = time.monotonic()
     first_step = step
     last_path = ckpt_dir / "last.pt"
+    hint = lambda: recovery_hint(cfg, last_path, run_dir, history)  # noqa: E731
     graphed = None
     rate_from: tuple[int, float] | None = None
     try:
@@ -371,10 +454,10 @@ def train(
                     # the step (update included) has run when the loss is seen: a non-finite one
                     # stops the run before the next checkpoint, so the last good one is kept
                     loss, parts, grad_norm = graphed(canon.images, canon.valid, canon.canon_to_world, canon.gt)
-                    _stop_if_non_finite(loss, grad_norm, step, last_path, run_dir, bar)
+                    _stop_if_non_finite(loss, grad_norm, step, hint, bar)
                 else:
                     loss, parts = step_loss(net, canon, freeze_bn=cfg.train.freeze_bn, amp_dtype=amp_dtype)
-                    _stop_if_non_finite(loss, None, step, last_path, run_dir, bar)
+                    _stop_if_non_finite(loss, None, step, hint, bar)
                     opt.zero_grad(set_to_none=True)
                     scaler.scale(loss).backward()
                     scaler.unscale_(opt)
@@ -383,7 +466,7 @@ def train(
                     if cfg.optim.grad_clip is not None:
                         torch.nn.utils.clip_grads_with_norm_(model.parameters(), cfg.optim.grad_clip, grad_norm)
                     if not use_scaler:  # the scaler skips steps with non-finite gradients itself
-                        _stop_if_non_finite(None, grad_norm, step, last_path, run_dir, bar)
+                        _stop_if_non_finite(None, grad_norm, step, hint, bar)
                     scaler.step(opt)
                     scaler.update()
                 sched.step()

@@ -12,7 +12,7 @@ import argparse
 from collections.abc import Sequence
 from pathlib import Path
 
-from fova_warp.canonical_views import load_input, synthetic_input, write_canonical_views
+from fova_warp.canonical_views import check_view_size, load_input, synthetic_input, write_canonical_views
 
 
 def main(argv: Sequence[str] | None = None) -> list[Path]:
@@ -26,12 +26,17 @@ def main(argv: Sequence[str] | None = None) -> list[Path]:
     args = p.parse_args(argv)
     if (args.image is None) != (args.calib is None):
         p.error("--image and --calib go together")
-    if args.size < 4 or args.size % 2:
-        p.error("--size must be an even integer >= 4")
-    if args.image is None:
-        image, camera = synthetic_input(args.size)
-    else:
-        image, camera = load_input(args.image, args.calib)
+    try:
+        check_view_size(args.size)
+    except ValueError as exc:
+        p.error(f"--{exc}")
+    try:
+        if args.image is None:
+            image, camera = synthetic_input(args.size)
+        else:
+            image, camera = load_input(args.image, args.calib)
+    except (FileNotFoundError, ValueError) as exc:  # DatasetFileError, CalibrationError, a size mismatch
+        p.exit(2, f"error: {exc}\n")
     written = write_canonical_views(image, camera, Path(args.out), size=args.size, seed=args.seed)
     for path in written:
         print(path)

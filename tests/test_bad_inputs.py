@@ -23,11 +23,22 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
+import torch
 
+from fova_warp import build_cost_volume, load_model
 from fova_warp.cameras import CalibrationError, load_camera, read_colmap_cameras
+from fova_warp.canonical_views import load_input
+from fova_warp.checkpoint import CheckpointError, save_checkpoint
 from fova_warp.data.ddad import DDADDataset
 from fova_warp.data.folder import DatasetFileError, FolderDataset, read_image
 from fova_warp.data.synth import main as synth_main
+from fova_warp.evaluate import main as evaluate_main
+from fova_warp.models import build_model
+from fova_warp.ops.sampling import sample_cube, sample_erp
+from fova_warp.run_config import compose, to_dict
+from fova_warp.schema import ConfigError
+from fova_warp.train import main as train_main
+from fova_warp.viz import main as viz_main
 
 
 @dataclass(frozen=True)
@@ -206,6 +217,55 @@ def folder_with_distance_pickle(root: Path) -> Path:
     return folder_with_distance(root, lambda path: np.save(path, np.array(RunsShell(command), dtype=object)))
 
 
+# A model small enough to build in a moment on the CPU, with no evaluation sets.
+TINY = ["model.height=32", "model.width=64", "model.num_hypotheses=8", "data.test=[]", "train.max_minutes=null"]
+
+
+def train_argv(root: Path, *overrides: str) -> list[str]:
+    """`python -m fova_warp.train` arguments for a tiny run whose runs_dir is root/runs."""
+    argv = ["--no-eval", "--set", f"runs_dir={root / 'runs'}"]
+    for text in (*TINY, *overrides):
+        argv += ["--set", text]
+    return argv
+
+
+def write_checkpoint(path: Path, *model_overrides: str) -> Path:
+    """A tiny model's checkpoint at `path`; `model_overrides` change its model_config after the
+    weights were taken (a file whose config and weights disagree)."""
+    cfg = compose("small", overrides=TINY)
+    model = build_model(cfg.model)
+    model_config = to_dict(compose("small", overrides=[*TINY, *model_overrides]).model)
+    state = {"run_config": to_dict(cfg), "model_config": model_config, "model": model.state_dict(), "step": 0}
+    return save_checkpoint(state, path)
+
+
+def run_with_checkpoint(root: Path, cut: int) -> list[str]:
+    """`--resume` arguments of a run folder whose checkpoints/last.pt lost its last `cut` bytes."""
+    run = root / "runs" / "run-1"
+    truncated(write_checkpoint(run / "checkpoints" / "last.pt"), cut)
+    return ["--resume", str(run), "--no-eval"]
+
+
+def evaluate_folder_argv(root: Path, pose: str) -> list[str]:
+    ckpt = write_checkpoint(root / "lone" / "x.pt")
+    ds = folder_with_pose(root, pose)
+    return ["--checkpoint", str(ckpt), "--data", f"folder:{ds}", "--max-samples", "1"]
+
+
+def viz_argv(root: Path, calib: str, image_size: tuple[int, int] = (48, 64)) -> list[str]:
+    image = write_image_file(root / "photo.png", *image_size)
+    cam = write_text(root / "cam.yaml", calib)
+    return ["--image", str(image), "--calib", str(cam), "--out", str(root / "viz"), "--size", "16"]
+
+
+PINHOLE = CAMERA_HEAD + "fx: 50\nfy: 50\ncx: 31.5\ncy: 23.5\n"
+NAN_POSE = "1 0 0 nan 0 1 0 0 0 0 1 0 0 0 0 1"
+
+
+def on_meta(*shapes: tuple[int, ...]) -> list[torch.Tensor]:
+    return [torch.empty(s, device="meta") for s in shapes]
+
+
 CASES = [
     # --- item 1: data files are never unpickled
     Case(
@@ -373,6 +433,167 @@ CASES = [
 ]
 
 
+CASES += [
+    # --- training config: refused by the config (the key named), before any run folder exists
+    *[
+        Case(
+            f"config_{what}_is_refused_by_key",
+            lambda root, o=override: [o],
+            lambda overrides: compose("small", overrides=overrides),
+            ConfigError,
+            names,
+        )
+        for what, override, names in [
+            (
+                "unknown_synthetic_preset",
+                "data.train=synthetic:no-such-preset",
+                ("train", "no-such-preset", "erp-test"),
+            ),
+            ("one_view", "data.num_views=1", ("config.data", "num_views", "got 1")),
+            ("more_views_than_the_preset", "data.num_views=5", ("num_views=5", "indoor-pinhole-train", "2 views")),
+            ("nan_learning_rate", "optim.lr=.nan", ("config.optim", "lr", "nan")),
+            ("negative_learning_rate", "optim.lr=-0.001", ("config.optim", "lr", "-0.001")),
+            ("zero_learning_rate", "optim.lr=0", ("config.optim", "lr", "0.0")),
+            ("negative_weight_decay", "optim.weight_decay=-1", ("config.optim", "weight_decay")),
+            ("zero_gamma", "optim.gamma=0", ("config.optim", "gamma")),
+            ("milestone_past_the_end", "optim.milestones=[0.5, 1.5]", ("config.optim", "milestones[1]", "1.5")),
+            ("negative_workers", "data.workers=-1", ("config.data", "workers")),
+            ("jitter_of_one", "data.color_jitter=1.0", ("config.data", "color_jitter")),
+            ("test_spec_without_kind", "data.test=[erp-test]", ("config.data", "test[0]", "kind:where")),
+            ("empty_eval_clamp", "eval.clamp=[5, 1]", ("config.eval", "clamp")),
+            ("negative_figures", "eval.figures=-1", ("config.eval", "figures")),
+        ]
+    ],
+    Case(
+        "train_with_an_unknown_preset_exits_2_and_leaves_no_run_folder",
+        lambda root: train_argv(root, "data.train=synthetic:no-such-preset"),
+        lambda argv: run_cli(train_main, argv),
+        CliFailed,
+        ("rc 2", "no-such-preset", "valid presets"),
+        never_written=("runs",),
+    ),
+    Case(
+        "train_whose_batch_outgrows_the_dataset_leaves_no_run_folder",
+        lambda root: train_argv(root, f"data.train=folder:{folder_with_image(root, '.png', 0)}", "train.batch_size=4"),
+        lambda argv: run_cli(train_main, argv),
+        CliFailed,
+        ("rc 2", "train.batch_size=4", "1 samples"),
+        never_written=("runs",),
+    ),
+    Case(
+        "train_resume_may_not_change_the_model",
+        lambda root: [*run_with_checkpoint(root, 0), "--set", "model.num_hypotheses=16"],
+        lambda argv: run_cli(train_main, argv),
+        CliFailed,
+        ("rc 2", "model.num_hypotheses", "optim.lr"),
+    ),
+    # --- checkpoints: a truncated one, one whose config and weights disagree
+    Case(
+        "train_resume_of_a_truncated_checkpoint_exits_2_naming_it",
+        lambda root: run_with_checkpoint(root, 2000),
+        lambda argv: run_cli(train_main, argv),
+        CliFailed,
+        ("rc 2", "last.pt", "could not be read"),
+    ),
+    Case(
+        "checkpoint_whose_weights_do_not_fit_its_model_config_names_file_and_keys",
+        lambda root: write_checkpoint(root / "lone" / "x.pt", "model.refine=true"),
+        load_model,
+        CheckpointError,
+        ("x.pt", "model_config", "missing", "refine"),
+    ),
+    Case(
+        "evaluate_of_a_checkpoint_whose_weights_do_not_fit_exits_2_naming_it",
+        lambda root: (
+            ["--checkpoint", str(write_checkpoint(root / "lone" / "x.pt", "model.refine=true")), "--data"]
+            + [f"folder:{folder_with_image(root, '.png', 0)}"]
+        ),
+        lambda argv: run_cli(evaluate_main, argv),
+        CliFailed,
+        ("rc 2", "x.pt", "missing"),
+        never_written=("lone/eval", "eval"),
+    ),
+    # --- a dataset file's error through the command lines
+    Case(
+        "train_on_a_folder_with_a_nan_pose_exits_2_naming_the_file",
+        lambda root: train_argv(root, f"data.train=folder:{folder_with_pose(root, NAN_POSE)}"),
+        lambda argv: run_cli(train_main, argv),
+        CliFailed,
+        ("rc 2", "frames.txt", "line 3"),
+        never_written=("runs",),
+    ),
+    Case(
+        "evaluate_on_a_folder_with_a_nan_pose_exits_2_naming_the_file",
+        lambda root: evaluate_folder_argv(root, NAN_POSE),
+        lambda argv: run_cli(evaluate_main, argv),
+        CliFailed,
+        ("rc 2", "frames.txt", "line 3"),
+        never_written=("lone/eval", "eval"),
+    ),
+    # --- viz: the same rules as predict
+    Case(
+        "viz_with_a_malformed_calibration_exits_2_naming_it",
+        lambda root: viz_argv(root, "model: pinhole\nwidth: 64\n"),
+        lambda argv: run_cli(viz_main, argv),
+        CliFailed,
+        ("rc 2", "cam.yaml"),
+        never_written=("viz",),
+    ),
+    Case(
+        "viz_refuses_an_image_of_another_size_than_its_calibration",
+        lambda root: viz_argv(root, PINHOLE, (24, 32)),
+        lambda argv: run_cli(viz_main, argv),
+        CliFailed,
+        ("rc 2", "photo.png", "24x32", "cam.yaml", "48x64"),
+        never_written=("viz",),
+    ),
+    Case(
+        "viz_size_beyond_the_maximum_is_refused_before_allocating",
+        lambda root: ["--out", str(root / "viz"), "--size", "100000"],
+        lambda argv: run_cli(viz_main, argv),
+        CliFailed,
+        ("rc 2", "--size", "2048", "100000"),
+        never_written=("viz",),
+    ),
+    Case(
+        "viz_input_that_is_not_an_image_is_a_dataset_file_error",
+        lambda root: (write_text(root / "photo.png", "not an image"), write_text(root / "cam.yaml", PINHOLE)),
+        lambda paths: load_input(*paths),
+        DatasetFileError,
+        ("photo.png", "not an image"),
+    ),
+    Case(
+        "viz_input_truncated_image_is_refused_by_name",
+        lambda root: (truncated(write_image_file(root / "photo.jpg"), 300), write_text(root / "cam.yaml", PINHOLE)),
+        lambda paths: load_input(*paths),
+        DatasetFileError,
+        ("photo.jpg", "truncated"),
+    ),
+    # --- tensors the kernels cannot read
+    Case(
+        "cost_volume_on_the_meta_device_names_the_argument_and_the_devices",
+        lambda root: [*on_meta((1, 8, 4, 8), (1, 2, 8, 4, 8), (1, 2, 4, 4)), torch.ones(2, device="meta")],
+        lambda args: build_cost_volume(*args),
+        ValueError,
+        ("ref_feat", "meta", "cpu", "cuda"),
+    ),
+    Case(
+        "sample_cube_on_the_meta_device_names_the_argument_and_the_devices",
+        lambda root: on_meta((1, 6, 2, 4, 4), (1, 5, 3)),
+        lambda args: sample_cube(*args),
+        ValueError,
+        ("cube", "meta", "cpu", "cuda"),
+    ),
+    Case(
+        "sample_erp_on_the_meta_device_names_the_argument_and_the_devices",
+        lambda root: on_meta((1, 2, 4, 8), (1, 5, 2)),
+        lambda args: sample_erp(*args),
+        ValueError,
+        ("erp", "meta", "cpu", "cuda"),
+    ),
+]
+
+
 def snapshot(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
@@ -395,3 +616,15 @@ def test_bad_input_is_refused_by_name_and_loses_nothing(case: Case, tmp_path: Pa
     assert not lost, f"files lost or changed: {lost}"
     for p in case.never_written:
         assert not (tmp_path / p).exists(), f"{p} was written"
+
+
+def test_evaluate_of_a_checkpoint_outside_a_run_folder_writes_beside_it(tmp_path, monkeypatch):
+    ckpt = write_checkpoint(tmp_path / "lone" / "x.pt")
+    ds = folder_with_distance(tmp_path, lambda path: np.save(path, np.full((48, 64), 2.0, np.float32)))
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    with contextlib.redirect_stdout(io.StringIO()):
+        run_cli(evaluate_main, ["--checkpoint", ckpt, "--data", f"folder:{ds}", "--max-samples", "1"])
+    assert (tmp_path / "lone" / "eval" / "metrics.json").is_file()
+    assert not list(work.iterdir())  # nothing in the working directory

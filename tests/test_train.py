@@ -18,7 +18,7 @@ import torch.multiprocessing as mp
 
 from fova_warp.checkpoint import load_checkpoint, save_checkpoint
 from fova_warp.data.prerender import build_preset
-from fova_warp.run_config import compose
+from fova_warp.run_config import compose, run_config_from_dict
 from fova_warp.schema import ConfigError
 from fova_warp.training import TrainingStopped, _adamw_flags, _set_adamw_flags, train
 
@@ -203,6 +203,72 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tiny_data, tmp
     after = load_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt")
     assert after["step"] == 2
     assert all(torch.equal(good[k], after["model"][k]) for k in good)
+
+
+def _train_cli(capsys, *argv: str) -> tuple[int, str]:
+    """`python -m fova_warp.train ARGV` in this process: (exit code, stderr)."""
+    from fova_warp.train import main
+
+    capsys.readouterr()
+    rc = main([str(a) for a in argv])
+    return rc, capsys.readouterr().err
+
+
+def _tiny_sets(tiny_data: Path, runs_dir: Path, *overrides: str) -> list[str]:
+    sets = ["model.height=32", "model.width=64", "model.num_hypotheses=8", f"data.train=folder:{tiny_data}"]
+    sets += ["data.test=[]", "train.max_minutes=null", "train.checkpoint_every=1", f"runs_dir={runs_dir}", *overrides]
+    return [a for text in sets for a in ("--set", text)]
+
+
+def test_a_diverging_learning_rate_keeps_a_sane_checkpoint_and_the_suggested_resume_recovers(
+    tiny_data, tmp_path, capsys
+):
+    import re
+
+    from fova_warp.models import build_model, load_model
+    from fova_warp.training import weight_bound
+
+    # from the start: the first update blows the weights up, and no checkpoint may keep them
+    rc, err = _train_cli(
+        capsys, "--no-eval", *_tiny_sets(tiny_data, tmp_path / "fresh", "optim.lr=1e30", "train.steps=2")
+    )
+    assert rc == 2 and "not sane" in err and "start a new run with a lower learning rate" in err, err
+    assert not list((tmp_path / "fresh").glob("*/checkpoints/last.pt"))
+
+    rc, err = _train_cli(capsys, "--no-eval", *_tiny_sets(tiny_data, tmp_path / "runs", "train.steps=2"))
+    assert rc == 0, err
+    (run,) = (tmp_path / "runs").iterdir()
+    last = run / "checkpoints" / "last.pt"
+    good = load_checkpoint(last)
+    # a resume that raises the rate diverges; the step-2 checkpoint stays, and the message names
+    # the command that continues it at the rate it was raised from
+    rc, err = _train_cli(capsys, "--resume", run, "--no-eval", "--set", "optim.lr=1e30", "--set", "train.steps=4")
+    assert rc == 2 and "not sane" in err, err
+    kept = load_checkpoint(last)
+    assert kept["step"] == 2 and all(torch.equal(good["model"][k], kept["model"][k]) for k in good["model"])
+    cfg = run_config_from_dict(kept["run_config"])
+    torch.manual_seed(cfg.train.seed)
+    bound = weight_bound(build_model(cfg.model))
+    assert max(float(p.detach().abs().max()) for p in load_model(last).parameters()) < bound
+    command = re.search(r"python -m fova_warp\.train (--resume \S+ --set optim\.lr=\S+)", err)
+    assert command is not None, err
+    assert command.group(1) == f"--resume {run} --set optim.lr=0.0003"
+
+    rc, err = _train_cli(capsys, *command.group(1).split(), "--no-eval", "--set", "train.steps=3")
+    assert rc == 0, err
+    rc, err = _train_cli(capsys, "--resume", run, "--no-eval", "--set", "optim.lr=1e-4", "--set", "train.steps=4")
+    assert rc == 0, err
+    state = load_checkpoint(last)
+    assert state["step"] == 4
+    assert state["history"] == [
+        {"step": 2, "key": "train.steps", "old": 2, "new": 3},
+        {"step": 3, "key": "optim.lr", "old": 3e-4, "new": 1e-4},
+        {"step": 3, "key": "train.steps", "old": 3, "new": 4},
+    ]
+    # the new base rate under the schedule: the first run's milestones (steps 1 and 2) have passed
+    assert [g["lr"] for g in state["optimizer"]["param_groups"]] == [pytest.approx(1e-4 * cfg.optim.gamma**2)]
+    assert state["run_config"]["optim"]["lr"] == 1e-4
+    assert all(torch.isfinite(t).all() for t in state["model"].values() if t.is_floating_point())
 
 
 def _launch(tiny_data: Path, run_dir: Path, steps: int) -> subprocess.Popen:

@@ -16,7 +16,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from fova_warp.checkpoint import load_checkpoint
+from fova_warp.checkpoint import CheckpointError, load_checkpoint
 from fova_warp.models.cascade import CascadeFovaDepth
 from fova_warp.models.config import PRESETS, ModelConfig, model_preset
 from fova_warp.models.fova import FovaDepth
@@ -65,12 +65,35 @@ def load_model(checkpoint: str | Path | dict[str, Any], map_location: str | torc
     raises `fova_warp.schema.ConfigError` (a ValueError) listing the valid keys.
     """
     state = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint, map_location=map_location)
+    what = "checkpoint" if isinstance(checkpoint, dict) else f"checkpoint {checkpoint}"
     for key in ("model_config", "model"):
         if key not in state:
-            raise ValueError(f"checkpoint has no {key!r} entry (keys: {sorted(state)})")
+            raise CheckpointError(f"{what} has no {key!r} entry (keys: {sorted(state)})")
     config = dataclasses.replace(
-        from_dict(ModelConfig, dict(state["model_config"]), "model_config"), resnet_weights=None
+        from_dict(ModelConfig, dict(state["model_config"]), f"{what}: model_config"), resnet_weights=None
     )
     model = build_model(config)
+    problem = _state_mismatch(model.state_dict(), state["model"])
+    if problem:
+        raise CheckpointError(f"{what}: its weights do not fit its model_config ({config.architecture}): {problem}")
     model.load_state_dict(state["model"])
     return model.to(map_location).eval()
+
+
+def _state_mismatch(expected: dict[str, torch.Tensor], got: dict[str, Any], show: int = 3) -> str:
+    """The missing and unexpected keys and the shape differences of `got` against `expected`
+    (the first `show` of each, with their counts); "" when they fit."""
+
+    def first(items: list[str], label: str) -> str:
+        more = f" and {len(items) - show} more" if len(items) > show else ""
+        return f"{len(items)} {label}: {', '.join(items[:show])}{more}"
+
+    missing = [k for k in expected if k not in got]
+    unexpected = [k for k in got if k not in expected]
+    shapes = [
+        f"{k} {tuple(got[k].shape)} in the file, {tuple(t.shape)} in the model"
+        for k, t in expected.items()
+        if k in got and tuple(getattr(got[k], "shape", ())) != tuple(t.shape)
+    ]
+    parts = [(missing, "missing"), (unexpected, "unexpected"), (shapes, "of another shape")]
+    return "; ".join(first(items, label) for items, label in parts if items)

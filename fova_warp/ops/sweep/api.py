@@ -11,7 +11,7 @@ import weakref
 import torch
 
 from fova_warp._warp import WP_DTYPE, launch_stream, launch_tensors, wp_device
-from fova_warp.checks import check_floating, check_mask
+from fova_warp.checks import check_device, check_floating, check_mask
 from fova_warp.kernels import sweep as _k
 
 from .common import FUSIONS, compute_dtype
@@ -230,6 +230,7 @@ def _check_features(ref_feat: object, src_feats: object) -> tuple[bool, int, int
         raise TypeError(f"ref_feat must be a torch.Tensor, got {type(ref_feat).__name__}")
     if not isinstance(src_feats, torch.Tensor):
         raise TypeError(f"src_feats must be a torch.Tensor, got {type(src_feats).__name__}")
+    check_device("ref_feat", ref_feat)
     if ref_feat.dtype not in _FLOATS:
         raise TypeError(f"ref_feat must be float16, float32 or float64, got {ref_feat.dtype}")
     if src_feats.dtype != ref_feat.dtype:
