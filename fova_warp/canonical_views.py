@@ -100,16 +100,19 @@ def load_input(image_path: str | Path, calib_path: str | Path) -> tuple[torch.Te
     return torch.from_numpy(rgb.transpose(2, 0, 1).copy())[None], camera
 
 
-# The largest ERP height: the test pattern is a (2 size, 4 size) ERP built in float64 working
-# arrays (about 0.3 KB a pixel at its peak, some 3 GB at 2048), and a larger view shows nothing
-# a screen could.
+# The largest ERP height: the test pattern is a (2 size, 4 size) ERP whose working arrays take
+# about 50 bytes a pixel (a process peaks near 1 GB at 1024, some 2 GB at 2048: memory grows with
+# the square of the size), and a larger view shows nothing a screen could.
 MAX_SIZE = 2048
 
 
 def check_view_size(size: int) -> None:
     """ValueError unless `size` (the ERP height) is an even integer in [4, MAX_SIZE]."""
     if isinstance(size, bool) or not isinstance(size, int) or size < 4 or size % 2 or size > MAX_SIZE:
-        raise ValueError(f"size must be an even integer in [4, {MAX_SIZE}] (the ERP height), got {size!r}")
+        raise ValueError(
+            f"size must be an even integer in [4, {MAX_SIZE}] (the ERP height; memory grows with its "
+            f"square, some 2 GB at {MAX_SIZE}), got {size!r}"
+        )
 
 
 def synthetic_input(size: int) -> tuple[torch.Tensor, object]:

@@ -193,7 +193,9 @@ def run_config_from_dict(data: dict) -> RunConfig:
 
 
 # What `--resume RUN --set KEY=VALUE` may change: the learning rate (to recover from a diverging
-# run) and how long the run goes on. Everything else would make the checkpoint's state mean
+# run; the schedule's milestones already passed still apply) and how long the run goes on (its
+# milestones stay at the steps the run placed them; a run that fitted its length to
+# train.max_minutes keeps that plan). Everything else would make the checkpoint's state mean
 # something else (another model, other data), so it needs a new run.
 RESUMABLE_KEYS = ("optim.lr", "train.steps", "train.max_minutes")
 

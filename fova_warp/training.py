@@ -249,10 +249,13 @@ def weight_bound(model: torch.nn.Module) -> float:
 def weights_problem(model: torch.nn.Module, bound: float) -> str | None:
     """Why `model`'s state must not be checkpointed (non-finite values, a parameter above
     `bound`), or None when it is sane."""
-    for name, t in model.state_dict().items():
-        if t.is_floating_point() and t.numel() and not bool(torch.isfinite(t).all()):
-            return f"{name} holds non-finite values"
-    largest = max((float(p.detach().abs().max()) for p in model.parameters() if p.numel()), default=0.0)
+    # one device-to-host read per question, not one per tensor (NaN and inf survive amax)
+    floats = {k: t for k, t in model.state_dict().items() if t.is_floating_point() and t.numel()}
+    if floats and not bool(torch.isfinite(torch.stack([t.abs().amax().float() for t in floats.values()])).all()):
+        name = next(k for k, t in floats.items() if not bool(torch.isfinite(t).all()))
+        return f"{name} holds non-finite values"
+    params = [p.detach().abs().amax().float() for p in model.parameters() if p.numel()]
+    largest = float(torch.stack(params).max()) if params else 0.0
     if largest > bound:
         return f"max |param| is {largest:.3g}, above {bound:.3g} ({_WEIGHT_GROWTH:g}x the initial weights' largest)"
     return None
@@ -386,6 +389,12 @@ def train(
             total = min(int(state["planned_steps"]), total)  # keep its plan and its moved milestones
             fit_budget = False
         changes = _config_changes(state.get("run_config", {}), cfg, step)
+        replanned = [c["key"] for c in changes if c["key"].startswith("train.")]
+        if replanned and state.get("planned_steps") is not None:
+            raise ConfigError(
+                f"{', '.join(replanned)}: this run fitted its schedule to train.max_minutes "
+                f"({state['planned_steps']} steps) and a resume keeps that plan; start a new run for another length"
+            )
         if any(c["key"] == "optim.lr" for c in changes):
             _set_lr(opt, sched, cfg.optim.lr)
         history = [*state.get("history", []), *changes]

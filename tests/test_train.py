@@ -271,6 +271,17 @@ def test_a_diverging_learning_rate_keeps_a_sane_checkpoint_and_the_suggested_res
     assert all(torch.isfinite(t).all() for t in state["model"].values() if t.is_floating_point())
 
 
+def test_a_resume_may_not_change_the_length_of_a_run_that_fitted_it_to_its_time_budget(tiny_data, tmp_path):
+    cfg = _cfg(tiny_data, tmp_path, steps=1, checkpoint_every=1)
+    last = train(cfg, tmp_path / "run", progress=False)
+    state = load_checkpoint(last)
+    save_checkpoint({**state, "planned_steps": 1}, last)  # as a run cut to its budget leaves it
+    longer = replace(cfg, train=replace(cfg.train, steps=3))
+    with pytest.raises(ConfigError, match=r"train.steps: this run fitted its schedule .* \(1 steps\)"):
+        train(longer, tmp_path / "run", resume=True, progress=False)
+    assert load_checkpoint(last)["step"] == 1
+
+
 def _launch(tiny_data: Path, run_dir: Path, steps: int) -> subprocess.Popen:
     args = [
         sys.executable, "-m", "fova_warp.train", "--no-eval", "--set", "model.height=32", "--set", "model.width=64",
