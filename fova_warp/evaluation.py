@@ -18,12 +18,14 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from fova_warp.checkpoint import load_checkpoint
 from fova_warp.data.registry import open_dataset
 from fova_warp.data.sample import collate_samples
 from fova_warp.figures import write_sample_figures
 from fova_warp.metrics import METRIC_KEYS, depth_metrics
 from fova_warp.models import FovaDepth, load_model
-from fova_warp.pipeline import canonical_camera, full_size_prediction, to_canonical, to_reference_camera
+from fova_warp.pipeline import full_size_prediction, model_normalises, predict_reference
+from fova_warp.release import is_release_checkpoint, load_release_checkpoint
 from fova_warp.run_config import RunConfig
 from fova_warp.runtime import pick_device
 
@@ -53,25 +55,27 @@ def evaluate_dataset(
     *,
     progress: bool = True,
 ) -> dict:
-    """Metrics of `model` on dataset `spec`; returns summary, per-image rows and figure material."""
+    """Metrics of `model` on dataset `spec`; returns summary, per-image rows and figure material.
+
+    The prediction is `pipeline.predict_reference`'s (the model's own canonical size and
+    normalisation: a release file's table, else the checkpoint's `train.normalise_baseline`;
+    `cfg.train.normalise_baseline` only for a model that carries neither).
+    """
+    carries = hasattr(model, "normalise_baseline") or hasattr(model, "release")
+    normalise = model_normalises(model) if carries else cfg.train.normalise_baseline
     model.eval()
     dataset = open_dataset(spec, cfg.data, split="test")
-    camera = canonical_camera(cfg.model.canonical, cfg.model.height, cfg.model.width)
-    coarse_camera = canonical_camera(cfg.model.canonical, cfg.model.height // 4, cfg.model.width // 4)
     count = len(dataset) if cfg.eval.max_samples is None else min(len(dataset), cfg.eval.max_samples)
     rows, gts, gt_maps, figures = [], [], [], []
     for i in tqdm(range(count), desc=f"eval {spec}", unit="sample", disable=not progress):
         batch = collate_samples([dataset[i]])
         if batch.distances is None:
             raise ValueError(f"dataset {spec!r} sample {batch.names[0]!r} has no ground-truth distance")
-        canon = to_canonical(batch, camera, era=False, normalise=cfg.train.normalise_baseline, device=device)
-        out = model(canon.images, canon.valid, canon.canon_to_world)
-        coarse = to_reference_camera(out["coarse"].float(), coarse_camera, batch, canon).cpu()
-        if out["refined"] is None:  # no refinement network (refine: false, 360mvsnet): coarse is final
-            refined = coarse
+        pred = predict_reference(model, batch, device=device, normalise=normalise)
+        canon, out, camera = pred["canon"], pred["out"], pred["camera"]
+        coarse, refined = pred["coarse"].cpu(), pred["refined"].cpu()
+        if out["refined"] is None:
             out = {**out, "refined": full_size_prediction(out)}  # figures draw the full-size map
-        else:
-            refined = to_reference_camera(out["refined"].float(), camera, batch, canon).cpu()
         gt = batch.distances[:, 0].float()
         gt_maps.append(gt)
         row = {"name": batch.names[0]}
@@ -187,6 +191,24 @@ def evaluate_run(cfg: RunConfig, checkpoint: Path, run_dir: Path) -> dict:
     return results
 
 
-def load_model_from(checkpoint: str | Path, device: torch.device) -> FovaDepth:
-    """FovaDepth with the weights of a checkpoint, on `device`, in eval mode."""
-    return load_model(checkpoint).to(device).eval()
+def load_model_from(
+    checkpoint: str | Path, device: torch.device, *, canonical_size: tuple[int, int] | None = None
+) -> FovaDepth:
+    """The model of a checkpoint (ours: a file or run folder; or an authors' release .ckpt), on
+    `device`, in eval mode, carrying how it was trained for `pipeline.predict_reference`.
+
+    canonical_size: `(height, width)` of the canonical representation to run at (for the cube
+        `(face, face)`); None keeps the checkpoint's (a release file: its table's).
+    Ours get `model.normalise_baseline` from the run's `train.normalise_baseline`; a release
+    file's model has `model.release` (its key set and whether it normalises).
+    """
+    height, width = canonical_size if canonical_size is not None else (None, None)
+    if is_release_checkpoint(checkpoint):
+        return load_release_checkpoint(checkpoint, height=height, width=width).to(device).eval()
+    state = load_checkpoint(checkpoint)
+    if canonical_size is not None and "model_config" in state:
+        state = {**state, "model_config": {**state["model_config"], "height": height, "width": width}}
+    model = load_model(state)
+    run = state.get("run_config")
+    model.normalise_baseline = bool(run["train"].get("normalise_baseline", True)) if run else True
+    return model.to(device).eval()

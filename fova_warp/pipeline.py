@@ -116,6 +116,48 @@ def to_reference_camera(
     return back * canon.baseline.to(back.dtype).view(-1, 1, 1, 1)
 
 
+def canonical_cameras(model: torch.nn.Module) -> tuple[Equirect | Cube, Equirect | Cube]:
+    """The canonical camera of `model.config` and its quarter-resolution twin (the coarse output)."""
+    cfg = model.config
+    return (
+        canonical_camera(cfg.canonical, cfg.height, cfg.width),
+        canonical_camera(cfg.canonical, cfg.height // 4, cfg.width // 4),
+    )
+
+
+def model_normalises(model: torch.nn.Module) -> bool:
+    """Whether `model` was trained on baseline-normalised scenes: a release checkpoint's table
+    (`model.release`), else `model.normalise_baseline` (set by `evaluation.load_model_from` from the
+    run's `train.normalise_baseline`), else True (the training default)."""
+    release = getattr(model, "release", None)
+    if release is not None:
+        return bool(release.normalize_baseline)
+    return bool(getattr(model, "normalise_baseline", True))
+
+
+def predict_reference(
+    model: torch.nn.Module, batch: Batch, *, device: torch.device | str, normalise: bool | None = None
+) -> dict:
+    """The one inference path of predict, evaluate and the library: `batch`'s views into the
+    model's canonical representation (no ERA; normalised as the model was trained unless
+    `normalise` says otherwise), the model, and both outputs warped back to the reference camera.
+
+    Returns coarse and refined `(B, 1, h, w)` metres at the reference camera's full resolution
+    (NaN unknown; refined is the coarse map where the model has no refinement network), the
+    `CanonicalBatch`, the model's raw output dict and the canonical camera.
+    """
+    camera, coarse_camera = canonical_cameras(model)
+    normalise = model_normalises(model) if normalise is None else normalise
+    canon = to_canonical(batch, camera, era=False, normalise=normalise, device=device)
+    out = model(canon.images, canon.valid, canon.canon_to_world)
+    coarse = to_reference_camera(out["coarse"].float(), coarse_camera, batch, canon)
+    if out["refined"] is None:  # no refinement network (refine: false, 360mvsnet): coarse is final
+        refined = coarse
+    else:
+        refined = to_reference_camera(out["refined"].float(), camera, batch, canon)
+    return {"coarse": coarse, "refined": refined, "canon": canon, "out": out, "camera": camera}
+
+
 def full_size_prediction(out: dict) -> torch.Tensor:
     """The model's final canonical distance at full canonical resolution.
 

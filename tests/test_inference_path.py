@@ -1,0 +1,154 @@
+"""One inference path: predict and evaluate agree on a pair; release files and ours in every command."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from test_release import formula_state_dict
+
+from fova_warp.cameras import save_camera
+from fova_warp.checkpoint import save_checkpoint
+from fova_warp.data.folder import FolderDataset
+from fova_warp.data.prerender import build_preset
+from fova_warp.evaluate import main as evaluate_main
+from fova_warp.evaluation import evaluate_dataset, load_model_from
+from fova_warp.metrics import depth_metrics
+from fova_warp.models import build_model
+from fova_warp.predict import main as predict_main
+from fova_warp.prediction import predict
+from fova_warp.run_config import compose, to_dict
+
+SMALL = ["model.height=32", "model.width=64", "model.num_hypotheses=16", "data.test=[]", "eval.figures=0"]
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("pair")
+    return build_preset("fisheye-test", root / "data", num=1, width=64, height=64, progress=False)
+
+
+def _our_checkpoint(path: Path, normalise: bool) -> Path:
+    cfg = compose("small", overrides=[*SMALL, f"train.normalise_baseline={str(normalise).lower()}"])
+    torch.manual_seed(0)
+    model = build_model(cfg.model)
+    return save_checkpoint({"run_config": to_dict(cfg), **model.checkpoint_state()}, path)
+
+
+def _write_view(folder: Path, name: str, image: torch.Tensor, camera, pose: torch.Tensor) -> list[str]:
+    img = (image.permute(1, 2, 0).numpy()[..., ::-1] * 255 + 0.5).astype(np.uint8)
+    cv2.imwrite(str(folder / f"{name}.png"), img)
+    save_camera(camera, folder / f"{name}.yaml")
+    np.savetxt(folder / f"{name}_pose.txt", pose.numpy())
+    return [str(folder / f"{name}.png"), str(folder / f"{name}.yaml"), str(folder / f"{name}_pose.txt")]
+
+
+@pytest.mark.parametrize("normalise", [False, True], ids=["metric", "baseline-normalised"])
+def test_predict_and_evaluate_give_the_same_abs_rel_on_a_pair(pair, tmp_path, normalise):
+    ckpt = _our_checkpoint(tmp_path / "c.pt", normalise)
+    model = load_model_from(ckpt, torch.device("cpu"))
+    assert model.normalise_baseline is normalise
+    cfg = compose("small", overrides=SMALL)  # the opposite default must not leak in: the model carries its own
+    cfg = replace(cfg, train=replace(cfg.train, normalise_baseline=not normalise))
+    row = evaluate_dataset(model, cfg, f"folder:{pair}", torch.device("cpu"), progress=False)["rows"][0]
+    sample = FolderDataset(pair)[0]
+    views = [(sample.images[k], sample.cameras[k], sample.cam_to_world[k].double()) for k in range(2)]
+    result = predict(model, views)
+    gt = sample.distances[0, 0].float()[None, None]
+    abs_rel = float(depth_metrics(result["distance"][None, None], gt)["abs_rel"])
+    assert abs(abs_rel - row["abs_rel"]) < 1e-3, (abs_rel, row["abs_rel"])
+    flipped = predict(model, views, normalise=not normalise)["distance"]
+    assert not torch.allclose(flipped, result["distance"], equal_nan=True)  # the setting matters
+
+
+def test_predict_cli_writes_every_output_at_a_chosen_canonical_size(pair, tmp_path):
+    ckpt = _our_checkpoint(tmp_path / "c.pt", False)
+    sample = FolderDataset(pair)[0]
+    views = tmp_path / "views"
+    views.mkdir()
+    ref = _write_view(views, "ref", sample.images[0], sample.cameras[0], sample.cam_to_world[0])
+    src = _write_view(views, "src", sample.images[1], sample.cameras[1], sample.cam_to_world[1])
+    out = tmp_path / "out"
+    args = ["--checkpoint", str(ckpt), "--ref", *ref, "--src", *src, "--device", "cpu"]
+    assert predict_main([*args, "--out", str(out), "--canonical-size", "64", "128", "--depth", "z"]) == 0
+    for name in ("z_depth.npy", "z_depth_mm.png", "z_depth_color.png", "valid.png", "confidence.npy", "points.ply"):
+        assert (out / name).is_file(), name
+    meta = json.loads((out / "outputs.json").read_text())
+    assert meta["canonical_size"] == [64, 128] and meta["depth"] == "z_depth"
+    assert meta["baseline_normalised"] is False
+    conf = np.load(out / "confidence.npy")
+    ok = np.isfinite(conf)
+    assert ok.mean() > 0.5 and (conf[ok] >= 1 / 16 - 1e-5).all() and (conf[ok] <= 1 + 1e-5).all()
+    z = np.load(out / "z_depth.npy")
+    mm = cv2.imread(str(out / "z_depth_mm.png"), cv2.IMREAD_UNCHANGED)
+    good = np.isfinite(z)
+    np.testing.assert_allclose(mm[good] / 1000.0, np.clip(z[good], 0, 65.535), atol=1e-3)
+    assert (cv2.imread(str(out / "valid.png"), cv2.IMREAD_UNCHANGED) > 0).sum() == good.sum()
+
+
+def test_predict_checks_out_and_images_before_loading_the_model(pair, tmp_path, capsys):
+    sample = FolderDataset(pair)[0]
+    ref = _write_view(tmp_path, "ref", sample.images[0], sample.cameras[0], sample.cam_to_world[0])
+    src = _write_view(tmp_path, "src", sample.images[1], sample.cameras[1], sample.cam_to_world[1])
+    taken = tmp_path / "taken"
+    taken.write_text("x")
+    missing_ckpt = ["--checkpoint", str(tmp_path / "none.pt")]
+    assert predict_main([*missing_ckpt, "--ref", *ref, "--src", *src, "--out", str(taken)]) == 2
+    assert "is an existing file" in capsys.readouterr().err
+    folder_image = [str(tmp_path), *ref[1:]]
+    assert predict_main([*missing_ckpt, "--ref", *folder_image, "--src", *src, "--out", str(tmp_path / "o")]) == 2
+    assert "not a file" in capsys.readouterr().err
+    jpg = tmp_path / "cut.jpg"
+    ok, data = cv2.imencode(".jpg", (sample.images[0].permute(1, 2, 0).numpy() * 255).astype(np.uint8))
+    jpg.write_bytes(data.tobytes()[: len(data) // 2])
+    assert predict_main([*missing_ckpt, "--ref", str(jpg), *ref[1:], "--src", *src, "--out", str(tmp_path / "o")]) == 2
+    assert "cut.jpg" in capsys.readouterr().err
+
+
+def _release_file(path: Path) -> Path:
+    torch.save({"state_dict": dict(formula_state_dict("erp-2image")), "epoch": 0}, path)
+    return path
+
+
+@pytest.mark.slow
+def test_a_release_checkpoint_runs_in_predict_and_evaluate(pair, tmp_path):
+    ckpt = _release_file(tmp_path / "erp_scannet.ckpt")
+    sample = FolderDataset(pair)[0]
+    ref = _write_view(tmp_path, "ref", sample.images[0], sample.cameras[0], sample.cam_to_world[0])
+    src = _write_view(tmp_path, "src", sample.images[1], sample.cameras[1], sample.cam_to_world[1])
+    cmd = [sys.executable, "-m", "fova_warp.predict", "--checkpoint", str(ckpt), "--ref", *ref, "--src", *src]
+    cmd += ["--out", str(tmp_path / "out"), "--canonical-size", "64", "128", "--device", "cpu"]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    meta = json.loads((tmp_path / "out" / "outputs.json").read_text())
+    assert meta["baseline_normalised"] is True and meta["canonical_size"] == [64, 128]
+    assert np.isfinite(np.load(tmp_path / "out" / "distance.npy")).mean() > 0.5
+    model = load_model_from(ckpt, torch.device("cpu"), canonical_size=(64, 128))
+    assert model.release.name == "erp-2image" and model.config.height == 64
+    args = ["--checkpoint", str(ckpt), "--data", f"folder:{pair}", "--device", "cpu", "--out", str(tmp_path / "ev")]
+    assert evaluate_main(args) == 0
+    assert (tmp_path / "ev" / f"eval-folder_{str(pair).replace('/', '_')}" / "metrics.json").is_file()
+
+
+def test_device_cuda_without_a_gpu_names_the_option(tmp_path, capsys):
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    args = ["--checkpoint", "x", "--data", "folder:y", "--device", "cuda"]
+    ckpt = _our_checkpoint(tmp_path / "c.pt", False)
+    args[1] = str(ckpt)
+    assert evaluate_main(args) == 2
+    assert "no CUDA device is available; use --device cpu" in capsys.readouterr().err
+
+
+def test_help_prints_no_cuda_driver_warning():
+    run = subprocess.run([sys.executable, "-m", "fova_warp.predict", "--help"], capture_output=True, text=True)
+    assert run.returncode == 0
+    assert "CUDA driver" not in run.stdout + run.stderr
+    assert "repeat --src" in run.stdout and "confidence" in run.stdout
