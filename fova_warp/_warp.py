@@ -12,6 +12,8 @@ import contextlib
 import ctypes
 import functools
 import os
+import sys
+import tempfile
 import threading
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -20,7 +22,33 @@ import torch
 import warp as wp
 
 wp.config.log_level = wp.LOG_WARNING
-wp.init()
+_NO_DRIVER = b"Could not find or load the NVIDIA CUDA driver"
+
+
+def _init_warp() -> None:
+    """wp.init(), without the line Warp's native start-up prints (C stderr, no config silences
+    it) when there is no CUDA driver: torch already finds no CUDA there, and a command that asks
+    for CUDA says so itself. Every other line of the start-up reaches stderr unchanged."""
+    if torch.cuda.is_available():
+        wp.init()
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as caught:
+        os.dup2(caught.fileno(), 2)
+        try:
+            wp.init()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        caught.seek(0)
+        kept = [line for line in caught.read().splitlines(keepends=True) if _NO_DRIVER not in line]
+    if kept:
+        sys.stderr.buffer.write(b"".join(kept))
+        sys.stderr.flush()
+
+
+_init_warp()
 
 # Warp's scalar type for each torch dtype the kernels take
 WP_DTYPE = {

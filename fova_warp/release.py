@@ -155,6 +155,11 @@ def _read(source: str | Path | Mapping[str, Any], mmap: bool = False) -> Mapping
     return source
 
 
+def read_release_state_dict(source: str | Path | Mapping[str, Any]) -> Mapping[str, Any]:
+    """The release's state_dict (keys "network.*") of a .ckpt path, its loaded dict or itself."""
+    return _read(source)
+
+
 def is_release_checkpoint(path_or_mapping: str | Path | Mapping[str, Any]) -> bool:
     """Whether this is a release checkpoint: a Lightning dict whose "state_dict" keys all start with
     "network." and include the release's feature stem (or such a state_dict itself)."""

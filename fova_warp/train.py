@@ -30,6 +30,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--data", default=None, help="dataset preset (synthetic, scannet, ddad, matterport360, kitti360)")
     p.add_argument("--config", default=None, help="a YAML file merged over the presets")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument(
+        "--init-from", default=None, metavar="FILE",
+        help="start from the weights of a checkpoint (ours or an authors' release .ckpt; optimiser fresh); "
+        "the run's model config must match the file's but for the canonical size",
+    )  # fmt: skip
     p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run from its last checkpoint")
     p.add_argument("--ablation", choices=["era", "cube_padding", "sampling"], default=None)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="seeds of an --ablation")
@@ -57,7 +62,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             run_ablation(cfg, args.ablation, args.seeds)
             return 0
         run_dir = run_dir or make_run_dir(cfg)
-        final = train(cfg, run_dir, resume=bool(args.resume))
+        final = train(cfg, run_dir, resume=bool(args.resume), init_from=args.init_from)
         rank = process_rank()
         if not args.no_eval and rank == 0:
             evaluate_run(cfg, final, run_dir)

@@ -25,6 +25,13 @@ from fova_warp.data.sample import Batch, collate_samples
 from fova_warp.losses import distance_loss
 from fova_warp.models import build_model
 from fova_warp.pipeline import CanonicalBatch, canonical_camera, to_canonical
+from fova_warp.release import (
+    convert_state_dict,
+    detect_key_set,
+    is_release_checkpoint,
+    read_release_state_dict,
+    release_config,
+)
 from fova_warp.run_config import RunConfig, to_dict
 from fova_warp.runtime import autocast_dtype, barrier, init_distributed, pick_device
 from fova_warp.schema import ConfigError
@@ -261,14 +268,43 @@ def make_run_dir(cfg: RunConfig) -> Path:
     return run_dir
 
 
+_SIZE_FIELDS = ("height", "width", "resnet_weights")  # may differ: the weights do not depend on them
+
+
+def load_initial_weights(model: torch.nn.Module, source: str | Path) -> None:
+    """The weights of checkpoint `source` (ours, or an authors' release .ckpt) into `model`, whose
+    config must equal the file's but for the canonical size; ConfigError listing the differing
+    fields (`model.FIELD: run VALUE, file VALUE`) otherwise."""
+    if is_release_checkpoint(source):
+        state = read_release_state_dict(source)
+        key_set = detect_key_set(list(state))
+        theirs = release_config(key_set, model.config.height, model.config.width).to_dict()
+    else:
+        saved = load_checkpoint(source)
+        theirs = dict(saved["model_config"])
+    ours = model.config.to_dict()
+    differ = [k for k in ours if k not in _SIZE_FIELDS and ours[k] != theirs.get(k)]
+    if differ:
+        listed = "; ".join(f"model.{k}: run {ours[k]!r}, file {theirs.get(k)!r}" for k in differ)
+        raise ConfigError(f"--init-from {source}: the run's model differs from the file's: {listed}")
+    if is_release_checkpoint(source):
+        model.load_state_dict(convert_state_dict(state, model, key_set))
+    else:
+        model.load_state_dict(saved["model"])
+
+
 def train(
     cfg: RunConfig,
     run_dir: Path,
     *,
     resume: bool = False,
     progress: bool = True,
+    init_from: str | Path | None = None,
 ) -> Path:
     """Train `cfg` into `run_dir` (resuming from `run_dir/checkpoints/last.pt` if `resume`).
+
+    `init_from` starts a new run from the weights of a checkpoint (ours or a release .ckpt) with a
+    fresh optimiser (`load_initial_weights`).
 
     Returns the path of the final checkpoint. Raises `TrainingStopped` on a non-finite loss,
     leaving the last good checkpoint in place.
@@ -291,7 +327,10 @@ def train(
     order = EpochOrder(len(dataset), cfg.train.batch_size, cfg.train.seed, rank, world)
     camera = canonical_camera(cfg.model.canonical, cfg.model.height, cfg.model.width)
 
-    model = build_model(cfg.model).to(device)
+    model = build_model(cfg.model)
+    if init_from is not None and not resume:
+        load_initial_weights(model, init_from)
+    model = model.to(device)
     adamw = _adamw_flags(device, graphs)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay, **adamw)
     total = cfg.train.steps  # re-fitted to train.max_minutes early in the run (_fit_budget), at most this

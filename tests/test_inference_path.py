@@ -152,3 +152,33 @@ def test_help_prints_no_cuda_driver_warning():
     assert run.returncode == 0
     assert "CUDA driver" not in run.stdout + run.stderr
     assert "repeat --src" in run.stdout and "confidence" in run.stdout
+
+
+def test_init_from_names_the_differing_model_fields(tmp_path):
+    from fova_warp.schema import ConfigError
+    from fova_warp.training import load_initial_weights
+
+    ckpt = _release_file(tmp_path / "erp_scannet.ckpt")
+    cfg = compose("small", overrides=SMALL)
+    with pytest.raises(ConfigError, match=r"model\.num_hypotheses: run 16, file 48"):
+        load_initial_weights(build_model(cfg.model), ckpt)
+    ours = _our_checkpoint(tmp_path / "c.pt", False)
+    model = build_model(cfg.model)
+    load_initial_weights(model, ours)
+    saved = torch.load(ours, weights_only=True)["model"]
+    assert all(torch.equal(v, saved[k]) for k, v in model.state_dict().items())
+
+
+@pytest.mark.slow
+def test_train_init_from_a_release_file_runs_a_step(pair, tmp_path):
+    from fova_warp.train import main as train_main
+
+    ckpt = _release_file(tmp_path / "erp_scannet.ckpt")
+    release = ["model.num_hypotheses=48", "model.d_min=0.1", "model.d_max=1000.0", "model.feature_mixing=false"]
+    release += ["model.refine=true", "model.view_weighting=mean", "model.release_compat=true"]
+    sets = [*SMALL, *release, f"data.train=folder:{pair}", "train.steps=1", "train.batch_size=1", "train.era=false"]
+    sets += ["train.max_minutes=null", "optim.milestones=[]", f"runs_dir={tmp_path / 'runs'}", "train.device=cpu"]
+    args = ["--init-from", str(ckpt), "--no-eval", *[a for s in sets for a in ("--set", s)]]
+    assert train_main(args) == 0
+    (last,) = (tmp_path / "runs").glob("*/checkpoints/last.pt")
+    assert torch.load(last, weights_only=True)["step"] == 1

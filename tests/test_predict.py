@@ -76,7 +76,7 @@ def test_predict_rejects_a_corrupt_image_and_a_bad_pose(tmp_path):
     bad.write_bytes(b"not a png")
     from fova_warp.prediction import read_image
 
-    with pytest.raises(ValueError, match="bad.png could not be decoded"):
+    with pytest.raises(ValueError, match=r"cannot read image .*bad.png \(corrupt or not an image\)"):
         read_image(bad)
     pose = tmp_path / "pose.txt"
     pose.write_text("1 0 0\n0 1 0\n")
