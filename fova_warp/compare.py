@@ -34,14 +34,20 @@ from fova_warp.training import TrainingInterrupted, TrainingStopped
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m fova_warp.compare", description=__doc__.split("\n")[0])
+    summary = " ".join(__doc__.split("\n\n")[0].split())  # the first paragraph, whole
+    p = argparse.ArgumentParser(prog="python -m fova_warp.compare", description=summary)
     p.add_argument("--budget-steps", type=int, default=None, help="training steps of every method (default: presets')")
-    p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
-    p.add_argument("--methods", nargs="+", choices=list(METHODS), default=list(DEFAULT_METHODS))
+    p.add_argument(
+        "--device", choices=["auto", "cpu", "cuda"], default="auto", help="where every method trains (default auto)"
+    )
+    p.add_argument(
+        "--methods", nargs="+", choices=list(METHODS), default=list(DEFAULT_METHODS),
+        help="the rows to train and evaluate (default: all of the table)",
+    )  # fmt: skip
     p.add_argument("--size", choices=sorted(SIZES), default="small", help="canonical sizes shared by every method")
     p.add_argument("--test", nargs="+", default=["synthetic:erp-test"], help="test sets as kind:where")
     p.add_argument("--max-samples", type=int, default=None, help="evaluate at most this many images per test set")
-    p.add_argument("--runs-dir", default="runs")
+    p.add_argument("--runs-dir", default="runs", help="parent of the comparison's folder (default runs)")
     p.add_argument("--merge", nargs="+", metavar="PART", help="join comparison parts (folders or compare.json)")
     p.add_argument("--resume", metavar="DIR", help="continue an interrupted comparison (same options as it had)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",

@@ -20,23 +20,33 @@ from fova_warp.checkpoint import load_checkpoint
 from fova_warp.evaluation import evaluate_run
 from fova_warp.run_config import compose, run_config_from_dict, to_dict
 from fova_warp.runtime import process_rank, shutdown_distributed
-from fova_warp.schema import ConfigError
+from fova_warp.schema import ConfigError, preset_names
 from fova_warp.training import TrainingInterrupted, TrainingStopped, make_run_dir, train
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m fova_warp.train", description=__doc__.split("\n")[0])
-    p.add_argument("--preset", default="small", help="model/training preset (small, paper-erp, paper-cube, ...)")
+    data_presets = ("synthetic", "scannet", "ddad", "matterport360", "kitti360")
+    models = ", ".join(n for n in preset_names() if n not in data_presets)
+    p.add_argument("--preset", default="small", help=f"model/training preset: {models} (default small)")
     p.add_argument("--data", default=None, help="dataset preset (synthetic, scannet, ddad, matterport360, kitti360)")
     p.add_argument("--config", default=None, help="a YAML file merged over the presets")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        help="override one config value, e.g. --set train.steps=500 (repeatable; applied after the presets "
+        "and --config; see --print-config for the keys)",
+    )  # fmt: skip
     p.add_argument(
         "--init-from", default=None, metavar="FILE",
         help="start from the weights of a checkpoint (ours or an authors' release .ckpt; optimiser fresh); "
         "the run's model config must match the file's but for the canonical size",
     )  # fmt: skip
     p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run from its last checkpoint")
-    p.add_argument("--ablation", choices=["era", "cube_padding", "sampling"], default=None)
+    p.add_argument(
+        "--ablation", choices=["era", "cube_padding", "sampling"], default=None,
+        help="train and evaluate the config with this switch on and off for each of --seeds, writing "
+        "ablation-<switch>.md/.json under runs_dir",
+    )  # fmt: skip
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="seeds of an --ablation")
     p.add_argument("--no-eval", action="store_true", help="skip the zero-shot evaluation at the end")
     p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
