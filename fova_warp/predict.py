@@ -14,6 +14,7 @@ import argparse
 import sys
 import warnings
 from collections.abc import Sequence
+from pathlib import Path
 
 from fova_warp.cameras.poses import POSE_CONVENTIONS
 from fova_warp.evaluation import load_model_from
@@ -30,6 +31,7 @@ from fova_warp.prediction import (
     write_outputs,
 )
 from fova_warp.schema import ConfigError
+from fova_warp.sequences import colmap_frames, folder_frames, nearest_sources, predict_sequence
 
 
 def _epilog() -> str:
@@ -47,11 +49,32 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--checkpoint", required=True, help="our checkpoint file or run folder, or a release .ckpt")
     view = ("IMAGE", "CALIB", "POSE")
-    p.add_argument("--ref", nargs=3, required=True, metavar=view, help="the reference view: image, calibration, pose")
-    p.add_argument(
-        "--src", nargs=3, action="append", required=True, metavar=view,
-        help="a source view: image, calibration, pose; repeat --src for each further source",
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--ref", nargs=3, metavar=view, help="the reference view: image, calibration, pose")
+    what.add_argument(
+        "--folder", metavar="DIR",
+        help="predict every frame of a fova-folder dataset (dataset.yaml, cameras/, frames.txt, images/; "
+        "docs/your-own-cameras.md) into <out>/<frame>/",
     )  # fmt: skip
+    what.add_argument(
+        "--colmap", metavar="DIR",
+        help="predict every image of a COLMAP text model (DIR/cameras.txt, DIR/images.txt, DIR/images/) "
+        "into <out>/<frame>/",
+    )  # fmt: skip
+    p.add_argument(
+        "--src", nargs=3, action="append", metavar=view,
+        help="a source view for --ref: image, calibration, pose; repeat --src for each further source",
+    )  # fmt: skip
+    p.add_argument(
+        "--sources", type=int, default=2, metavar="K",
+        help="with --folder/--colmap: each frame's K nearest frames by baseline whose view overlaps "
+        "(optical axes under 90 degrees apart) are its sources (default 2)",
+    )  # fmt: skip
+    p.add_argument(
+        "--merged-ply",
+        action="store_true",
+        help="with --folder/--colmap: all points in <out>/merged.ply",
+    )
     p.add_argument("--out", required=True, help="output folder (created; an existing file there is an error)")
     p.add_argument(
         "--camera-id", type=int, default=None,
@@ -89,10 +112,50 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def _model(args, reference_camera):
+    device = device_from_option(args.device)
+    size = tuple(args.canonical_size) if args.canonical_size else None
+    if args.match_resolution:
+        probe = load_model_from(args.checkpoint, "cpu").config
+        size = matched_canonical_size(reference_camera, probe.canonical, probe.height, probe.width)
+    return load_model_from(args.checkpoint, device, canonical_size=size)
+
+
+def _about(args, model) -> dict:
+    cfg = model.config
+    return {
+        "canonical": cfg.canonical,
+        "canonical_size": [cfg.height, cfg.width],
+        "baseline_normalised": model_normalises(model),
+        "checkpoint": str(args.checkpoint),
+    }
+
+
+def _sequence(args, out: Path) -> int:
+    frames = folder_frames(args.folder) if args.folder else colmap_frames(args.colmap)
+    if len(frames) < 2:
+        raise ValueError(f"{args.folder or args.colmap} holds {len(frames)} frame(s); at least 2 are needed")
+    nearest_sources(frames, args.sources)  # checks --sources before the model loads
+    model = _model(args, frames[0].camera)
+    done = predict_sequence(
+        model, frames, out, sources=args.sources, depth=args.depth, png_scale=args.png_scale,
+        merged_ply=args.merged_ply, extra=_about(args, model),
+    )  # fmt: skip
+    print(f"wrote {len(done)} frame(s) into {out}" + (f" and {out / 'merged.ply'}" if args.merged_ply else ""))
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    p = parser()
+    args = p.parse_args(argv)
+    if args.ref is not None and not args.src:
+        p.error("--ref needs at least one --src IMAGE CALIB POSE")
+    if args.ref is None and args.src:
+        p.error("--src goes with --ref (--folder and --colmap pick their sources)")
     try:
         out = check_out_dir(args.out)
+        if args.ref is None:
+            return _sequence(args, out)
         views = [
             read_view(i, c, q, camera_id=args.camera_id, convention=args.pose_convention)
             for i, c, q in [args.ref, *args.src]
@@ -102,20 +165,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             warn_if_sources_behind(views, where=str(args.ref[0]))
         for w in caught:
             print(f"warning: {w.message}", file=sys.stderr)
-        device = device_from_option(args.device)
-        size = tuple(args.canonical_size) if args.canonical_size else None
-        if args.match_resolution:
-            probe = load_model_from(args.checkpoint, "cpu").config
-            size = matched_canonical_size(views[0][1], probe.canonical, probe.height, probe.width)
-        model = load_model_from(args.checkpoint, device, canonical_size=size)
+        model = _model(args, views[0][1])
         result = predict(model, views)
-        cfg = model.config
-        extra = {
-            "canonical": cfg.canonical,
-            "canonical_size": [cfg.height, cfg.width],
-            "baseline_normalised": model_normalises(model),
-            "checkpoint": str(args.checkpoint),
-        }
+        extra = _about(args, model)
         write_outputs(
             out, result, views[0][0], views[0][1], views[0][2], depth=args.depth, png_scale=args.png_scale, extra=extra
         )

@@ -277,6 +277,18 @@ def color_with_bar(values: np.ndarray, label: str) -> np.ndarray:
     return np.concatenate([canvas, strip], 0)
 
 
+def world_points(result: dict, image: torch.Tensor, camera, pose: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+    """The reference's defined pixels as world points: `(N, 3)` float32 metres and `(N, 3)` uint8 RGB."""
+    dist = result["distance"].numpy().astype(np.float64)
+    dirs, ok = camera.unproject(camera.pixel_grid(dtype=torch.float64))
+    dirs = torch.nn.functional.normalize(dirs, dim=-1).numpy()
+    valid = ok.numpy() & np.isfinite(dist) & (dist > 0)
+    pose = np.asarray(pose, dtype=np.float64)
+    pts = (dirs[valid] * dist[valid][:, None]) @ pose[:3, :3].T + pose[:3, 3]
+    colors = to_bgr(image)[..., ::-1][valid]
+    return pts.astype(np.float32), np.ascontiguousarray(colors)
+
+
 def write_outputs(
     out_dir: Path,
     result: dict,
@@ -319,11 +331,7 @@ def write_outputs(
     canon = result["canonical"].numpy().astype(np.float32)
     np.save(out_dir / "canonical_distance.npy", canon)
     cv2.imwrite(str(out_dir / "canonical_distance.png"), colorize_distance(canonical_picture(canon)))
-    pts_cam = dirs * np.where(valid, dist, 0.0)[..., None]
-    pose = pose.numpy()
-    pts = pts_cam @ pose[:3, :3].T + pose[:3, 3]
-    colors = (to_bgr(image)[..., ::-1]).reshape(-1, 3)
-    write_ply(out_dir / "points.ply", pts[valid].astype(np.float32), colors[valid.reshape(-1)])
+    write_ply(out_dir / "points.ply", *world_points(result, image, camera, pose))
     meta = {
         "depth": q,
         "units": "metres",
