@@ -28,6 +28,7 @@ from fova_warp.cameras import CalibrationError, load_camera, read_colmap_cameras
 from fova_warp.data.ddad import DDADDataset
 from fova_warp.data.folder import DatasetFileError, FolderDataset, read_image
 from fova_warp.data.synth import main as synth_main
+from fova_warp.predict import main as predict_main
 
 
 @dataclass(frozen=True)
@@ -370,6 +371,64 @@ CASES = [
             ("last_row", "1 0 0 0 0 1 0 0 0 0 1 0 0 0 1 1", "0 0 0 1"),
         ]
     ],
+]
+
+
+def predict_views(root: Path, ref_image: Path | None = None) -> list[str]:
+    """predict's --ref/--src arguments for two 64x48 pinhole views (the reference image may be replaced)."""
+    calib = write_text(root / "cam.yaml", "model: pinhole\nwidth: 64\nheight: 48\nfx: 50\nfy: 50\ncx: 31.5\ncy: 23.5\n")
+    pose = write_text(root / "pose.txt", "1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")
+    src_pose = write_text(root / "src_pose.txt", "1 0 0 0.2\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")
+    ref = ref_image or write_image_file(root / "ref.png")
+    src = write_image_file(root / "src.png")
+    return ["--checkpoint", str(root / "no.pt"), "--ref", ref, calib, pose, "--src", src, calib, src_pose]
+
+
+def make_folder(path: Path) -> Path:
+    path.mkdir(parents=True)
+    return path
+
+
+def cut_jpeg(root: Path) -> Path:
+    path = write_image_file(root / "ref.jpg")
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    return path
+
+
+CASES += [
+    # --- issue #31: predict checks its inputs and --out before the model loads
+    Case(
+        "predict_out_naming_an_existing_file_is_refused",
+        lambda root: [*predict_views(root), "--out", write_text(root / "taken.txt", "x")],
+        lambda argv: run_cli(predict_main, argv),
+        CliFailed,
+        ("taken.txt", "existing file"),
+    ),
+    Case(
+        "predict_reference_image_that_is_a_folder_is_not_a_file",
+        lambda root: [*predict_views(root, ref_image=make_folder(root / "a_folder")), "--out", root / "out"],
+        lambda argv: run_cli(predict_main, argv),
+        CliFailed,
+        ("a_folder", "not a file"),
+        ("out",),
+    ),
+    Case(
+        "predict_truncated_jpeg_names_the_file",
+        lambda root: [*predict_views(root, ref_image=cut_jpeg(root)), "--out", root / "out"],
+        lambda argv: run_cli(predict_main, argv),
+        CliFailed,
+        ("ref.jpg",),
+        ("out",),
+    ),
+    Case(
+        "predict_folder_without_dataset_yaml_is_refused_by_name",
+        lambda root: ["--checkpoint", root / "no.pt", "--folder", root, "--out", root / "out"],
+        lambda argv: run_cli(predict_main, argv),
+        CliFailed,
+        ("dataset.yaml",),
+        ("out",),
+    ),
 ]
 
 
