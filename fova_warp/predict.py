@@ -2,8 +2,9 @@
 
 Give the reference view with --ref IMAGE CALIB POSE and each source with --src IMAGE CALIB POSE
 (repeat --src for more sources), or a whole capture with --folder DIR (the fova-folder format) or
---colmap DIR (a COLMAP text model): every frame then serves as reference once. Calibrations: any format of docs/your-own-cameras.md (ours,
-OpenCV FileStorage, ROS camera_info, COLMAP cameras.txt, KITTI-360, OCamCalib, a 3x3 K). Poses:
+--colmap DIR (a COLMAP text model): every frame then serves as reference once. Calibrations:
+any format of docs/your-own-cameras.md (ours, OpenCV FileStorage, ROS camera_info, COLMAP
+cameras.txt, KITTI-360, OCamCalib, a 3x3 K). Poses:
 a 4x4/3x4 matrix text file (cam_to_world), KITTI pose lines (cam_to_world) or COLMAP images.txt
 (world_to_cam), each in its format's own convention unless --pose-convention says otherwise.
 The checkpoint may be one of ours (file or run folder) or an authors' release .ckpt.

@@ -119,9 +119,9 @@ def matched_canonical_size(camera, canonical: str, height: int, width: int) -> t
     """The canonical size whose angular resolution matches `camera`'s at its image centre: the
     angle between the centre pixel's ray and its right neighbour's sets pixels per radian; ERP keeps
     the model's aspect ratio, the cube gets (face, face); rounded to a multiple of STRIDE (>= STRIDE)."""
-    cx, cy = camera.width / 2.0, camera.height / 2.0
-    pix = torch.tensor([[cx, cy], [cx + 1.0, cy]], dtype=torch.float64)
-    dirs, ok = camera.unproject(pix)
+    grid = camera.pixel_grid(dtype=torch.float64)  # normalised pixel centres
+    row, col = camera.height // 2, max(camera.width // 2, 1)
+    dirs, ok = camera.unproject(grid[row, col - 1 : col + 1])
     if not bool(ok.all()):
         raise ValueError("--match-resolution: the reference camera has no ray at its image centre")
     d = torch.nn.functional.normalize(dirs, dim=-1)

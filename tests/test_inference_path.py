@@ -182,3 +182,41 @@ def test_train_init_from_a_release_file_runs_a_step(pair, tmp_path):
     assert train_main(args) == 0
     (last,) = (tmp_path / "runs").glob("*/checkpoints/last.pt")
     assert torch.load(last, weights_only=True)["step"] == 1
+
+
+def test_match_resolution_follows_the_reference_camera_and_rounds_to_the_stride():
+    from fova_warp.cameras import Pinhole
+    from fova_warp.prediction import matched_canonical_size
+
+    cam = Pinhole(50.0, 50.0, 31.5, 23.5, 64, 48)  # 1/50 rad per pixel at the centre
+    assert matched_canonical_size(cam, "erp", 32, 64) == (160, 320)  # 2 pi * 50 = 314 -> 320, half as high
+    assert matched_canonical_size(cam, "cube", 64, 64) == (64, 64)  # pi / 2 * 50 = 78.5 -> 64
+    wide = Pinhole(5.0, 5.0, 31.5, 23.5, 64, 48)
+    assert matched_canonical_size(wide, "erp", 32, 64) == (32, 32)  # never below one stride
+
+
+def test_sources_behind_the_reference_get_a_warning(pair, tmp_path, capsys):
+    ckpt = _our_checkpoint(tmp_path / "c.pt", False)
+    sample = FolderDataset(pair)[0]
+    ref_pose = torch.eye(4, dtype=torch.float64)
+    behind = torch.eye(4, dtype=torch.float64)
+    behind[2, 3] = -0.5  # half a metre behind the reference's image plane
+    ref = _write_view(tmp_path, "ref", sample.images[0], sample.cameras[0], ref_pose)
+    src = _write_view(tmp_path, "src", sample.images[1], sample.cameras[1], behind)
+    argv = ["--checkpoint", str(ckpt), "--ref", *ref, "--src", *src, "--out", str(tmp_path / "o"), "--device", "cpu"]
+    assert predict_main(argv) == 0
+    assert "lie behind the reference camera" in capsys.readouterr().err
+
+
+def test_predict_match_resolution_runs_at_the_matched_size(pair, tmp_path):
+    from fova_warp.prediction import matched_canonical_size
+
+    ckpt = _our_checkpoint(tmp_path / "c.pt", False)
+    sample = FolderDataset(pair)[0]
+    ref = _write_view(tmp_path, "ref", sample.images[0], sample.cameras[0], sample.cam_to_world[0])
+    src = _write_view(tmp_path, "src", sample.images[1], sample.cameras[1], sample.cam_to_world[1])
+    out = tmp_path / "o"
+    argv = ["--checkpoint", str(ckpt), "--ref", *ref, "--src", *src, "--out", str(out), "--match-resolution"]
+    assert predict_main([*argv, "--device", "cpu"]) == 0
+    expected = matched_canonical_size(sample.cameras[0], "erp", 32, 64)
+    assert json.loads((out / "outputs.json").read_text())["canonical_size"] == list(expected)
