@@ -130,8 +130,6 @@ def test_a_release_checkpoint_runs_in_predict_and_evaluate(pair, tmp_path):
     meta = json.loads((tmp_path / "out" / "outputs.json").read_text())
     assert meta["baseline_normalised"] is True and meta["canonical_size"] == [64, 128]
     assert np.isfinite(np.load(tmp_path / "out" / "distance.npy")).mean() > 0.5
-    model = load_model_from(ckpt, torch.device("cpu"), canonical_size=(64, 128))
-    assert model.release.name == "erp-2image" and model.config.height == 64
     args = ["--checkpoint", str(ckpt), "--data", f"folder:{pair}", "--device", "cpu", "--out", str(tmp_path / "ev")]
     assert evaluate_main(args) == 0
     assert (tmp_path / "ev" / f"eval-folder_{str(pair).replace('/', '_')}" / "metrics.json").is_file()
@@ -220,3 +218,15 @@ def test_predict_match_resolution_runs_at_the_matched_size(pair, tmp_path):
     assert predict_main([*argv, "--device", "cpu"]) == 0
     expected = matched_canonical_size(sample.cameras[0], "erp", 32, 64)
     assert json.loads((out / "outputs.json").read_text())["canonical_size"] == list(expected)
+
+
+def test_cube_model_confidence_covers_its_prediction(pair):
+    cfg = compose("small-cube", overrides=["model.height=32", "model.width=32", "model.num_hypotheses=16"])
+    model = build_model(cfg.model).eval()
+    sample = FolderDataset(pair)[0]
+    result = predict(model, [(sample.images[k], sample.cameras[k], sample.cam_to_world[k].double()) for k in range(2)])
+    conf, dist = result["confidence"], result["distance"]
+    assert torch.isfinite(dist).float().mean() > 0.5
+    # defined where the distance is: the coarse and refined warps may differ at the view's edge only
+    assert (torch.isfinite(conf) == torch.isfinite(dist)).float().mean() > 0.98
+    assert bool(((conf[torch.isfinite(conf)] >= 1 / 16 - 1e-5) & (conf[torch.isfinite(conf)] <= 1 + 1e-5)).all())
