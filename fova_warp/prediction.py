@@ -25,6 +25,7 @@ from fova_warp.data.folder import decode_image_file
 from fova_warp.data.sample import Sample, collate_samples
 from fova_warp.figures import canonical_picture, colorize_distance, to_bgr
 from fova_warp.models.config import STRIDE
+from fova_warp.models.fova import FovaDepth
 from fova_warp.ops.warping import warp_from_canonical
 from fova_warp.pipeline import canonical_cameras, predict_reference
 from fova_warp.runtime import pick_device
@@ -41,7 +42,9 @@ OUTPUTS = {
     ),
     "{q}_color.png": "colour picture (turbo on inverse distance) with a colour bar and its range in metres",
     "valid.png": "8-bit mask, 255 where the prediction is defined",
-    "confidence.npy / confidence.png": "float32 in [0, 1] (NaN unknown) / 8-bit x255: " + CONFIDENCE,
+    "confidence.npy / confidence.png": "float32 in [0, 1] (NaN unknown) / 8-bit x255: "
+    + CONFIDENCE
+    + " (FovaDepth only; the cascade and 360MVSNet write none)",
     "points.ply": "binary PLY, world frame, metres, coloured by the reference image",
     "canonical_distance.npy / .png": "the model's canonical prediction in metres",
     "outputs.json": "what each file holds, the units, the PNG scale, clipped pixels, canonical size",
@@ -137,11 +140,11 @@ def matched_canonical_size(camera, canonical: str, height: int, width: int) -> t
 
 
 def _winning_probability(model: torch.nn.Module):
-    """A forward hook on the model's cost regulariser keeping the softmax maximum over hypotheses,
-    laid out like the coarse output; None for networks without one."""
-    regulariser = getattr(model, "regulariser", None)
-    if not isinstance(regulariser, torch.nn.Module) or not hasattr(model, "is_cube"):
+    """A forward hook on FovaDepth's cost regulariser keeping the softmax maximum over hypotheses
+    (laid out like the coarse output); None for the cascade and 360MVSNet."""
+    if type(model) is not FovaDepth:  # the cascade's stages and 360MVSNet's pyramid have no one volume
         return None, None
+    regulariser = model.regulariser
     kept: dict[str, torch.Tensor] = {}
 
     def keep(module, args, logits):
@@ -178,7 +181,7 @@ def predict(
     normalise: None (as the model was trained) or force baseline normalisation on/off.
     Returns `distance` `(H, W)` metres in the reference camera (the refined output warped back
     smoothly; the coarse one where the model has no refinement), `coarse` `(H, W)`, `confidence`
-    `(H, W)` (CONFIDENCE; None for networks without a cost regulariser), and `canonical` the
+    `(H, W)` (CONFIDENCE; None for the cascade and 360MVSNet, which sweep several volumes), and `canonical` the
     canonical prediction (`(1, H', W')` ERP / `(6, 1, W', W')` cube) in metres.
     """
     if len(views) < 2:
