@@ -20,6 +20,7 @@ from pathlib import Path
 
 from fova_warp.cameras.poses import POSE_CONVENTIONS
 from fova_warp.evaluation import load_model_from
+from fova_warp.models.config import STRIDE
 from fova_warp.pipeline import model_normalises
 from fova_warp.prediction import (
     CONFIDENCE,
@@ -152,6 +153,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.ref is not None and not args.src:
         p.error("--ref needs at least one --src IMAGE CALIB POSE")
+    if args.canonical_size and any(v < STRIDE or v % STRIDE for v in args.canonical_size):
+        p.error(f"--canonical-size H W must be positive multiples of {STRIDE}, got {args.canonical_size}")
+    if args.sources < 1:
+        p.error(f"--sources must be >= 1, got {args.sources}")
     if args.ref is None and args.src:
         p.error("--src goes with --ref (--folder and --colmap pick their sources)")
     try:

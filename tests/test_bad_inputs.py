@@ -422,6 +422,14 @@ CASES += [
         ("out",),
     ),
     Case(
+        "predict_canonical_size_off_the_stride_is_refused_by_option",
+        lambda root: [*predict_views(root), "--out", root / "out", "--canonical-size", "50", "64"],
+        lambda argv: run_cli(predict_main, argv),
+        CliFailed,
+        ("--canonical-size", "multiples of 32", "50"),
+        ("out",),
+    ),
+    Case(
         "predict_folder_without_dataset_yaml_is_refused_by_name",
         lambda root: ["--checkpoint", root / "no.pt", "--folder", root, "--out", root / "out"],
         lambda argv: run_cli(predict_main, argv),
