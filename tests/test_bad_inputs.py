@@ -35,6 +35,7 @@ from fova_warp.data.synth import main as synth_main
 from fova_warp.evaluate import main as evaluate_main
 from fova_warp.models import build_model
 from fova_warp.ops.sampling import sample_cube, sample_erp
+from fova_warp.predict import main as predict_main
 from fova_warp.run_config import compose, to_dict
 from fova_warp.schema import ConfigError
 from fova_warp.train import main as train_main
@@ -53,7 +54,7 @@ class Case:
     names: tuple[str, ...]
     """Texts the message must contain (file names, keys, line numbers); all, in any order."""
     never_written: tuple[str, ...] = ()
-    """Paths (relative to the folder) that must not exist afterwards (e.g. an exploit's marker)."""
+    """Glob patterns (relative to the folder) that must match nothing afterwards (e.g. an exploit's marker)."""
 
 
 class CliFailed(Exception):
@@ -511,7 +512,7 @@ CASES += [
         lambda argv: run_cli(evaluate_main, argv),
         CliFailed,
         ("rc 2", "x.pt", "missing"),
-        never_written=("lone/eval", "eval"),
+        never_written=("lone/eval*", "eval*"),
     ),
     # --- a dataset file's error through the command lines
     Case(
@@ -528,7 +529,7 @@ CASES += [
         lambda argv: run_cli(evaluate_main, argv),
         CliFailed,
         ("rc 2", "frames.txt", "line 3"),
-        never_written=("lone/eval", "eval"),
+        never_written=("lone/eval*", "eval*"),
     ),
     # --- viz: the same rules as predict
     Case(
@@ -594,6 +595,72 @@ CASES += [
 ]
 
 
+def predict_views(root: Path, ref_image: Path | None = None) -> list[str]:
+    """predict's --ref/--src arguments for two 64x48 pinhole views (the reference image may be replaced)."""
+    calib = write_text(root / "cam.yaml", "model: pinhole\nwidth: 64\nheight: 48\nfx: 50\nfy: 50\ncx: 31.5\ncy: 23.5\n")
+    pose = write_text(root / "pose.txt", "1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")
+    src_pose = write_text(root / "src_pose.txt", "1 0 0 0.2\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")
+    ref = ref_image or write_image_file(root / "ref.png")
+    src = write_image_file(root / "src.png")
+    return ["--checkpoint", str(root / "no.pt"), "--ref", ref, calib, pose, "--src", src, calib, src_pose]
+
+
+def make_folder(path: Path) -> Path:
+    path.mkdir(parents=True)
+    return path
+
+
+def cut_jpeg(root: Path) -> Path:
+    path = write_image_file(root / "ref.jpg")
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    return path
+
+
+CASES += [
+    # --- issue #31: predict checks its inputs and --out before the model loads
+    Case(
+        "predict_out_naming_an_existing_file_is_refused",
+        lambda root: [*predict_views(root), "--out", write_text(root / "taken.txt", "x")],
+        lambda argv: run_cli(predict_main, argv),
+        CliFailed,
+        ("taken.txt", "existing file"),
+    ),
+    Case(
+        "predict_reference_image_that_is_a_folder_is_not_a_file",
+        lambda root: [*predict_views(root, ref_image=make_folder(root / "a_folder")), "--out", root / "out"],
+        lambda argv: run_cli(predict_main, argv),
+        CliFailed,
+        ("a_folder", "not a file"),
+        ("out",),
+    ),
+    Case(
+        "predict_truncated_jpeg_names_the_file",
+        lambda root: [*predict_views(root, ref_image=cut_jpeg(root)), "--out", root / "out"],
+        lambda argv: run_cli(predict_main, argv),
+        CliFailed,
+        ("ref.jpg",),
+        ("out",),
+    ),
+    Case(
+        "predict_canonical_size_off_the_stride_is_refused_by_option",
+        lambda root: [*predict_views(root), "--out", root / "out", "--canonical-size", "50", "64"],
+        lambda argv: run_cli(predict_main, argv),
+        CliFailed,
+        ("--canonical-size", "multiples of 32", "50"),
+        ("out",),
+    ),
+    Case(
+        "predict_folder_without_dataset_yaml_is_refused_by_name",
+        lambda root: ["--checkpoint", root / "no.pt", "--folder", root, "--out", root / "out"],
+        lambda argv: run_cli(predict_main, argv),
+        CliFailed,
+        ("dataset.yaml",),
+        ("out",),
+    ),
+]
+
+
 def snapshot(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
@@ -614,8 +681,8 @@ def test_bad_input_is_refused_by_name_and_loses_nothing(case: Case, tmp_path: Pa
     after = snapshot(tmp_path)
     lost = [p for p, data in before.items() if after.get(p) != data]
     assert not lost, f"files lost or changed: {lost}"
-    for p in case.never_written:
-        assert not (tmp_path / p).exists(), f"{p} was written"
+    for p in case.never_written:  # a pattern: evaluate names its folders eval-<dataset>
+        assert not list(tmp_path.glob(p)), f"{p} was written"
 
 
 def test_evaluate_of_a_checkpoint_outside_a_run_folder_writes_beside_it(tmp_path, monkeypatch):
@@ -626,5 +693,6 @@ def test_evaluate_of_a_checkpoint_outside_a_run_folder_writes_beside_it(tmp_path
     monkeypatch.chdir(work)
     with contextlib.redirect_stdout(io.StringIO()):
         run_cli(evaluate_main, ["--checkpoint", ckpt, "--data", f"folder:{ds}", "--max-samples", "1"])
-    assert (tmp_path / "lone" / "eval" / "metrics.json").is_file()
+    (out,) = (tmp_path / "lone").glob("eval-*")  # one folder per dataset, beside the checkpoint
+    assert (out / "metrics.json").is_file()
     assert not list(work.iterdir())  # nothing in the working directory
