@@ -208,7 +208,7 @@ def load_model_from(
     state = load_checkpoint(checkpoint)
     if canonical_size is not None and "model_config" in state:
         state = {**state, "model_config": {**state["model_config"], "height": height, "width": width}}
-    model = load_model(state)
+    model = load_model(state, source=checkpoint)
     run = state.get("run_config")
     model.normalise_baseline = bool(run["train"].get("normalise_baseline", True)) if run else True
     return model.to(device).eval()

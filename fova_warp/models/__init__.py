@@ -56,16 +56,24 @@ def build_model(config: ModelConfig) -> nn.Module:
     return MODELS[config.architecture](config)
 
 
-def load_model(checkpoint: str | Path | dict[str, Any], map_location: str | torch.device = "cpu") -> nn.Module:
+def load_model(
+    checkpoint: str | Path | dict[str, Any],
+    map_location: str | torch.device = "cpu",
+    *,
+    source: str | Path | None = None,
+) -> nn.Module:
     """The model (`build_model`) rebuilt from a checkpoint file (or its loaded dict), in eval mode.
 
     The file is read with `torch.load(weights_only=True)`; it must hold `model_config` (a
     `ModelConfig.to_dict()`) and `model` (the state_dict). `resnet_weights` is not re-read: the
     state_dict already holds every weight. A `model_config` with unknown keys or wrong types
-    raises `fova_warp.schema.ConfigError` (a ValueError) listing the valid keys.
+    raises `fova_warp.schema.ConfigError` (a ValueError) listing the valid keys. `source` names the
+    file that a loaded dict came from, for the errors.
     """
     state = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint, map_location=map_location)
-    what = "checkpoint" if isinstance(checkpoint, dict) else f"checkpoint {checkpoint}"
+    if source is None and not isinstance(checkpoint, dict):
+        source = checkpoint
+    what = "checkpoint" if source is None else f"checkpoint {source}"
     for key in ("model_config", "model"):
         if key not in state:
             raise CheckpointError(f"{what} has no {key!r} entry (keys: {sorted(state)})")
