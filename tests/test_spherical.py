@@ -62,7 +62,7 @@ def _run_roundtrip(d: np.ndarray):
         wp.zeros(n, dtype=wp.vec2d, device="cpu"),
         wp.zeros(n, dtype=wp.vec3d, device="cpu"),
     ]
-    wp.launch(_roundtrip, dim=n, inputs=[wp.array(d, dtype=wp.vec3d)], outputs=outs, device="cpu")
+    wp.launch(_roundtrip, dim=n, inputs=[wp.array(d, dtype=wp.vec3d, device="cpu")], outputs=outs, device="cpu")
     return [o.numpy() for o in outs]
 
 
