@@ -53,7 +53,10 @@ def pick_device(choice: str, local_rank: int = 0) -> torch.device:
         return torch.device("cpu")
     if choice == "cuda" or (choice == "auto" and torch.cuda.is_available()):
         if not torch.cuda.is_available():
-            raise ConfigError("train.device is 'cuda' but no CUDA device is available")
+            raise ConfigError(
+                "train.device is 'cuda' but torch sees no CUDA device here; use --set train.device=cpu "
+                "(or auto), or --device cpu where a command has that option"
+            )
         return torch.device("cuda", local_rank)
     return torch.device("cpu")
 
