@@ -43,8 +43,8 @@ def _init_warp() -> None:
             os.close(saved)
         caught.seek(0)
         kept = [line for line in caught.read().splitlines(keepends=True) if _NO_DRIVER not in line]
-    if kept:
-        sys.stderr.buffer.write(b"".join(kept))
+    if kept:  # through sys.stderr, which need not be a byte stream (a notebook's)
+        sys.stderr.write(b"".join(kept).decode(errors="replace"))
         sys.stderr.flush()
 
 

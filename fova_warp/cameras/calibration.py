@@ -29,7 +29,8 @@ Per model (optional keys in brackets):
   polynomials; cx, cy the column and row of the centre; all in calibration pixels)
 - equirectangular: width, height; cube: width; sphere: nothing
 
-Readers (`load_camera` tells them apart by content):
+Readers (`read_calibration` tells them apart by content; `fova_warp.cameras.load_camera` adds the
+formats of `fova_warp.cameras.formats`):
 - KITTI-360 `calibration/image_02.yaml` / `image_03.yaml` (`read_kitti360_fisheye`): an OpenCV
   YAML (`%YAML:1.0` first line, `key:value` without a space) holding a MEI camera. KITTI-360's
   own scripts ignore p1 and p2; so does this reader unless `use_tangential=True`.
@@ -98,14 +99,15 @@ def camera_from_dict(data: dict[str, Any]):
 
 
 def save_camera(camera, path: str | Path) -> None:
-    """Write `camera` to `path` in our YAML format (loads back with `load_camera`)."""
+    """Write `camera` to `path` in our YAML format (loads back with `fova_warp.cameras.load_camera`)."""
     if type(camera) not in CAMERA_MODELS.values():
         raise TypeError(f"camera must be one of {[c.__name__ for c in CAMERA_MODELS.values()]}, got {camera!r}")
     Path(path).write_text(yaml.safe_dump(camera.to_dict(), sort_keys=False))
 
 
-def load_camera(path: str | Path):
-    """Read a camera from any supported calibration file (format told by its content).
+def read_calibration(path: str | Path):
+    """Read a camera from one of this module's calibration files (format told by its content);
+    `fova_warp.cameras.load_camera` is the entry point that also knows `formats`' files.
 
     Raises CalibrationError (a ValueError) naming the file and what is wrong with it;
     FileNotFoundError if there is no file.

@@ -330,4 +330,4 @@ def load_camera(path: str | Path, *, camera_id: int | None = None, image_name: s
         return read_opencv_calibration(path)
     if _is_ros_camera_info(text):
         return read_ros_camera_info(path)
-    return calibration.load_camera(path)
+    return calibration.read_calibration(path)
