@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
+import warp as wp
 
+from fova_warp.kernels import sweep as sk
 from fova_warp.ops import sweep as sweep_ops
 from fova_warp.ops.sweep import api as sweep_api
 from fova_warp.ops.sweep import (
@@ -312,31 +315,57 @@ def test_sweep_custom_op_passes_torch_library_opcheck(monkeypatch, per_view, cul
     torch.library.opcheck(sweep_generic.sweep_op, tuple(args))
 
 
+@wp.struct
+class Taps:
+    """One projection's answer: seen (0 or 1), the bilinear taps' faces and texels, their weights."""
+
+    seen: wp.int32
+    faces: sk.vec8i
+    texels: sk.vec8i
+    weights: wp.vec4f
+
+
+@wp.kernel(enable_backward=False)
+def project_both(
+    rot: wp.array(dtype=wp.mat33f),
+    trans_point: wp.array2d(dtype=wp.vec3f),
+    grid: wp.vec4i,
+    valid: wp.array2d(dtype=wp.uint8),
+    # outputs: [i, 0] by view_taps; [i, 1] by erp_view_taps_lean, for an ERP source only
+    taps: wp.array2d(dtype=Taps),
+):
+    i = wp.tid()
+    cube, width, height, has_valid = grid[0], grid[1], grid[2], grid[3]
+    trans, point = trans_point[i, 0], trans_point[i, 1]
+    s0, f0, t0, w0, c0 = sk.view_taps(cube, rot[i], trans, point, width, height, valid, 0, has_valid)
+    taps[i, 0] = Taps(wp.where(s0, 1, 0), f0, t0, w0)
+    if cube == 0:
+        s1, f1, t1, w1, c1 = sk.erp_view_taps_lean(rot[i], trans, point, width, height, valid, 0, has_valid)
+        taps[i, 1] = Taps(wp.where(s1, 1, 0), f1, t1, w1)
+
+
+def project(rots, trans, points, cube: int, width: int, height: int, valid: np.ndarray, has_valid: int):
+    """`project_both` on the CPU over (n, 3, 3) rotations and (n, 3) translations and points
+    (rounded to float32); -> an (n, 2) structured array with Taps' fields."""
+    taps = wp.zeros((len(rots), 2), dtype=Taps, device="cpu")
+    wp.launch(
+        project_both,
+        dim=len(rots),
+        inputs=[
+            wp.array(np.asarray(rots, np.float32), dtype=wp.mat33f, device="cpu"),
+            wp.array(np.stack([trans, points], axis=1).astype(np.float32), dtype=wp.vec3f, device="cpu"),
+            wp.vec4i(cube, width, height, has_valid),
+            wp.array(valid, dtype=wp.uint8, device="cpu"),
+        ],
+        outputs=[taps],
+        device="cpu",
+    )
+    return taps.numpy()
+
+
 def test_projection_of_non_finite_values_stays_on_valid_texels():
     """The CUDA op queues its kernels before it reads the verdict on the poses and distances, so
     a non-finite pose or distance must still project to texels inside the grid."""
-    import numpy as np
-    import warp as wp
-
-    from fova_warp.kernels import sweep as sk
-
-    @wp.kernel(enable_backward=False)
-    def taps_of(
-        rot: wp.array(dtype=wp.mat33f),
-        trans: wp.array(dtype=wp.vec3f),
-        point: wp.array(dtype=wp.vec3f),
-        cube: int,
-        width: int,
-        height: int,
-        valid: wp.array2d(dtype=wp.uint8),
-        faces: wp.array(dtype=sk.vec8i),
-        texels: wp.array(dtype=sk.vec8i),
-    ):
-        i = wp.tid()
-        seen, f, t, w, corner = sk.view_taps(cube, rot[i], trans[i], point[i], width, height, valid, 0, 1)
-        faces[i] = f
-        texels[i] = t
-
     bad = (float("nan"), float("inf"), -float("inf"), 3.0e38)
     rng = np.random.default_rng(0)
     rots, transs, points = [], [], []
@@ -353,37 +382,15 @@ def test_projection_of_non_finite_values_stays_on_valid_texels():
                 rots.append(r)
                 transs.append(t)
                 points.append(p)
-    n = len(rots)
     for cube, width, height in ((0, 8, 4), (1, 4, 4)):
         rows = 6 if cube else 1
-        valid = wp.array(np.ones((rows, width * height), np.uint8), dtype=wp.uint8, device="cpu")
-        faces = wp.zeros(n, dtype=sk.vec8i, device="cpu")
-        texels = wp.zeros(n, dtype=sk.vec8i, device="cpu")
-        wp.launch(
-            taps_of,
-            dim=n,
-            inputs=[
-                wp.array(np.array(rots, np.float32), dtype=wp.mat33f, device="cpu"),
-                wp.array(np.array(transs, np.float32), dtype=wp.vec3f, device="cpu"),
-                wp.array(np.array(points, np.float32), dtype=wp.vec3f, device="cpu"),
-                cube,
-                width,
-                height,
-                valid,
-            ],
-            outputs=[faces, texels],
-            device="cpu",
-        )
-        f, t = faces.numpy(), texels.numpy()
+        taps = project(rots, transs, points, cube, width, height, np.ones((rows, width * height), np.uint8), 1)
+        f, t = taps["faces"][:, 0], taps["texels"][:, 0]
         assert f.min() >= 0 and f.max() < rows, (cube, f)
         assert t.min() >= 0 and t.max() < width * height, (cube, t)
 
 
 def test_texel_forward_rejects_settings_it_has_no_kernel_for():
-    import warp as wp
-
-    from fova_warp.kernels import sweep as sk
-
     with pytest.raises(ValueError, match="batch must be 4 or 8"):
         sk.texel_forward(wp.float32, 4, False, batch=5)
     with pytest.raises(ValueError, match="channels_per_lane 1, 2 or 4"):
@@ -399,34 +406,6 @@ def test_lean_erp_projection_matches_view_taps():
     the coordinates as multiply-adds) against `view_taps`: the same texels, weights to float32
     rounding, the same `seen` under a source mask; random points plus points on the seam, at
     the poles, at the source centre and non-finite ones."""
-    import numpy as np
-    import warp as wp
-
-    from fova_warp.kernels import sweep as sk
-
-    @wp.kernel(enable_backward=False)
-    def both(
-        rot: wp.array(dtype=wp.mat33f),
-        trans: wp.array(dtype=wp.vec3f),
-        point: wp.array(dtype=wp.vec3f),
-        width: int,
-        height: int,
-        valid: wp.array2d(dtype=wp.uint8),
-        has_valid: int,
-        seen: wp.array2d(dtype=wp.int32),
-        texels: wp.array2d(dtype=sk.vec8i),
-        weights: wp.array2d(dtype=wp.vec4f),
-    ):
-        i = wp.tid()
-        s0, f0, t0, w0, c0 = sk.view_taps(0, rot[i], trans[i], point[i], width, height, valid, 0, has_valid)
-        s1, f1, t1, w1, c1 = sk.erp_view_taps_lean(rot[i], trans[i], point[i], width, height, valid, 0, has_valid)
-        seen[i, 0] = wp.where(s0, 1, 0)
-        seen[i, 1] = wp.where(s1, 1, 0)
-        texels[i, 0] = t0
-        texels[i, 1] = t1
-        weights[i, 0] = w0
-        weights[i, 1] = w1
-
     rng = np.random.default_rng(1)
     n = 4000
     rots = np.stack([np.linalg.qr(rng.normal(size=(3, 3)))[0] for _ in range(n)])
@@ -443,25 +422,8 @@ def test_lean_erp_projection_matches_view_taps():
     for width, height in ((16, 8), (64, 32), (256, 96)):
         for has_valid in (0, 1):
             mask = (rng.random((1, width * height)) > 0.1).astype(np.uint8)
-            seen = wp.zeros((n, 2), dtype=wp.int32, device="cpu")
-            texels = wp.zeros((n, 2), dtype=sk.vec8i, device="cpu")
-            weights = wp.zeros((n, 2), dtype=wp.vec4f, device="cpu")
-            wp.launch(
-                both,
-                dim=n,
-                inputs=[
-                    wp.array(rots.astype(np.float32), dtype=wp.mat33f, device="cpu"),
-                    wp.array(trans.astype(np.float32), dtype=wp.vec3f, device="cpu"),
-                    wp.array(points.astype(np.float32), dtype=wp.vec3f, device="cpu"),
-                    width,
-                    height,
-                    wp.array(mask, dtype=wp.uint8, device="cpu"),
-                    has_valid,
-                ],
-                outputs=[seen, texels, weights],
-                device="cpu",
-            )
-            s, t, w = seen.numpy(), texels.numpy(), weights.numpy()
+            taps = project(rots, trans, points, 0, width, height, mask, has_valid)
+            s, t, w = taps["seen"], taps["texels"], taps["weights"]
             # `seen` may differ only where rounding moved a (zero-weight) tap to another texel
             differ = (s[:, 0] != s[:, 1]) & (t[:, 0, :4] == t[:, 1, :4]).all(1)
             assert not differ.any(), (width, has_valid, np.flatnonzero(differ))
