@@ -1,11 +1,21 @@
 """Input factories the tests and the benchmarks share (bench/ imports these, never the other way
-round): random rotations and poses, feature maps, and the cube-face table of docs/conventions.md.
+round): random rotations and poses, feature maps, the cube-face table of docs/conventions.md, and
+the files a prediction reads (a view's image, calibration and pose; an untrained checkpoint).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
 import numpy as np
 import torch
+
+from fova_warp.cameras import save_camera
+from fova_warp.checkpoint import save_checkpoint
+from fova_warp.models import build_model
+from fova_warp.run_config import compose, to_dict
 
 # rows: image x, image y, optical axis of faces +X, -X, +Y, -Y, +Z, -Z (docs/conventions.md's table)
 FACE_AXES_LIST = [
@@ -85,3 +95,30 @@ def masked_case(cube: bool, v: int, gen: torch.Generator, hw: tuple[int, int], d
     mshape = (2, v, 6, w, w) if cube else (2, v, h, w)
     mask = torch.rand(mshape, generator=gen).to(device) > 0.2
     return pose, ref64, src64, mask
+
+
+def write_view(folder: Path, name: str, image: torch.Tensor, camera, pose: torch.Tensor) -> list[str]:
+    """One view as predict's --ref/--src reads it: `image` (3, H, W) in [0, 1] as folder/name.png,
+    `camera` as name.yaml, the 4x4 `pose` as name_pose.txt; -> those three paths."""
+    img = (image.permute(1, 2, 0).numpy()[..., ::-1] * 255 + 0.5).astype(np.uint8)
+    cv2.imwrite(str(folder / f"{name}.png"), img)
+    save_camera(camera, folder / f"{name}.yaml")
+    np.savetxt(folder / f"{name}_pose.txt", pose.numpy())
+    return [str(folder / f"{name}.png"), str(folder / f"{name}.yaml"), str(folder / f"{name}_pose.txt")]
+
+
+def untrained_checkpoint(path: Path, overrides: Sequence[str]) -> Path:
+    """The checkpoint at `path` of the "small" run configuration under `overrides`, its model's
+    weights drawn after torch.manual_seed(0) (the same file every time)."""
+    cfg = compose("small", overrides=overrides)
+    torch.manual_seed(0)
+    model = build_model(cfg.model)
+    return save_checkpoint({"run_config": to_dict(cfg), **model.checkpoint_state()}, path)
+
+
+def write_pair(folder: Path, sample) -> tuple[list[str], list[str]]:
+    """A Sample's first two views under `folder` (made if missing) as predict's --ref and --src
+    files, each with its own camera and cam_to_world pose; -> (ref paths, src paths)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    ref = write_view(folder, "ref", sample.images[0], sample.cameras[0], sample.cam_to_world[0])
+    return ref, write_view(folder, "src", sample.images[1], sample.cameras[1], sample.cam_to_world[1])

@@ -12,10 +12,9 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from factories import untrained_checkpoint, write_pair, write_view
 from test_release import formula_state_dict
 
-from fova_warp.cameras import save_camera
-from fova_warp.checkpoint import save_checkpoint
 from fova_warp.data.folder import FolderDataset
 from fova_warp.data.prerender import build_preset
 from fova_warp.evaluate import main as evaluate_main
@@ -24,7 +23,7 @@ from fova_warp.metrics import depth_metrics
 from fova_warp.models import build_model
 from fova_warp.predict import main as predict_main
 from fova_warp.prediction import predict
-from fova_warp.run_config import compose, to_dict
+from fova_warp.run_config import compose
 
 SMALL = ["model.height=32", "model.width=64", "model.num_hypotheses=16", "data.test=[]", "eval.figures=0"]
 
@@ -36,18 +35,7 @@ def pair(tmp_path_factory) -> Path:
 
 
 def _our_checkpoint(path: Path, normalise: bool) -> Path:
-    cfg = compose("small", overrides=[*SMALL, f"train.normalise_baseline={str(normalise).lower()}"])
-    torch.manual_seed(0)
-    model = build_model(cfg.model)
-    return save_checkpoint({"run_config": to_dict(cfg), **model.checkpoint_state()}, path)
-
-
-def _write_view(folder: Path, name: str, image: torch.Tensor, camera, pose: torch.Tensor) -> list[str]:
-    img = (image.permute(1, 2, 0).numpy()[..., ::-1] * 255 + 0.5).astype(np.uint8)
-    cv2.imwrite(str(folder / f"{name}.png"), img)
-    save_camera(camera, folder / f"{name}.yaml")
-    np.savetxt(folder / f"{name}_pose.txt", pose.numpy())
-    return [str(folder / f"{name}.png"), str(folder / f"{name}.yaml"), str(folder / f"{name}_pose.txt")]
+    return untrained_checkpoint(path, [*SMALL, f"train.normalise_baseline={str(normalise).lower()}"])
 
 
 @pytest.mark.parametrize("normalise", [False, True], ids=["metric", "baseline-normalised"])
@@ -71,10 +59,7 @@ def test_predict_and_evaluate_give_the_same_abs_rel_on_a_pair(pair, tmp_path, no
 def test_predict_cli_writes_every_output_at_a_chosen_canonical_size(pair, tmp_path):
     ckpt = _our_checkpoint(tmp_path / "c.pt", False)
     sample = FolderDataset(pair)[0]
-    views = tmp_path / "views"
-    views.mkdir()
-    ref = _write_view(views, "ref", sample.images[0], sample.cameras[0], sample.cam_to_world[0])
-    src = _write_view(views, "src", sample.images[1], sample.cameras[1], sample.cam_to_world[1])
+    ref, src = write_pair(tmp_path / "views", sample)
     out = tmp_path / "out"
     args = ["--checkpoint", str(ckpt), "--ref", *ref, "--src", *src, "--device", "cpu"]
     assert predict_main([*args, "--out", str(out), "--canonical-size", "64", "128", "--depth", "z"]) == 0
@@ -95,8 +80,7 @@ def test_predict_cli_writes_every_output_at_a_chosen_canonical_size(pair, tmp_pa
 
 def test_predict_checks_out_and_images_before_loading_the_model(pair, tmp_path, capsys):
     sample = FolderDataset(pair)[0]
-    ref = _write_view(tmp_path, "ref", sample.images[0], sample.cameras[0], sample.cam_to_world[0])
-    src = _write_view(tmp_path, "src", sample.images[1], sample.cameras[1], sample.cam_to_world[1])
+    ref, src = write_pair(tmp_path, sample)
     taken = tmp_path / "taken"
     taken.write_text("x")
     missing_ckpt = ["--checkpoint", str(tmp_path / "none.pt")]
@@ -121,8 +105,7 @@ def _release_file(path: Path) -> Path:
 def test_a_release_checkpoint_runs_in_predict_and_evaluate(pair, tmp_path):
     ckpt = _release_file(tmp_path / "erp_scannet.ckpt")
     sample = FolderDataset(pair)[0]
-    ref = _write_view(tmp_path, "ref", sample.images[0], sample.cameras[0], sample.cam_to_world[0])
-    src = _write_view(tmp_path, "src", sample.images[1], sample.cameras[1], sample.cam_to_world[1])
+    ref, src = write_pair(tmp_path, sample)
     cmd = [sys.executable, "-m", "fova_warp.predict", "--checkpoint", str(ckpt), "--ref", *ref, "--src", *src]
     cmd += ["--out", str(tmp_path / "out"), "--canonical-size", "64", "128", "--device", "cpu"]
     run = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
@@ -199,8 +182,8 @@ def test_sources_behind_the_reference_get_a_warning(pair, tmp_path, capsys):
     ref_pose = torch.eye(4, dtype=torch.float64)
     behind = torch.eye(4, dtype=torch.float64)
     behind[2, 3] = -0.5  # half a metre behind the reference's image plane
-    ref = _write_view(tmp_path, "ref", sample.images[0], sample.cameras[0], ref_pose)
-    src = _write_view(tmp_path, "src", sample.images[1], sample.cameras[1], behind)
+    ref = write_view(tmp_path, "ref", sample.images[0], sample.cameras[0], ref_pose)
+    src = write_view(tmp_path, "src", sample.images[1], sample.cameras[1], behind)
     argv = ["--checkpoint", str(ckpt), "--ref", *ref, "--src", *src, "--out", str(tmp_path / "o"), "--device", "cpu"]
     assert predict_main(argv) == 0
     assert "lie behind the reference camera" in capsys.readouterr().err
@@ -211,8 +194,7 @@ def test_predict_match_resolution_runs_at_the_matched_size(pair, tmp_path):
 
     ckpt = _our_checkpoint(tmp_path / "c.pt", False)
     sample = FolderDataset(pair)[0]
-    ref = _write_view(tmp_path, "ref", sample.images[0], sample.cameras[0], sample.cam_to_world[0])
-    src = _write_view(tmp_path, "src", sample.images[1], sample.cameras[1], sample.cam_to_world[1])
+    ref, src = write_pair(tmp_path, sample)
     out = tmp_path / "o"
     argv = ["--checkpoint", str(ckpt), "--ref", *ref, "--src", *src, "--out", str(out), "--match-resolution"]
     assert predict_main([*argv, "--device", "cpu"]) == 0

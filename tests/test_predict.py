@@ -7,9 +7,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-import torch
+from factories import write_pair
 
-from fova_warp.cameras import save_camera
 from fova_warp.data.folder import FolderDataset
 from fova_warp.data.prerender import build_preset
 from fova_warp.predict import main
@@ -22,14 +21,6 @@ from fova_warp.training import train
 def fisheye_pair(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("fisheye")
     return build_preset("fisheye-test", root / "data", num=1, width=64, height=64, progress=False)
-
-
-def _write_view(folder: Path, name: str, image: torch.Tensor, camera, pose: torch.Tensor) -> list[str]:
-    img = (image.permute(1, 2, 0).numpy()[..., ::-1] * 255 + 0.5).astype(np.uint8)
-    cv2.imwrite(str(folder / f"{name}.png"), img)
-    save_camera(camera, folder / f"{name}.yaml")
-    np.savetxt(folder / f"{name}_pose.txt", pose.numpy())
-    return [str(folder / f"{name}.png"), str(folder / f"{name}.yaml"), str(folder / f"{name}_pose.txt")]
 
 
 @pytest.mark.slow
@@ -47,10 +38,7 @@ def test_predict_writes_every_file_and_beats_the_constant_after_brief_training(f
     )  # fmt: skip
     ckpt = train(cfg, tmp_path / "run", progress=False)
     sample = FolderDataset(fisheye_pair)[0]
-    views = tmp_path / "views"
-    views.mkdir()
-    ref = _write_view(views, "ref", sample.images[0], sample.cameras[0], sample.cam_to_world[0])
-    src = _write_view(views, "src", sample.images[1], sample.cameras[1], sample.cam_to_world[1])
+    ref, src = write_pair(tmp_path / "views", sample)
     out = tmp_path / "out"
     assert main(["--checkpoint", str(ckpt), "--ref", *ref, "--src", *src, "--out", str(out)]) == 0
     for name in ("distance.npy", "distance_mm.png", "distance_color.png", "points.ply", "canonical_distance.npy"):

@@ -7,35 +7,24 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-import torch
+from factories import untrained_checkpoint, write_pair
 
-from fova_warp.cameras import save_camera
-from fova_warp.checkpoint import save_checkpoint
 from fova_warp.data.folder import FolderDataset
 from fova_warp.data.prerender import build_preset
-from fova_warp.models import build_model
 from fova_warp.predict import main
-from fova_warp.run_config import compose, to_dict
+
+SMALL = ["model.height=32", "model.width=64", "model.num_hypotheses=16"]
 
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
     root = tmp_path_factory.mktemp("formats")
     data = build_preset("indoor-pinhole-train", root / "data", num=1, width=64, height=48, progress=False)
-    cfg = compose("small", overrides=["model.height=32", "model.width=64", "model.num_hypotheses=16"])
-    torch.manual_seed(0)
-    ckpt = save_checkpoint({"run_config": to_dict(cfg), **build_model(cfg.model).checkpoint_state()}, root / "c.pt")
+    ckpt = untrained_checkpoint(root / "c.pt", SMALL)
     sample = FolderDataset(data)[0]
     views = root / "views"
-    views.mkdir()
-    args = []
-    for k, name in enumerate(("ref", "src")):
-        img = (sample.images[k].permute(1, 2, 0).numpy()[..., ::-1] * 255 + 0.5).astype(np.uint8)
-        cv2.imwrite(str(views / f"{name}.png"), img)
-        save_camera(sample.cameras[k], views / f"{name}.yaml")
-        np.savetxt(views / f"{name}_pose.txt", sample.cam_to_world[k].numpy())
-        args += ["--ref" if k == 0 else "--src", str(views / f"{name}.png"), str(views / f"{name}.yaml")]
-        args += [str(views / f"{name}_pose.txt")]
+    ref, src = write_pair(views, sample)
+    args = ["--ref", *ref, "--src", *src]
     out = root / "yaml-out"
     assert main(["--checkpoint", str(ckpt), *args, "--out", str(out), "--device", "cpu"]) == 0
     return sample, views, ckpt, np.load(out / "distance.npy")

@@ -5,14 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
-from test_predict_formats import _quaternion
+from factories import untrained_checkpoint
+from test_predict_formats import SMALL, _quaternion
 
-from fova_warp.checkpoint import save_checkpoint
 from fova_warp.data.prerender import build_preset
-from fova_warp.models import build_model
 from fova_warp.predict import main
-from fova_warp.run_config import compose, to_dict
 from fova_warp.sequences import Frame, folder_frames, nearest_sources
 
 
@@ -20,10 +17,7 @@ from fova_warp.sequences import Frame, folder_frames, nearest_sources
 def capture(tmp_path_factory):
     root = tmp_path_factory.mktemp("seq")
     data = build_preset("indoor-pinhole-train", root / "data", num=2, width=64, height=48, progress=False)
-    cfg = compose("small", overrides=["model.height=32", "model.width=64", "model.num_hypotheses=16"])
-    torch.manual_seed(0)
-    ckpt = save_checkpoint({"run_config": to_dict(cfg), **build_model(cfg.model).checkpoint_state()}, root / "c.pt")
-    return data, ckpt
+    return data, untrained_checkpoint(root / "c.pt", SMALL)
 
 
 def test_nearest_sources_by_baseline_among_overlapping_views():
