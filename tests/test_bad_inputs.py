@@ -3,7 +3,8 @@
 Each row builds its inputs under a fresh folder (`setup`), runs the probe (`call`) and expects
 one error type whose message names what is wrong (`names`: the file, argument, key or line).
 Every row also checks that nothing on disk was lost: each file that existed before the probe
-still exists with the same bytes afterwards. To add a probe, append a `Case`; a command line is
+still exists with the same bytes afterwards. To add a probe, append a `Case` (`cli_case` and
+`calibration_case` fill in the call and the error of those two families); a command line is
 probed through `run_cli`, which turns a non-zero exit code into `CliFailed` (its message holds
 the exit code and stderr).
 """
@@ -72,6 +73,22 @@ def run_cli(main: Callable[[Sequence[str]], int], argv: Sequence[str]) -> int:
     if rc:
         raise CliFailed(f"rc {rc}: {err.getvalue()}")
     return rc
+
+
+def cli_case(
+    name: str,
+    main: Callable[[Sequence[str]], int],
+    setup: Callable[[Path], Sequence[Any]],
+    names: tuple[str, ...],
+    never_written: tuple[str, ...] = (),
+) -> Case:
+    """A command line's probe: `setup` gives its arguments; `main` must exit non-zero (CliFailed)."""
+    return Case(name, setup, lambda argv: run_cli(main, argv), CliFailed, names, never_written)
+
+
+def calibration_case(name: str, setup: Callable[[Path], Path], names: tuple[str, ...]) -> Case:
+    """A calibration file's probe: `setup` writes the file; load_camera must refuse it (CalibrationError)."""
+    return Case(name, setup, load_camera, CalibrationError, names)
 
 
 # --------------------------------------------------------------------------- fixtures
@@ -269,22 +286,20 @@ def on_meta(*shapes: tuple[int, ...]) -> list[torch.Tensor]:
 
 CASES = [
     # --- item 1: data files are never unpickled
-    Case(
-        "ddad_depth_npy_holding_a_pickle_is_refused_unrun",
-        ddad_with_pickled_depth,
-        lambda root: DDADDataset(root, split="val")[0],
-        DatasetFileError,
-        ("1000.npy", "pickle", ".npz"),
-        never_written=("pwned",),
-    ),
-    Case(
-        "ddad_depth_npz_with_an_object_member_is_refused_unrun",
-        ddad_with_pickled_npz_member,
-        lambda root: DDADDataset(root, split="val")[0],
-        DatasetFileError,
-        ("1000.npz", "pickle", "values"),
-        never_written=("pwned",),
-    ),
+    *[
+        Case(
+            f"ddad_depth_{what}_is_refused_unrun",
+            setup,
+            lambda root: DDADDataset(root, split="val")[0],
+            DatasetFileError,
+            names,
+            never_written=("pwned",),
+        )
+        for what, setup, names in [
+            ("npy_holding_a_pickle", ddad_with_pickled_depth, ("1000.npy", "pickle", ".npz")),
+            ("npz_with_an_object_member", ddad_with_pickled_npz_member, ("1000.npz", "pickle", "values")),
+        ]
+    ],
     Case(
         "folder_distance_npy_holding_a_pickle_is_refused_unrun",
         lambda root: folder_with_distance_pickle(root),
@@ -301,25 +316,22 @@ CASES = [
         ("sample 'f0'", "f0.npy", "expected a numeric array", ".npz archive"),
     ),
     # --- item 2: synth --force deletes only what the tool wrote
-    Case(
+    cli_case(
         "synth_force_refuses_a_folder_holding_a_users_files",
+        synth_main,
         user_folder,
-        lambda argv: run_cli(synth_main, argv),
-        CliFailed,
         ("rc 2", "mine", "notes.txt", "images/holiday.png"),
     ),
-    Case(
+    cli_case(
         "synth_force_refuses_a_folder_dataset_it_did_not_build",
+        synth_main,
         other_folder_dataset,
-        lambda argv: run_cli(synth_main, argv),
-        CliFailed,
         ("rc 2", "capture", "not built by"),
     ),
-    Case(
+    cli_case(
         "synth_force_refuses_an_out_path_that_is_a_file",
+        synth_main,
         lambda root: synth_force_argv(write_text(root / "data.bin", "x")),
-        lambda argv: run_cli(synth_main, argv),
-        CliFailed,
         ("rc 2", "data.bin", "not a folder"),
     ),
     # --- item 3: truncated images are refused by name
@@ -352,29 +364,22 @@ CASES = [
         ("frame.png", "not a file"),
     ),
     # --- item 4: calibration files
-    Case(
-        "calibration_yaml_bool_focal_is_refused",
-        lambda root: write_text(root / "cam.yaml", CAMERA_HEAD + "fx: true\nfy: 50\ncx: 31.5\ncy: 23.5\n"),
-        load_camera,
-        CalibrationError,
-        ("cam.yaml", "fx", "True"),
-    ),
-    Case(
-        "calibration_yaml_quoted_number_is_refused",
-        lambda root: write_text(root / "cam.yaml", CAMERA_HEAD + "fx: 50\nfy: '50'\ncx: 31.5\ncy: 23.5\n"),
-        load_camera,
-        CalibrationError,
-        ("cam.yaml", "fy", "'50'"),
-    ),
-    Case(
-        "calibration_yaml_bool_distortion_is_refused",
-        lambda root: write_text(
-            root / "cam.yaml", "model: radtan\nwidth: 64\nheight: 48\nfx: 50\nfy: 50\ncx: 31.5\ncy: 23.5\nk1: false\n"
-        ),
-        load_camera,
-        CalibrationError,
-        ("cam.yaml", "k1"),
-    ),
+    *[
+        calibration_case(
+            f"calibration_yaml_{what}_is_refused",
+            lambda root, text=text: write_text(root / "cam.yaml", text),
+            ("cam.yaml", *names),
+        )
+        for what, text, names in [
+            ("bool_focal", CAMERA_HEAD + "fx: true\nfy: 50\ncx: 31.5\ncy: 23.5\n", ("fx", "True")),
+            ("quoted_number", CAMERA_HEAD + "fx: 50\nfy: '50'\ncx: 31.5\ncy: 23.5\n", ("fy", "'50'")),
+            (
+                "bool_distortion",
+                "model: radtan\nwidth: 64\nheight: 48\nfx: 50\nfy: 50\ncx: 31.5\ncy: 23.5\nk1: false\n",
+                ("k1",),
+            ),
+        ]
+    ],
     Case(
         "colmap_duplicate_camera_id_is_refused",
         lambda root: write_text(
@@ -385,32 +390,24 @@ CASES = [
         CalibrationError,
         ("cameras.txt", "camera id 1", "lines 2 and 4"),
     ),
-    Case(
+    calibration_case(
         "intrinsics_matrix_fractional_size_is_refused",
         lambda root: write_text(root / "K.txt", K_ROWS + "64.7 48.2\n"),
-        load_camera,
-        CalibrationError,
         ("K.txt", "line 4", "64.7"),
     ),
-    Case(
+    calibration_case(
         "ocamcalib_ss_count_not_matching_its_coefficients_is_refused",
         lambda root: ocam_file(root, ss="4 -40.0 0.0 0.01"),
-        load_camera,
-        CalibrationError,
         ("calib_results.txt", "line 3", "ss", "4", "3"),
     ),
-    Case(
+    calibration_case(
         "ocamcalib_invpol_count_not_matching_its_coefficients_is_refused",
         lambda root: ocam_file(root, invpol="1 50.0 10.0"),
-        load_camera,
-        CalibrationError,
         ("calib_results.txt", "line 7", "invpol"),
     ),
-    Case(
+    calibration_case(
         "ocamcalib_fractional_image_size_is_refused",
         lambda root: ocam_file(root, size="48.5 64"),
-        load_camera,
-        CalibrationError,
         ("calib_results.txt", "line 19", "48.5"),
     ),
     # --- item 5: frames.txt poses
@@ -465,35 +462,31 @@ CASES += [
             ("negative_figures", "eval.figures=-1", ("config.eval", "figures")),
         ]
     ],
-    Case(
+    cli_case(
         "train_with_an_unknown_preset_exits_2_and_leaves_no_run_folder",
+        train_main,
         lambda root: train_argv(root, "data.train=synthetic:no-such-preset"),
-        lambda argv: run_cli(train_main, argv),
-        CliFailed,
         ("rc 2", "no-such-preset", "valid presets"),
         never_written=("runs",),
     ),
-    Case(
+    cli_case(
         "train_whose_batch_outgrows_the_dataset_leaves_no_run_folder",
+        train_main,
         lambda root: train_argv(root, f"data.train=folder:{folder_with_image(root, '.png', 0)}", "train.batch_size=4"),
-        lambda argv: run_cli(train_main, argv),
-        CliFailed,
         ("rc 2", "train.batch_size=4", "1 samples"),
         never_written=("runs",),
     ),
-    Case(
+    cli_case(
         "train_resume_may_not_change_the_model",
+        train_main,
         lambda root: [*run_with_checkpoint(root, 0), "--set", "model.num_hypotheses=16"],
-        lambda argv: run_cli(train_main, argv),
-        CliFailed,
         ("rc 2", "model.num_hypotheses", "optim.lr"),
     ),
     # --- checkpoints: a truncated one, one whose config and weights disagree
-    Case(
+    cli_case(
         "train_resume_of_a_truncated_checkpoint_exits_2_naming_it",
+        train_main,
         lambda root: run_with_checkpoint(root, 2000),
-        lambda argv: run_cli(train_main, argv),
-        CliFailed,
         ("rc 2", "last.pt", "could not be read"),
     ),
     Case(
@@ -503,56 +496,50 @@ CASES += [
         CheckpointError,
         ("x.pt", "model_config", "missing", "refine"),
     ),
-    Case(
+    cli_case(
         "evaluate_of_a_checkpoint_whose_weights_do_not_fit_exits_2_naming_it",
+        evaluate_main,
         lambda root: (
             ["--checkpoint", str(write_checkpoint(root / "lone" / "x.pt", "model.refine=true")), "--data"]
             + [f"folder:{folder_with_image(root, '.png', 0)}"]
         ),
-        lambda argv: run_cli(evaluate_main, argv),
-        CliFailed,
         ("rc 2", "x.pt", "missing"),
         never_written=("lone/eval*", "eval*"),
     ),
     # --- a dataset file's error through the command lines
-    Case(
+    cli_case(
         "train_on_a_folder_with_a_nan_pose_exits_2_naming_the_file",
+        train_main,
         lambda root: train_argv(root, f"data.train=folder:{folder_with_pose(root, NAN_POSE)}"),
-        lambda argv: run_cli(train_main, argv),
-        CliFailed,
         ("rc 2", "frames.txt", "line 3"),
         never_written=("runs",),
     ),
-    Case(
+    cli_case(
         "evaluate_on_a_folder_with_a_nan_pose_exits_2_naming_the_file",
+        evaluate_main,
         lambda root: evaluate_folder_argv(root, NAN_POSE),
-        lambda argv: run_cli(evaluate_main, argv),
-        CliFailed,
         ("rc 2", "frames.txt", "line 3"),
         never_written=("lone/eval*", "eval*"),
     ),
     # --- viz: the same rules as predict
-    Case(
+    cli_case(
         "viz_with_a_malformed_calibration_exits_2_naming_it",
+        viz_main,
         lambda root: viz_argv(root, "model: pinhole\nwidth: 64\n"),
-        lambda argv: run_cli(viz_main, argv),
-        CliFailed,
         ("rc 2", "cam.yaml"),
         never_written=("viz",),
     ),
-    Case(
+    cli_case(
         "viz_refuses_an_image_of_another_size_than_its_calibration",
+        viz_main,
         lambda root: viz_argv(root, PINHOLE, (24, 32)),
-        lambda argv: run_cli(viz_main, argv),
-        CliFailed,
         ("rc 2", "photo.png", "24x32", "cam.yaml", "48x64"),
         never_written=("viz",),
     ),
-    Case(
+    cli_case(
         "viz_size_beyond_the_maximum_is_refused_before_allocating",
+        viz_main,
         lambda root: ["--out", str(root / "viz"), "--size", "100000"],
-        lambda argv: run_cli(viz_main, argv),
-        CliFailed,
         ("rc 2", "--size", "2048", "100000"),
         never_written=("viz",),
     ),
@@ -619,42 +606,37 @@ def cut_jpeg(root: Path) -> Path:
 
 CASES += [
     # --- issue #31: predict checks its inputs and --out before the model loads
-    Case(
+    cli_case(
         "predict_out_naming_an_existing_file_is_refused",
+        predict_main,
         lambda root: [*predict_views(root), "--out", write_text(root / "taken.txt", "x")],
-        lambda argv: run_cli(predict_main, argv),
-        CliFailed,
         ("taken.txt", "existing file"),
     ),
-    Case(
+    cli_case(
         "predict_reference_image_that_is_a_folder_is_not_a_file",
+        predict_main,
         lambda root: [*predict_views(root, ref_image=make_folder(root / "a_folder")), "--out", root / "out"],
-        lambda argv: run_cli(predict_main, argv),
-        CliFailed,
         ("a_folder", "not a file"),
         ("out",),
     ),
-    Case(
+    cli_case(
         "predict_truncated_jpeg_names_the_file",
+        predict_main,
         lambda root: [*predict_views(root, ref_image=cut_jpeg(root)), "--out", root / "out"],
-        lambda argv: run_cli(predict_main, argv),
-        CliFailed,
         ("ref.jpg",),
         ("out",),
     ),
-    Case(
+    cli_case(
         "predict_canonical_size_off_the_stride_is_refused_by_option",
+        predict_main,
         lambda root: [*predict_views(root), "--out", root / "out", "--canonical-size", "50", "64"],
-        lambda argv: run_cli(predict_main, argv),
-        CliFailed,
         ("--canonical-size", "multiples of 32", "50"),
         ("out",),
     ),
-    Case(
+    cli_case(
         "predict_folder_without_dataset_yaml_is_refused_by_name",
+        predict_main,
         lambda root: ["--checkpoint", root / "no.pt", "--folder", root, "--out", root / "out"],
-        lambda argv: run_cli(predict_main, argv),
-        CliFailed,
         ("dataset.yaml",),
         ("out",),
     ),
