@@ -16,16 +16,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-# Rows: image x, image y, optical axis of each face (docs/conventions.md's table; +X, -X, +Y, -Y, +Z, -Z).
-# A copy of fova_warp.cameras.cube.FACE_AXES, the authority (nets/ may not import Warp); a test pins them equal.
-FACE_AXES = (
-    ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0), (1.0, 0.0, 0.0)),
-    ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0), (-1.0, 0.0, 0.0)),
-    ((1.0, 0.0, 0.0), (0.0, 0.0, -1.0), (0.0, 1.0, 0.0)),
-    ((1.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, -1.0, 0.0)),
-    ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),
-    ((-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, -1.0)),
-)
+from fova_warp.cube_faces import FACE_AXES  # rows: image x, image y, optical axis of each face
+
 # The authors' release (nvTorchCam's OpenGL cube-map table) has the same faces in the same order,
 # each stored upside down relative to ours: its rows run along our -image y.
 RELEASE_FACE_AXES = tuple((x, tuple(-c for c in y), z) for x, y, z in FACE_AXES)

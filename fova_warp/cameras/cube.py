@@ -11,18 +11,9 @@ from typing import Any
 
 import torch
 
-from .base import check_keys, check_size, check_tensor, pixel_centres
+from fova_warp.cube_faces import FACE_AXES  # rows: image x, image y, optical axis of each face
 
-# rows: image x, image y, optical axis of each face, in camera coordinates (docs/conventions.md)
-# The authority for the cube's faces; nets/padding.py copies it and tests/test_cameras.py pins them equal.
-FACE_AXES = (
-    ((0, 0, -1), (0, 1, 0), (1, 0, 0)),
-    ((0, 0, 1), (0, 1, 0), (-1, 0, 0)),
-    ((1, 0, 0), (0, 0, -1), (0, 1, 0)),
-    ((1, 0, 0), (0, 0, 1), (0, -1, 0)),
-    ((1, 0, 0), (0, 1, 0), (0, 0, 1)),
-    ((-1, 0, 0), (0, 1, 0), (0, 0, -1)),
-)
+from .base import check_keys, check_size, check_tensor, pixel_centres
 
 
 def cube_face_of(d: torch.Tensor) -> torch.Tensor:
