@@ -30,6 +30,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -66,6 +67,8 @@ METHODS: dict[str, Method] = {
         "cascade-cube", (), (("Ours Cascade Cube", "coarse", 1), ("Ours Cascade Cube+R", "refined", 2))
     ),
 }
+DEFAULT_TESTS = ("synthetic:erp-test",)
+DEFAULT_RUNS_DIR = "runs"
 DEFAULT_METHODS = ("360mvsnet-fcn", "360mvsnet-resnet", "360mvsnet-resnet-era", "ours-cube", "ours-erp", "cascade-erp")
 # Canonical sizes shared by every method: ERP (height, width) and cube face. "small" is the least
 # the 360MVSNet pyramid allows (its 1/16 stage must keep 8 rows through the regulariser); the
@@ -83,9 +86,9 @@ def method_config(
     size: str = "small",
     steps: int | None = None,
     device: str = "auto",
-    tests: Sequence[str] = ("synthetic:erp-test",),
+    tests: Sequence[str] = DEFAULT_TESTS,
     max_samples: int | None = None,
-    runs_dir: str | Path = "runs",
+    runs_dir: str | Path = DEFAULT_RUNS_DIR,
     overrides: Sequence[str] = (),
 ) -> RunConfig:
     """The run config of one method: its preset at the shared size, budget and test sets."""
@@ -147,37 +150,24 @@ def _resumable(root: Path, configs: dict[str, RunConfig]) -> dict[str, dict]:
 def run_compare(
     methods: Sequence[str] = DEFAULT_METHODS,
     *,
-    size: str = "small",
-    steps: int | None = None,
-    device: str = "auto",
-    tests: Sequence[str] = ("synthetic:erp-test",),
-    max_samples: int | None = None,
-    runs_dir: str | Path = "runs",
-    overrides: Sequence[str] = (),
     progress: bool = True,
     resume: str | Path | None = None,
+    **settings: Any,
 ) -> Path:
     """Train and evaluate each method (same data, budget, size); returns the comparison folder.
 
+    `settings`: `method_config`'s keywords (size, steps, device, tests, max_samples, runs_dir,
+    overrides), the same for every method.
     `resume`: an interrupted comparison's folder. Its finished methods are kept, a method stopped
     by SIGINT/SIGTERM continues from its checkpoint, the others start; every one must have been
     started with the settings given now (the same command), else a ConfigError says which.
     """
     if resume is not None:
-        runs_dir = Path(resume).parent  # the methods' runs live beside it, as when it started
-    configs = {
-        m: method_config(
-            m,
-            size=size,
-            steps=steps,
-            device=device,
-            tests=tests,
-            max_samples=max_samples,
-            runs_dir=runs_dir,
-            overrides=overrides,
-        )
-        for m in methods
-    }  # every config is checked before the first training starts
+        settings["runs_dir"] = Path(resume).parent  # the methods' runs live beside it, as when it started
+    # every config is checked before the first training starts
+    configs = {m: method_config(m, **settings) for m in methods}
+    tests = settings.get("tests", DEFAULT_TESTS)
+    runs_dir = settings.get("runs_dir", DEFAULT_RUNS_DIR)
     results: dict[str, dict] = {}
     if resume is None:
         root = Path(runs_dir) / f"compare-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -308,7 +298,7 @@ def _signature(result: dict) -> dict[str, object]:
     return sig
 
 
-def merge_comparisons(parts: Sequence[str | Path], runs_dir: str | Path = "runs") -> Path:
+def merge_comparisons(parts: Sequence[str | Path], runs_dir: str | Path = DEFAULT_RUNS_DIR) -> Path:
     """Join the compare.json of several comparison parts (folders or files) into a new folder.
 
     Every row must have been trained and evaluated alike (`--budget-steps`, `--size`, data and
