@@ -1,5 +1,6 @@
-"""What the sweep's CPU and CUDA custom ops share: the output buffers, the stand-in for an absent
-mask, and the launch arguments every sweep kernel starts with (kernels.sweep's layouts).
+"""What the sweep's CPU and CUDA custom ops share: their inputs' schema, the output buffers, the
+stand-in for an absent mask, and the launch arguments every sweep kernel starts with
+(kernels.sweep's layouts).
 """
 
 from __future__ import annotations
@@ -7,11 +8,38 @@ from __future__ import annotations
 import torch
 import warp as wp
 
-__all__ = ["FUSIONS", "compute_dtype", "dummy_valid", "fake_sweep", "new_outputs", "sweep_args"]
+__all__ = [
+    "FUSIONS",
+    "SWEEP_INPUTS",
+    "compute_dtype",
+    "dummy_valid",
+    "fake_sweep",
+    "fake_sweep_backward",
+    "new_outputs",
+    "op_schema",
+    "sweep_args",
+]
 
 FUSIONS = {"gwc": 0, "variance": 1}
 _MAT33 = {torch.float32: wp.mat33f, torch.float64: wp.mat33d}
 _VEC3 = {torch.float32: wp.vec3f, torch.float64: wp.vec3d}
+
+
+# The inputs every sweep op takes first, in this order: features (B*F rows), the sources' mask
+# ((B*V*F, Pf) uint8 or None), rotations (B*V, 3, 3) and translations (B*V, 3) in the compute
+# dtype, distances (B, F, D, Pf), then the layout. Written once for the four custom ops' schemas;
+# their implementations take the same arguments positionally.
+SWEEP_INPUTS = (
+    "Tensor ref, Tensor src, Tensor? src_valid, Tensor rot, Tensor trans, Tensor distances, "
+    "bool cube, SymInt width, SymInt height, SymInt groups, SymInt fusion, bool per_view"
+)
+
+
+def op_schema(path_inputs: str, backward: bool = False) -> str:
+    """A sweep op's schema: (the incoming gradient, for a backward), `SWEEP_INPUTS`, then the
+    path's own `path_inputs`; every sweep op returns two tensors."""
+    grad = "Tensor grad_out, " if backward else ""
+    return f"({grad}{SWEEP_INPUTS}, {path_inputs}) -> (Tensor, Tensor)"
 
 
 def compute_dtype(dtype: torch.dtype) -> torch.dtype:
@@ -44,6 +72,11 @@ def new_outputs(ref, rot, distances, groups, per_view):
 def fake_sweep(ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view, *rest):
     """The forward ops' fake (meta) implementation."""
     return new_outputs(ref, rot, distances, groups, per_view)
+
+
+def fake_sweep_backward(grad_out, ref, src, *rest):
+    """The backward ops' fake (meta) implementation: the gradients of ref and src."""
+    return ref.new_empty(ref.shape), src.new_empty(src.shape)
 
 
 def sweep_args(

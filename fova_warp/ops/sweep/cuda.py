@@ -9,7 +9,7 @@ import torch
 from fova_warp._warp import WP_DTYPE, launch_stream, launch_tensors, resident_blocks, wp_device
 from fova_warp.kernels import sweep as _k
 
-from .common import fake_sweep, new_outputs, sweep_args
+from .common import fake_sweep, fake_sweep_backward, new_outputs, op_schema, sweep_args
 from .schedule import texel_schedule
 from .tuning import SweepTuning, default_tuning
 
@@ -103,20 +103,12 @@ def _coop_launch(kernel, ref, src, src_valid, rot, trans, distances, flags, tuni
     )
 
 
+# The ops' arguments: common.SWEEP_INPUTS, then the tuning as SweepTuning.as_ints().
+_PATH_INPUTS = "SymInt[] tuning"
+
+
 def sweep_coop_impl(
-    ref: torch.Tensor,
-    src: torch.Tensor,
-    src_valid: torch.Tensor | None,
-    rot: torch.Tensor,
-    trans: torch.Tensor,
-    distances: torch.Tensor,
-    cube: bool,
-    width: int,
-    height: int,
-    groups: int,
-    fusion: int,
-    per_view: bool,
-    tuning: list[int],
+    ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view, tuning
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """ref (B*F, Pf, C), src (B*V*F, Pf, C) channels-last; outputs as the generic op's;
     `tuning`: SweepTuning.as_ints()."""
@@ -130,56 +122,36 @@ def sweep_coop_impl(
     return out, valid
 
 
-sweep_coop_op = torch.library.custom_op("fova_warp::sweep_coop", sweep_coop_impl, mutates_args=())
+sweep_coop_op = torch.library.custom_op(
+    "fova_warp::sweep_coop", sweep_coop_impl, mutates_args=(), schema=op_schema(_PATH_INPUTS)
+)
 sweep_coop_op.register_fake(fake_sweep)
 
 
 def sweep_coop_backward_impl(
-    grad_out: torch.Tensor,
-    ref: torch.Tensor,
-    src: torch.Tensor,
-    src_valid: torch.Tensor | None,
-    rot: torch.Tensor,
-    trans: torch.Tensor,
-    distances: torch.Tensor,
-    cube: bool,
-    width: int,
-    height: int,
-    groups: int,
-    fusion: int,
-    per_view: bool,
-    tuning: list[int],
+    grad_out, ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view, tuning
 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The gradients of ref and src for `grad_out`, the forward's volume's; then the forward's arguments."""
     grad_ref = torch.zeros(ref.shape, dtype=torch.float32, device=ref.device)
     grad_src = torch.zeros(src.shape, dtype=torch.float32, device=ref.device)
     if grad_out.numel() > 0:
         tuned = SweepTuning.from_ints(tuning)
         _, bwd = coop_kernels(ref.dtype, ref.shape[2], groups, fusion, cube, ref.shape[1], tuned)
         flags = (cube, width, height, groups, fusion, per_view)
+        grads = [grad_ref.reshape(-1), grad_src.reshape(-1)]
         _coop_launch(
-            bwd,
-            ref,
-            src,
-            src_valid,
-            rot,
-            trans,
-            distances,
-            flags,
-            tuned,
-            [grad_ref.reshape(-1), grad_src.reshape(-1)],
-            extra=(grad_out.reshape(-1),),
+            bwd, ref, src, src_valid, rot, trans, distances, flags, tuned, grads, extra=(grad_out.reshape(-1),)
         )
     return grad_ref.to(ref.dtype), grad_src.to(ref.dtype)
 
 
 sweep_coop_backward_op = torch.library.custom_op(
-    "fova_warp::sweep_coop_backward", sweep_coop_backward_impl, mutates_args=()
+    "fova_warp::sweep_coop_backward",
+    sweep_coop_backward_impl,
+    mutates_args=(),
+    schema=op_schema(_PATH_INPUTS, backward=True),
 )
-
-
-@sweep_coop_backward_op.register_fake
-def _(grad_out, ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view, tuning):
-    return ref.new_empty(ref.shape), src.new_empty(src.shape)
+sweep_coop_backward_op.register_fake(fake_sweep_backward)
 
 
 def sweep_coop_setup(ctx, inputs, output):

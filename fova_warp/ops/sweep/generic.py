@@ -9,7 +9,7 @@ import torch
 from fova_warp._warp import cpu_parts, launch_parallel, part_bounds, torch_stream, wp_device
 from fova_warp.kernels import sweep as _k
 
-from .common import compute_dtype, dummy_valid, fake_sweep, new_outputs, sweep_args
+from .common import compute_dtype, dummy_valid, fake_sweep, fake_sweep_backward, new_outputs, op_schema, sweep_args
 
 __all__ = ["sweep_op", "sweep_impl", "sweep_backward_impl", "sweep_grad", "sweep_setup"]
 
@@ -61,22 +61,15 @@ def _inputs(ref, src, src_valid, rot, trans, distances, cube, width, height, gro
     return [*args, faces, int(ref_faces is not None)]
 
 
+# The ops' arguments: common.SWEEP_INPUTS, then these (ref_faces: the (B*6,) uint8 mask of the
+# reference faces to sweep, or None for all).
+_PATH_INPUTS = "bool by_pixel, Tensor? ref_faces"
+
+
 def sweep_impl(
-    ref: torch.Tensor,
-    src: torch.Tensor,
-    src_valid: torch.Tensor | None,
-    rot: torch.Tensor,
-    trans: torch.Tensor,
-    distances: torch.Tensor,
-    cube: bool,
-    width: int,
-    height: int,
-    groups: int,
-    fusion: int,
-    per_view: bool,
-    by_pixel: bool,
-    ref_faces: torch.Tensor | None,
+    ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view, by_pixel, ref_faces
 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The forward; arguments as the op's schema: common.SWEEP_INPUTS, then `_PATH_INPUTS`."""
     fwd, _ = _generic_kernels(by_pixel, fusion, groups)
     bf = ref.shape[0]  # channels-first (B*F, C, Pf), or channels-last for the pixel kernels
     d, npix = distances.shape[2:]
@@ -90,27 +83,28 @@ def sweep_impl(
     return out, valid
 
 
-sweep_op = torch.library.custom_op("fova_warp::sweep", sweep_impl, mutates_args=())
+sweep_op = torch.library.custom_op("fova_warp::sweep", sweep_impl, mutates_args=(), schema=op_schema(_PATH_INPUTS))
 sweep_op.register_fake(fake_sweep)
 
 
 def sweep_backward_impl(
-    grad_out: torch.Tensor,
-    ref: torch.Tensor,
-    src: torch.Tensor,
-    src_valid: torch.Tensor | None,
-    rot: torch.Tensor,
-    trans: torch.Tensor,
-    distances: torch.Tensor,
-    cube: bool,
-    width: int,
-    height: int,
-    groups: int,
-    fusion: int,
-    per_view: bool,
-    by_pixel: bool,
-    ref_faces: torch.Tensor | None,
+    grad_out,
+    ref,
+    src,
+    src_valid,
+    rot,
+    trans,
+    distances,
+    cube,
+    width,
+    height,
+    groups,
+    fusion,
+    per_view,
+    by_pixel,
+    ref_faces,
 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The gradients of ref and src for `grad_out`, the forward's volume's; then the forward's arguments."""
     _, bwd = _generic_kernels(by_pixel, fusion, groups)
     comp = compute_dtype(ref.dtype)
     # Scatter-adds accumulate in the compute dtype (float32 for float16 features).
@@ -133,14 +127,10 @@ def sweep_backward_impl(
     return grad_ref.to(ref.dtype), grad_src.to(ref.dtype)
 
 
-sweep_backward_op = torch.library.custom_op("fova_warp::sweep_backward", sweep_backward_impl, mutates_args=())
-
-
-@sweep_backward_op.register_fake
-def _(
-    grad_out, ref, src, src_valid, rot, trans, distances, cube, width, height, groups, fusion, per_view, by_pixel, faces
-):
-    return ref.new_empty(ref.shape), src.new_empty(src.shape)
+sweep_backward_op = torch.library.custom_op(
+    "fova_warp::sweep_backward", sweep_backward_impl, mutates_args=(), schema=op_schema(_PATH_INPUTS, backward=True)
+)
+sweep_backward_op.register_fake(fake_sweep_backward)
 
 
 def sweep_setup(ctx, inputs, output):
