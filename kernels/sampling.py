@@ -218,72 +218,67 @@ def scatter_taps(
         wp.atomic_add(grad, base + fs[k], c, ys[k], xs[k], wts[k] * g)
 
 
-@wp.kernel
-def sample_cube_fwd(
-    cube: wp.array4d(dtype=Any),
-    dirs: wp.array2d(dtype=Any),
-    nearest: int,
-    # outputs
-    out: wp.array3d(dtype=Any),
-):
-    b, n = wp.tid()
-    d = dirs[b, n]
-    ok, count, fs, xs, ys, wts = cube_taps(d, cube.shape[2], nearest)
-    for c in range(cube.shape[1]):
-        out[b, c, n] = gather_taps(cube, b * 6, fs, xs, ys, wts, count, ok, c)
+@wp.func
+def cube_sample_taps(b: int, d: Any, w: int, h: int, nearest: int):
+    """`cube_taps` of sample b's direction d in a (B*6, C, W, W) map -> (ok, count, sample b's
+    first plane, faces, xs, ys, weights); h (= W) is not used."""
+    ok, count, fs, xs, ys, wts = cube_taps(d, w, nearest)
+    return ok, count, b * 6, fs, xs, ys, wts
 
 
-@wp.kernel
-def sample_cube_bwd(
-    grad_out: wp.array3d(dtype=Any),
-    dirs: wp.array2d(dtype=Any),
-    nearest: int,
-    # outputs
-    grad_cube: wp.array4d(dtype=Any),
-):
-    b, n = wp.tid()
-    d = dirs[b, n]
-    ok, count, fs, xs, ys, wts = cube_taps(d, grad_cube.shape[2], nearest)
-    if ok:
-        for c in range(grad_out.shape[1]):
-            scatter_taps(grad_cube, b * 6, fs, xs, ys, wts, count, c, grad_out[b, c, n])
+@wp.func
+def erp_sample_taps(b: int, uv: Any, w: int, h: int, nearest: int):
+    """`erp_taps` of sample b's (u, v) in a (B, C, H, W) map -> (ok, count, sample b's plane,
+    faces (all 0), xs, ys, weights)."""
+    ok, count, xs, ys, wts = erp_taps(uv, w, h, nearest)
+    return ok, count, b, wp.vec4i(0, 0, 0, 0), xs, ys, wts
 
 
-@wp.kernel
-def sample_erp_fwd(
-    erp: wp.array4d(dtype=Any),
-    uv: wp.array2d(dtype=Any),
-    nearest: int,
-    # outputs
-    out: wp.array3d(dtype=Any),
-):
-    b, n = wp.tid()
-    p = uv[b, n]
-    ok, count, xs, ys, wts = erp_taps(p, erp.shape[3], erp.shape[2], nearest)
-    for c in range(erp.shape[1]):
-        out[b, c, n] = gather_taps(erp, b, wp.vec4i(0, 0, 0, 0), xs, ys, wts, count, ok, c)
+def _sampling_kernels(taps: wp.Function) -> tuple[wp.Kernel, wp.Kernel]:
+    """(forward, backward) sampling kernels of the representation whose `taps` (`cube_sample_taps`
+    or `erp_sample_taps`) resolve a sample's coordinates into texels; one thread per (b, n).
+
+    forward(grid (planes, C, H, W), coords (B, N), nearest, out (B, C, N));
+    backward(grad_out (B, C, N), coords (B, N), nearest, grad (planes, C, H, W), accumulated into).
+    """
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def forward(
+        grid: wp.array4d(dtype=Any),
+        coords: wp.array2d(dtype=Any),
+        nearest: int,
+        # outputs
+        out: wp.array3d(dtype=Any),
+    ):
+        b, n = wp.tid()
+        ok, count, base, fs, xs, ys, wts = taps(b, coords[b, n], grid.shape[3], grid.shape[2], nearest)
+        for c in range(grid.shape[1]):
+            out[b, c, n] = gather_taps(grid, base, fs, xs, ys, wts, count, ok, c)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def backward(
+        grad_out: wp.array3d(dtype=Any),
+        coords: wp.array2d(dtype=Any),
+        nearest: int,
+        # outputs
+        grad: wp.array4d(dtype=Any),
+    ):
+        b, n = wp.tid()
+        ok, count, base, fs, xs, ys, wts = taps(b, coords[b, n], grad.shape[3], grad.shape[2], nearest)
+        if ok:
+            for c in range(grad_out.shape[1]):
+                scatter_taps(grad, base, fs, xs, ys, wts, count, c, grad_out[b, c, n])
+
+    return forward, backward
 
 
-@wp.kernel
-def sample_erp_bwd(
-    grad_out: wp.array3d(dtype=Any),
-    uv: wp.array2d(dtype=Any),
-    nearest: int,
-    # outputs
-    grad_erp: wp.array4d(dtype=Any),
-):
-    b, n = wp.tid()
-    p = uv[b, n]
-    ok, count, xs, ys, wts = erp_taps(p, grad_erp.shape[3], grad_erp.shape[2], nearest)
-    if ok:
-        for c in range(grad_out.shape[1]):
-            scatter_taps(grad_erp, b, wp.vec4i(0, 0, 0, 0), xs, ys, wts, count, c, grad_out[b, c, n])
-
+# cube: (B*6, C, W, W) maps at (B, N) vec3 directions; ERP: (B, C, H, W) maps at (B, N) vec2 (u, v)
+sample_cube_fwd, sample_cube_bwd = _sampling_kernels(cube_sample_taps)
+sample_erp_fwd, sample_erp_bwd = _sampling_kernels(erp_sample_taps)
 
 for _s, _v2, _v3 in ((wp.float32, wp.vec2f, wp.vec3f), (wp.float64, wp.vec2d, wp.vec3d)):
     _a3 = wp.array3d(dtype=_s)
     _a4 = wp.array4d(dtype=_s)
-    wp.overload(sample_cube_fwd, {"cube": _a4, "dirs": wp.array2d(dtype=_v3), "out": _a3})
-    wp.overload(sample_cube_bwd, {"grad_out": _a3, "dirs": wp.array2d(dtype=_v3), "grad_cube": _a4})
-    wp.overload(sample_erp_fwd, {"erp": _a4, "uv": wp.array2d(dtype=_v2), "out": _a3})
-    wp.overload(sample_erp_bwd, {"grad_out": _a3, "uv": wp.array2d(dtype=_v2), "grad_erp": _a4})
+    for _fwd, _bwd, _coords in ((sample_cube_fwd, sample_cube_bwd, _v3), (sample_erp_fwd, sample_erp_bwd, _v2)):
+        wp.overload(_fwd, {"grid": _a4, "coords": wp.array2d(dtype=_coords), "out": _a3})
+        wp.overload(_bwd, {"grad_out": _a3, "coords": wp.array2d(dtype=_coords), "grad": _a4})

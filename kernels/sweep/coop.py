@@ -8,7 +8,7 @@ import functools
 
 import warp as wp
 
-from .geometry import count_seen, ref_ray, view_taps
+from .geometry import count_seen, ref_ray, source_grid, view_taps
 from .native import (
     COOP_BLOCK,
     COOP_TILE,
@@ -362,9 +362,8 @@ def coop_kernels(
                     if p < npix:
                         ray = ref_ray(cube, f, p % width, p / width, width, height, wp.float32(0.0))
                         dist = distances[b, f, d0 + wp.min(lane, nd - 1), p]
-                        n = count_seen(
-                            cube, rot, trans, ray * dist, width, height, src_valid, b, num_views, num_faces, has_valid
-                        )
+                        grid = source_grid(cube, width, height, num_views, has_valid)
+                        n = count_seen(grid, rot, trans, src_valid, ray * dist, b)
                         if lane < nd:
                             smem_int(wp.static(SHARED_WRITE), lane * COOP_TILE + j, n)
                 block_sync()

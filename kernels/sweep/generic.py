@@ -12,8 +12,9 @@ import warp as wp
 from .geometry import (
     count_seen,
     culled,
-    face_count,
-    ref_ray,
+    declare_sweep_overloads,
+    reference_ray,
+    source_grid,
     source_view_taps,
     tap_sample,
     tap_scatter,
@@ -53,27 +54,25 @@ def sweep_gwc_fwd(
 
     A launch covers threads start .. start + dim - 1 of the whole sweep (the op splits one
     sweep into several CPU launches that run in parallel; one launch on CUDA)."""
-    num_faces = face_count(cube)
-    b, f, d, p = unflatten(start + wp.tid(), ref.shape[2], distances.shape[2], num_faces)
-    if culled(ref_faces, has_faces, b * num_faces + f):
-        write_culled(out, valid, b, f, d, p, num_views, num_faces, per_view)
+    grid = source_grid(cube, width, height, num_views, has_valid)
+    b, f, d, p = unflatten(start + wp.tid(), ref.shape[2], distances.shape[2], grid.num_faces)
+    rrow = b * grid.num_faces + f
+    if culled(ref_faces, has_faces, rrow):
+        write_culled(out, valid, b, f, d, p, num_views, grid.num_faces, per_view)
         return
     dist = distances[b, f, d, p]
-    point = ref_ray(cube, f, p % width, p / width, width, height, dist) * dist
-    rrow = b * num_faces + f
+    point = reference_ray(grid, f, p, dist) * dist
     cg = ref.shape[1] / groups
     zero = type(dist)(0.0)
     scale = type(dist)(1.0) / type(dist)(cg)
     n = 1
     if per_view == 0 and num_views > 1:  # one source: its own `seen` is the count (no second projection)
-        n = count_seen(cube, rot, trans, point, width, height, src_valid, b, num_views, num_faces, has_valid)
+        n = count_seen(grid, rot, trans, src_valid, point, b)
         if n > 0:
             scale = scale / type(dist)(n)
     first = bool(True)  # noqa: UP018 (Warp: mutated in a loop, so declared dynamic)
     for v in range(num_views):
-        srow, seen, faces, texels, w, corner = source_view_taps(
-            cube, rot, trans, point, width, height, src_valid, b, v, num_views, num_faces, has_valid
-        )
+        srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v)
         if num_views == 1:
             n = wp.where(seen, 1, 0)
         orow = rrow
@@ -129,23 +128,21 @@ def sweep_variance_fwd(
     summed over a group's channels this is (1/n - 1/n^2) sum_v <y_v, y_v> - (2/n^2)
     sum_{v<w} <y_v, y_w>, so only two sources' taps are ever live at once.
     """
-    num_faces = face_count(cube)
-    b, f, d, p = unflatten(start + wp.tid(), ref.shape[2], distances.shape[2], num_faces)
-    if culled(ref_faces, has_faces, b * num_faces + f):
-        write_culled(out, valid, b, f, d, p, num_views, num_faces, per_view)
+    grid = source_grid(cube, width, height, num_views, has_valid)
+    b, f, d, p = unflatten(start + wp.tid(), ref.shape[2], distances.shape[2], grid.num_faces)
+    rrow = b * grid.num_faces + f
+    if culled(ref_faces, has_faces, rrow):
+        write_culled(out, valid, b, f, d, p, num_views, grid.num_faces, per_view)
         return
     dist = distances[b, f, d, p]
-    point = ref_ray(cube, f, p % width, p / width, width, height, dist) * dist
-    rrow = b * num_faces + f
+    point = reference_ray(grid, f, p, dist) * dist
     cg = ref.shape[1] / groups
     zero = type(dist)(0.0)
     one = type(dist)(1.0)
     inv_cg = one / type(dist)(cg)
     if per_view != 0:
         for v in range(num_views):
-            srow, seen, faces, texels, w, corner = source_view_taps(
-                cube, rot, trans, point, width, height, src_valid, b, v, num_views, num_faces, has_valid
-            )
+            srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v)
             orow = srow + f
             valid[orow, d, p] = wp.where(seen, wp.uint8(1), wp.uint8(0))
             for g in range(groups):
@@ -157,20 +154,18 @@ def sweep_variance_fwd(
                         acc += y * y
                 out[orow, g, d, p] = out.dtype(acc * inv_cg * type(dist)(0.25))
         return
-    n = 1 + count_seen(cube, rot, trans, point, width, height, src_valid, b, num_views, num_faces, has_valid)
+    n = 1 + count_seen(grid, rot, trans, src_valid, point, b)
     nf = type(dist)(n)
     diag = (one / nf - one / (nf * nf)) * inv_cg
     cross = -type(dist)(2.0) / (nf * nf) * inv_cg
     valid[rrow, d, p] = wp.where(n > 1, wp.uint8(1), wp.uint8(0))
     first = bool(True)  # noqa: UP018 (Warp: mutated in a loop, so declared dynamic)
     for v in range(num_views):
-        srow, seen, faces, texels, w, corner = source_view_taps(
-            cube, rot, trans, point, width, height, src_valid, b, v, num_views, num_faces, has_valid
-        )
+        srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v)
         if seen:
             for u in range(v, num_views):
                 urow, seen_u, faces_u, texels_u, w_u, corner_u = source_view_taps(
-                    cube, rot, trans, point, width, height, src_valid, b, u, num_views, num_faces, has_valid
+                    grid, rot, trans, src_valid, point, b, u
                 )
                 if seen_u:
                     coef = cross
@@ -223,23 +218,21 @@ def sweep_gwc_bwd(
     grad_src: wp.array3d(dtype=Any),
 ):
     """Adjoint of `sweep_gwc_fwd` w.r.t. ref and src (gradient buffers in the compute dtype)."""
-    num_faces = face_count(cube)
-    b, f, d, p = unflatten(start + wp.tid(), ref.shape[2], distances.shape[2], num_faces)
-    if culled(ref_faces, has_faces, b * num_faces + f):
+    grid = source_grid(cube, width, height, num_views, has_valid)
+    b, f, d, p = unflatten(start + wp.tid(), ref.shape[2], distances.shape[2], grid.num_faces)
+    rrow = b * grid.num_faces + f
+    if culled(ref_faces, has_faces, rrow):
         return
     dist = distances[b, f, d, p]
-    point = ref_ray(cube, f, p % width, p / width, width, height, dist) * dist
-    rrow = b * num_faces + f
+    point = reference_ray(grid, f, p, dist) * dist
     cg = ref.shape[1] / groups
     scale = type(dist)(1.0) / type(dist)(cg)
     if per_view == 0 and num_views > 1:  # one source: the mean is over it alone where it sees the point
-        n = count_seen(cube, rot, trans, point, width, height, src_valid, b, num_views, num_faces, has_valid)
+        n = count_seen(grid, rot, trans, src_valid, point, b)
         if n > 0:
             scale = scale / type(dist)(n)
     for v in range(num_views):
-        srow, seen, faces, texels, w, corner = source_view_taps(
-            cube, rot, trans, point, width, height, src_valid, b, v, num_views, num_faces, has_valid
-        )
+        srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v)
         orow = rrow
         if per_view != 0:
             orow = srow + f
@@ -279,21 +272,19 @@ def sweep_variance_bwd(
     """Adjoint of `sweep_variance_fwd`: d var / d x_i = 2 (x_i - mean) / n per channel, written
     with y_v = sample_v - ref as d/d sample_v = (2/n) ((1 - 1/n) y_v - (1/n) sum_{u != v} y_u) and
     d/d ref = -(2/n^2) sum_v y_v."""
-    num_faces = face_count(cube)
-    b, f, d, p = unflatten(start + wp.tid(), ref.shape[2], distances.shape[2], num_faces)
-    if culled(ref_faces, has_faces, b * num_faces + f):
+    grid = source_grid(cube, width, height, num_views, has_valid)
+    b, f, d, p = unflatten(start + wp.tid(), ref.shape[2], distances.shape[2], grid.num_faces)
+    rrow = b * grid.num_faces + f
+    if culled(ref_faces, has_faces, rrow):
         return
     dist = distances[b, f, d, p]
-    point = ref_ray(cube, f, p % width, p / width, width, height, dist) * dist
-    rrow = b * num_faces + f
+    point = reference_ray(grid, f, p, dist) * dist
     cg = ref.shape[1] / groups
     one = type(dist)(1.0)
     inv_cg = one / type(dist)(cg)
     if per_view != 0:
         for v in range(num_views):
-            srow, seen, faces, texels, w, corner = source_view_taps(
-                cube, rot, trans, point, width, height, src_valid, b, v, num_views, num_faces, has_valid
-            )
+            srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v)
             if seen:
                 for g in range(groups):
                     gg = type(dist)(grad_out[srow + f, g, d, p]) * inv_cg * type(dist)(0.5)
@@ -303,19 +294,17 @@ def sweep_variance_bwd(
                         wp.atomic_add(grad_ref, rrow, c, p, -gg * y)
                         tap_scatter(grad_src, srow, c, faces, texels, w, corner, gg * y)
         return
-    n = 1 + count_seen(cube, rot, trans, point, width, height, src_valid, b, num_views, num_faces, has_valid)
+    n = 1 + count_seen(grid, rot, trans, src_valid, point, b)
     if n < 2:
         return
     nf = type(dist)(n)
     two_n = type(dist)(2.0) / nf * inv_cg
     for v in range(num_views):
-        srow, seen, faces, texels, w, corner = source_view_taps(
-            cube, rot, trans, point, width, height, src_valid, b, v, num_views, num_faces, has_valid
-        )
+        srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v)
         if seen:
             for u in range(num_views):
                 urow, seen_u, faces_u, texels_u, w_u, corner_u = source_view_taps(
-                    cube, rot, trans, point, width, height, src_valid, b, u, num_views, num_faces, has_valid
+                    grid, rot, trans, src_valid, point, b, u
                 )
                 if seen_u:
                     for g in range(groups):
@@ -332,35 +321,4 @@ def sweep_variance_bwd(
                                 tap_scatter(grad_src, srow, c, faces, texels, w, corner, -gg / nf * yu)
 
 
-# ------------------------------------------------------------------------------------ overloads
-
-
-def _declare_overloads() -> None:
-    # (feature dtype, compute dtype): float16 features accumulate in float32.
-    for feat, comp, mat, vec in (
-        (wp.float16, wp.float32, wp.mat33f, wp.vec3f),
-        (wp.float32, wp.float32, wp.mat33f, wp.vec3f),
-        (wp.float64, wp.float64, wp.mat33d, wp.vec3d),
-    ):
-        common = {
-            "ref": wp.array3d(dtype=feat),
-            "src": wp.array3d(dtype=feat),
-            "rot": wp.array(dtype=mat),
-            "trans": wp.array(dtype=vec),
-            "distances": wp.array4d(dtype=comp),
-        }
-        for kernel in (sweep_gwc_fwd, sweep_variance_fwd):
-            wp.overload(kernel, {**common, "out": wp.array4d(dtype=feat)})
-        for kernel in (sweep_gwc_bwd, sweep_variance_bwd):
-            wp.overload(
-                kernel,
-                {
-                    **common,
-                    "grad_out": wp.array4d(dtype=feat),
-                    "grad_ref": wp.array3d(dtype=comp),
-                    "grad_src": wp.array3d(dtype=comp),
-                },
-            )
-
-
-_declare_overloads()
+declare_sweep_overloads((sweep_gwc_fwd, sweep_variance_fwd), (sweep_gwc_bwd, sweep_variance_bwd))

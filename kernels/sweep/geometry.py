@@ -34,6 +34,19 @@ def ref_ray(cube: int, face: int, x: int, y: int, width: int, height: int, s: An
 
 
 @wp.func
+def bilinear_taps(px: Any, py: Any):
+    """Continuous texel coordinates -> (x0, y0, weights): weights[k] is the bilinear weight of the
+    tap (x0 + k % 2, y0 + k // 2), k in 0..3."""
+    one = type(px)(1.0)
+    fx = wp.floor(px)
+    fy = wp.floor(py)
+    ax = px - fx
+    ay = py - fy
+    weights = wp.vector((one - ax) * (one - ay), ax * (one - ay), (one - ax) * ay, ax * ay, length=4, dtype=type(px))
+    return int(fx), int(fy), weights
+
+
+@wp.func
 def source_taps(cube: int, q: Any, width: int, height: int):
     """Bilinear taps of source-frame point q (non-zero) in a width x height ERP or cube grid.
 
@@ -58,13 +71,7 @@ def source_taps(cube: int, q: Any, width: int, height: int):
         uv = sph.erp_dir_to_uv(q)
         px = wp.clamp((uv[0] + one) * half * type(s)(width) - half, -half, type(s)(width) - half)
         py = wp.clamp((uv[1] + one) * half * type(s)(height) - half, -half, type(s)(height) - half)
-    fx = wp.floor(px)
-    fy = wp.floor(py)
-    x0 = int(fx)
-    y0 = int(fy)
-    ax = px - fx
-    ay = py - fy
-    weights = wp.vector((one - ax) * (one - ay), ax * (one - ay), (one - ax) * ay, ax * ay, length=4, dtype=type(s))
+    x0, y0, weights = bilinear_taps(px, py)
     faces = vec8i()
     texels = vec8i()
     corner = bool(False)  # noqa: UP018 (Warp: mutated in a loop, so declared dynamic)
@@ -167,50 +174,72 @@ def face_count(cube: int):
     return 1
 
 
+@wp.struct
+class SourceGrid:
+    """What every projection of a launch into its sources shares: the representation (cube != 0:
+    cube maps, else ERP), the grid's width and height, the sources per sample, the faces per
+    image and whether a source-validity mask comes (has_valid != 0)."""
+
+    cube: int
+    width: int
+    height: int
+    num_views: int
+    num_faces: int
+    has_valid: int
+
+
+@wp.func
+def source_grid(cube: int, width: int, height: int, num_views: int, has_valid: int):
+    """The `SourceGrid` of a sweep launch's scalar arguments."""
+    grid = SourceGrid()
+    grid.cube = cube
+    grid.width = width
+    grid.height = height
+    grid.num_views = num_views
+    grid.num_faces = face_count(cube)
+    grid.has_valid = has_valid
+    return grid
+
+
+@wp.func
+def reference_ray(grid: SourceGrid, f: int, p: int, s: Any):
+    """`ref_ray` through reference pixel p (row-major) of face f, in the scalar type of s."""
+    return ref_ray(grid.cube, f, p % grid.width, p / grid.width, grid.width, grid.height, s)
+
+
 @wp.func
 def source_view_taps(
-    cube: int,
+    grid: SourceGrid,
     rot: wp.array(dtype=Any),
     trans: wp.array(dtype=Any),
-    point: Any,
-    width: int,
-    height: int,
     src_valid: wp.array2d(dtype=wp.uint8),
+    point: Any,
     b: int,
     v: int,
-    num_views: int,
-    num_faces: int,
-    has_valid: int,
 ):
     """`view_taps` of source v of sample b (poses rot/trans[b * V + v]) -> (that source's first
     face row, seen, faces, texels, weights, corner)."""
-    bv = b * num_views + v
-    srow = bv * num_faces
+    bv = b * grid.num_views + v
+    srow = bv * grid.num_faces
     seen, faces, texels, w, corner = view_taps(
-        cube, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
+        grid.cube, rot[bv], trans[bv], point, grid.width, grid.height, src_valid, srow, grid.has_valid
     )
     return srow, seen, faces, texels, w, corner
 
 
 @wp.func
 def count_seen(
-    cube: int,
+    grid: SourceGrid,
     rot: wp.array(dtype=Any),
     trans: wp.array(dtype=Any),
-    point: Any,
-    width: int,
-    height: int,
     src_valid: wp.array2d(dtype=wp.uint8),
+    point: Any,
     b: int,
-    num_views: int,
-    num_faces: int,
-    has_valid: int,
 ):
+    """How many of sample b's sources see `point`."""
     n = int(0)  # noqa: UP018 (Warp: mutated in a loop, so declared dynamic)
-    for v in range(num_views):
-        srow, seen, faces, texels, w, corner = source_view_taps(
-            cube, rot, trans, point, width, height, src_valid, b, v, num_views, num_faces, has_valid
-        )
+    for v in range(grid.num_views):
+        srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v)
         if seen:
             n += 1
     return n
@@ -250,6 +279,36 @@ def write_culled(
         valid[orow, d, p] = wp.uint8(0)
         for g in range(out.shape[1]):
             out[orow, g, d, p] = out.dtype(0.0)
+
+
+def declare_sweep_overloads(forward: tuple[wp.Kernel, ...], backward: tuple[wp.Kernel, ...]) -> None:
+    """The float16, float32 and float64 overloads of sweep kernels whose arguments are those of
+    `sweep_gwc_fwd` (forward) or `sweep_gwc_bwd` (backward): float16 features accumulate in float32,
+    so their distances and gradient buffers are float32."""
+    for feat, comp, mat, vec in (
+        (wp.float16, wp.float32, wp.mat33f, wp.vec3f),
+        (wp.float32, wp.float32, wp.mat33f, wp.vec3f),
+        (wp.float64, wp.float64, wp.mat33d, wp.vec3d),
+    ):
+        common = {
+            "ref": wp.array3d(dtype=feat),
+            "src": wp.array3d(dtype=feat),
+            "rot": wp.array(dtype=mat),
+            "trans": wp.array(dtype=vec),
+            "distances": wp.array4d(dtype=comp),
+        }
+        for kernel in forward:
+            wp.overload(kernel, {**common, "out": wp.array4d(dtype=feat)})
+        for kernel in backward:
+            wp.overload(
+                kernel,
+                {
+                    **common,
+                    "grad_out": wp.array4d(dtype=feat),
+                    "grad_ref": wp.array3d(dtype=comp),
+                    "grad_src": wp.array3d(dtype=comp),
+                },
+            )
 
 
 @functools.cache

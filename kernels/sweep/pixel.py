@@ -9,7 +9,15 @@ from typing import Any
 
 import warp as wp
 
-from .geometry import count_seen, culled, face_count, ref_ray, source_view_taps, write_culled
+from .geometry import (
+    count_seen,
+    culled,
+    declare_sweep_overloads,
+    reference_ray,
+    source_grid,
+    source_view_taps,
+    write_culled,
+)
 
 # Backward passes are hand-written scatter kernels, so no adjoint code is generated here.
 wp.set_module_options({"enable_backward": False})
@@ -132,18 +140,18 @@ def pixel_kernels(width: int) -> tuple[wp.Kernel, wp.Kernel]:
         out: wp.array4d(dtype=Any),
         valid: wp.array3d(dtype=wp.uint8),
     ):
-        num_faces = face_count(cube)
+        grid = source_grid(cube, width_, height, num_views, has_valid)
         npix = ref.shape[1]
         num_d = distances.shape[2]
-        b, f, p = unflatten_pixel(start + wp.tid(), npix, num_faces)
-        rrow = b * num_faces + f
+        b, f, p = unflatten_pixel(start + wp.tid(), npix, grid.num_faces)
+        rrow = b * grid.num_faces + f
         if culled(ref_faces, has_faces, rrow):
             for d in range(num_d):
-                write_culled(out, valid, b, f, d, p, num_views, num_faces, per_view)
+                write_culled(out, valid, b, f, d, p, num_views, grid.num_faces, per_view)
             return
         s = distances[b, f, 0, p]
         zero = type(s)(0.0)
-        ray = ref_ray(cube, f, p % width_, p / width_, width_, height, s)
+        ray = reference_ray(grid, f, p, s)
         cg = ref.shape[2] / groups
         scale = type(s)(1.0) / type(s)(cg)
         keys = vec_slots(-1)
@@ -155,9 +163,7 @@ def pixel_kernels(width: int) -> tuple[wp.Kernel, wp.Kernel]:
             acc = zero_g
             n = int(0)  # noqa: UP018 (Warp: mutated in a loop, so declared dynamic)
             for v in range(num_views):
-                srow, seen, faces, texels, w, corner = source_view_taps(
-                    cube, rot, trans, point, width_, height, src_valid, b, v, num_views, num_faces, has_valid
-                )
+                srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v)
                 if seen:
                     n += 1
                     # past a corner, a tap is the mean of two texels
@@ -210,16 +216,16 @@ def pixel_kernels(width: int) -> tuple[wp.Kernel, wp.Kernel]:
         grad_ref: wp.array3d(dtype=Any),
         grad_src: wp.array3d(dtype=Any),
     ):
-        num_faces = face_count(cube)
+        grid = source_grid(cube, width_, height, num_views, has_valid)
         npix = ref.shape[1]
         num_d = distances.shape[2]
-        b, f, p = unflatten_pixel(start + wp.tid(), npix, num_faces)
-        rrow = b * num_faces + f
+        b, f, p = unflatten_pixel(start + wp.tid(), npix, grid.num_faces)
+        rrow = b * grid.num_faces + f
         if culled(ref_faces, has_faces, rrow):
             return
         s = distances[b, f, 0, p]
         zero = type(s)(0.0)
-        ray = ref_ray(cube, f, p % width_, p / width_, width_, height, s)
+        ray = reference_ray(grid, f, p, s)
         cg = ref.shape[2] / groups
         scale = type(s)(1.0) / type(s)(cg)
         keys = vec_slots(-1)
@@ -230,13 +236,11 @@ def pixel_kernels(width: int) -> tuple[wp.Kernel, wp.Kernel]:
             point = ray * distances[b, f, d, p]
             sc = scale
             if per_view == 0 and num_views > 1:  # one source: the mean is over it alone where it sees the point
-                n = count_seen(cube, rot, trans, point, width_, height, src_valid, b, num_views, num_faces, has_valid)
+                n = count_seen(grid, rot, trans, src_valid, point, b)
                 if n > 1:
                     sc = scale / type(s)(n)
             for v in range(num_views):
-                srow, seen, faces, texels, w, corner = source_view_taps(
-                    cube, rot, trans, point, width_, height, src_valid, b, v, num_views, num_faces, has_valid
-                )
+                srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v)
                 if seen:
                     orow = rrow
                     if per_view != 0:
@@ -261,26 +265,5 @@ def pixel_kernels(width: int) -> tuple[wp.Kernel, wp.Kernel]:
             if keys[j] >= 0:
                 texel_flush(ref, src, grad_ref, grad_src, rrow, p, keys[j], npix, coef[j], groups, cg)
 
-    for feat, comp, mat, vec in (
-        (wp.float16, wp.float32, wp.mat33f, wp.vec3f),
-        (wp.float32, wp.float32, wp.mat33f, wp.vec3f),
-        (wp.float64, wp.float64, wp.mat33d, wp.vec3d),
-    ):
-        common = {
-            "ref": wp.array3d(dtype=feat),
-            "src": wp.array3d(dtype=feat),
-            "rot": wp.array(dtype=mat),
-            "trans": wp.array(dtype=vec),
-            "distances": wp.array4d(dtype=comp),
-        }
-        wp.overload(pixel_fwd, {**common, "out": wp.array4d(dtype=feat)})
-        wp.overload(
-            pixel_bwd,
-            {
-                **common,
-                "grad_out": wp.array4d(dtype=feat),
-                "grad_ref": wp.array3d(dtype=comp),
-                "grad_src": wp.array3d(dtype=comp),
-            },
-        )
+    declare_sweep_overloads((pixel_fwd,), (pixel_bwd,))
     return pixel_fwd, pixel_bwd

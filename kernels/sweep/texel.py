@@ -9,7 +9,7 @@ import functools
 
 import warp as wp
 
-from .geometry import MIN_SOURCE_RANGE, ref_ray, vec8i, view_taps
+from .geometry import MIN_SOURCE_RANGE, bilinear_taps, ref_ray, vec8i, view_taps
 from .native import (
     COOP_BLOCK,
     COOP_SMEM_FLOATS,
@@ -279,13 +279,7 @@ def erp_view_taps_lean(
         px = px - fw
     px = wp.clamp(px, -0.5, fw - 0.5)
     py = wp.clamp(theta * (fh / wp.pi) - 0.5, -0.5, fh - 0.5)
-    fx = wp.floor(px)
-    fy = wp.floor(py)
-    x0 = int(fx)
-    y0 = int(fy)
-    ax = px - fx
-    ay = py - fy
-    weights = wp.vec4f((1.0 - ax) * (1.0 - ay), ax * (1.0 - ay), (1.0 - ax) * ay, ax * ay)
+    x0, y0, weights = bilinear_taps(px, py)
     # rows y0 and y0 + 1; one past the top or bottom continues across the pole, half a turn on
     ya = y0
     sa = int(0)  # noqa: UP018 (Warp: assigned in a branch, so declared dynamic)
