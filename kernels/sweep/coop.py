@@ -22,6 +22,8 @@ from .native import (
     TAPS_READ,
     TAPS_WRITE,
     block_sync,
+    block_thread,
+    block_work,
     group_sum,
     lane_dot,
     shfl_float,
@@ -106,27 +108,15 @@ def coop_kernels(
         out: wp.array(dtype=feat_dtype),
         valid: wp.array3d(dtype=wp.uint8),
     ):
-        tid = wp.tid()
-        lane = tid % 32
-        in_block = tid % COOP_BLOCK
-        warp_id = in_block / 32
-        t = tid / COOP_BLOCK
-        tile = t % tiles
-        t = t / tiles
-        chunk = t % chunks
-        t = t / chunks
+        block, in_block, warp_id, lane = block_thread(wp.tid())
         num_faces = wp.where(cube != 0, 6, 1)
-        f = t % num_faces
-        b = t / num_faces
         npix = distances.shape[3]
         num_d = distances.shape[2]
-        p0 = tile * COOP_TILE
-        d0 = chunk * d_chunk
-        nd = wp.min(d_chunk, num_d - d0)
-        rrow = b * num_faces + f
+        b, f, rrow, d0, nd, passes, views_per_pass = block_work(
+            block / tiles, chunks, num_faces, d_chunk, num_d, per_view, num_views
+        )
+        p0 = (block % tiles) * COOP_TILE
         ntile = groups * nd * COOP_TILE
-        passes = wp.where(per_view != 0, num_views, 1)
-        views_per_pass = wp.where(per_view != 0, 1, num_views)
         scale = float(groups) / float(wp.static(chans))
         if fusion != 0:
             scale = scale * 0.25
@@ -328,27 +318,15 @@ def coop_kernels(
         grad_src: wp.array(dtype=wp.float32),
     ):
         grad_unit = feat_dtype(1.0)  # (names feat_dtype in the body, so the annotations can see it)
-        tid = wp.tid()
-        lane = tid % 32
-        in_block = tid % COOP_BLOCK
-        warp_id = in_block / 32
-        t = tid / COOP_BLOCK
-        tile = t % tiles
-        t = t / tiles
-        chunk = t % chunks
-        t = t / chunks
+        block, in_block, warp_id, lane = block_thread(wp.tid())
         num_faces = wp.where(cube != 0, 6, 1)
-        f = t % num_faces
-        b = t / num_faces
         npix = distances.shape[3]
         num_d = distances.shape[2]
-        p0 = tile * COOP_TILE
-        d0 = chunk * d_chunk
-        nd = wp.min(d_chunk, num_d - d0)
-        rrow = b * num_faces + f
+        b, f, rrow, d0, nd, passes, views_per_pass = block_work(
+            block / tiles, chunks, num_faces, d_chunk, num_d, per_view, num_views
+        )
+        p0 = (block % tiles) * COOP_TILE
         ntile = groups * nd * COOP_TILE
-        passes = wp.where(per_view != 0, num_views, 1)
-        views_per_pass = wp.where(per_view != 0, 1, num_views)
         mean_views = per_view == 0 and num_views > 1
         scale = float(groups) / float(wp.static(chans))
         if fusion != 0:

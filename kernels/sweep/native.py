@@ -64,6 +64,30 @@ def group_sum(x: wp.float32, width: int) -> wp.float32: ...
 def block_sync(): ...
 
 
+@wp.func
+def block_thread(tid: int):
+    """Thread index of a launch in blocks of COOP_BLOCK -> (its block, its index in the block, its
+    warp in the block, its lane)."""
+    in_block = tid % COOP_BLOCK
+    return tid / COOP_BLOCK, in_block, in_block / 32, tid % 32
+
+
+@wp.func
+def block_work(row: int, chunks: int, num_faces: int, d_chunk: int, num_d: int, per_view: int, num_views: int):
+    """A block's row of work, (sample b, face f, hypothesis chunk) with the chunk fastest ->
+    (b, f, the reference row, its first hypothesis d0, its hypotheses nd, the passes over the
+    sources, the sources a pass): a pass a source per view, else one over all of them."""
+    chunk = row % chunks
+    t = row / chunks
+    f = t % num_faces
+    b = t / num_faces
+    d0 = chunk * d_chunk
+    nd = wp.min(d_chunk, num_d - d0)
+    passes = wp.where(per_view != 0, num_views, 1)
+    views_per_pass = wp.where(per_view != 0, 1, num_views)
+    return b, f, b * num_faces + f, d0, nd, passes, views_per_pass
+
+
 # Named modes of the native snippets; kernels pass them as wp.static(NAME), so each use compiles to
 # its literal exactly as an integer written there would.
 # The modes of a block-shared array (`block_array`: smem_float, smem_int, texel.texel_tile,

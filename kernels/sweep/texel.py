@@ -23,6 +23,8 @@ from .native import (
     STORES,
     block_array,
     block_sync,
+    block_thread,
+    block_work,
     quad_dots,
     quad_sums,
     shfl_float,
@@ -438,30 +440,21 @@ def texel_forward(
         out: wp.array(dtype=feat_dtype),
         valid: wp.array3d(dtype=wp.uint8),
     ):
-        tid = wp.tid()
-        lane = tid % 32
-        in_block = tid % COOP_BLOCK
-        warp_id = in_block / 32
+        block, in_block, warp_id, lane = block_thread(wp.tid())
         # the block's pixels: a tile, or fewer quads of 4 pixels (one a warp) in the blocks that
         # balance the last wave (`big`, `small_quads`: ops.sweep.texel_schedule)
-        row, q0, nq = texel_block(tid / COOP_BLOCK, tiles, big, small_quads)
-        chunk = row % chunks
-        t = row / chunks
+        row, q0, nq = texel_block(block, tiles, big, small_quads)
         # the representation is fixed per kernel, so the other's projection code is not compiled in
         rep = wp.static(1 if cube_map else 0)
         num_faces = wp.static(6 if cube_map else 1)
-        f = t % num_faces
-        b = t / num_faces
         npix = distances.shape[3]
         num_d = distances.shape[2]
+        b, f, rrow, d0, nd, passes, views_per_pass = block_work(
+            row, chunks, num_faces, d_chunk, num_d, per_view, num_views
+        )
         p0 = q0 * 4
         p_end = wp.min(npix, p0 + 4 * nq)
-        d0 = chunk * d_chunk
-        nd = wp.min(d_chunk, num_d - d0)
-        rrow = b * num_faces + f
         ntile = TEX_GROUPS * nd * TEX_TILE
-        passes = wp.where(per_view != 0, num_views, 1)
-        views_per_pass = wp.where(per_view != 0, 1, num_views)
         scale = float(TEX_GROUPS) / float(wp.static(chans))
         e = lane * wp.static(channels_per_lane)
         grp = lane / 4  # the group whose channels this lane holds
