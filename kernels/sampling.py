@@ -49,6 +49,26 @@ def vec4_like(s: Any, a: Any, b: Any, c: Any, d: Any):
 
 
 @wp.func
+def bilinear_position(u: Any, v: Any, w: int, h: int):
+    """Normalised (u, v) in [-1, 1] of a w x h grid -> (x0, y0, ax, ay): its first bilinear tap
+    (x0, y0) and the fractions of the way to (x0 + 1, y0 + 1)."""
+    half = type(u)(0.5)
+    one = type(u)(1.0)
+    px = (u + one) * half * type(u)(w) - half
+    py = (v + one) * half * type(u)(h) - half
+    x0 = int(wp.floor(px))
+    y0 = int(wp.floor(py))
+    return x0, y0, px - type(u)(x0), py - type(u)(y0)
+
+
+@wp.func
+def bilinear_weights(ax: Any, ay: Any):
+    """The weights of taps (x0, y0), (x0 + 1, y0), (x0, y0 + 1), (x0 + 1, y0 + 1) at fractions (ax, ay)."""
+    one = type(ax)(1.0)
+    return vec4_like(ax, (one - ax) * (one - ay), ax * (one - ay), (one - ax) * ay, ax * ay)
+
+
+@wp.func
 def cube_taps(d: Any, w: int, nearest: int):
     """Direction -> (ok, count, faces, xs, ys, weights) of the texels a cube sample reads.
 
@@ -75,13 +95,7 @@ def cube_taps(d: Any, w: int, nearest: int):
             vec8i(y, 0, 0, 0, 0, 0, 0, 0),
             vec8_like(s, 1, 0, 0, 0, 0, 0, 0, 0),
         )
-    ww = type(s)(w)
-    px = (ab[0] + one) * half * ww - half
-    py = (ab[1] + one) * half * ww - half
-    x0 = int(wp.floor(px))
-    y0 = int(wp.floor(py))
-    ax = px - type(s)(x0)
-    ay = py - type(s)(y0)
+    x0, y0, ax, ay = bilinear_position(ab[0], ab[1], w, w)
     fa, xa, ya, fb, xb, yb = sph.cube_tap(face, x0, y0, w, s)
     fc, xc, yc, fd, xd, yd = sph.cube_tap(face, x0 + 1, y0, w, s)
     fe, xe, ye, ff, xf, yf = sph.cube_tap(face, x0, y0 + 1, w, s)
@@ -130,23 +144,12 @@ def erp_taps(uv: Any, w: int, h: int, nearest: int):
         xn, yn = sph.erp_wrap_texel(int(wp.floor((u + one) * half * ww)), 0, w, h)
         yn = wp.clamp(int(wp.floor((v + one) * half * hh)), 0, h - 1)
         return True, 1, wp.vec4i(xn, 0, 0, 0), wp.vec4i(yn, 0, 0, 0), vec4_like(s, 1, 0, 0, 0)
-    px = (u + one) * half * ww - half
-    py = (v + one) * half * hh - half
-    x0 = int(wp.floor(px))
-    y0 = int(wp.floor(py))
-    ax = px - type(s)(x0)
-    ay = py - type(s)(y0)
+    x0, y0, ax, ay = bilinear_position(u, v, w, h)
     xa, ya = sph.erp_wrap_texel(x0, y0, w, h)
     xb, yb = sph.erp_wrap_texel(x0 + 1, y0, w, h)
     xc, yc = sph.erp_wrap_texel(x0, y0 + 1, w, h)
     xd, yd = sph.erp_wrap_texel(x0 + 1, y0 + 1, w, h)
-    return (
-        True,
-        4,
-        wp.vec4i(xa, xb, xc, xd),
-        wp.vec4i(ya, yb, yc, yd),
-        vec4_like(s, (one - ax) * (one - ay), ax * (one - ay), (one - ax) * ay, ax * ay),
-    )
+    return True, 4, wp.vec4i(xa, xb, xc, xd), wp.vec4i(ya, yb, yc, yd), bilinear_weights(ax, ay)
 
 
 @wp.func
@@ -170,23 +173,12 @@ def image_taps(uv: Any, w: int, h: int, nearest: int):
         xn = wp.clamp(int(wp.floor((u + one) * half * ww)), 0, w - 1)
         yn = wp.clamp(int(wp.floor((v + one) * half * hh)), 0, h - 1)
         return True, 1, wp.vec4i(xn, 0, 0, 0), wp.vec4i(yn, 0, 0, 0), vec4_like(s, 1, 0, 0, 0)
-    px = (u + one) * half * ww - half
-    py = (v + one) * half * hh - half
-    x0 = int(wp.floor(px))
-    y0 = int(wp.floor(py))
-    ax = px - type(s)(x0)
-    ay = py - type(s)(y0)
+    x0, y0, ax, ay = bilinear_position(u, v, w, h)
     xa = wp.clamp(x0, 0, w - 1)
     xb = wp.clamp(x0 + 1, 0, w - 1)
     ya = wp.clamp(y0, 0, h - 1)
     yb = wp.clamp(y0 + 1, 0, h - 1)
-    return (
-        True,
-        4,
-        wp.vec4i(xa, xb, xa, xb),
-        wp.vec4i(ya, ya, yb, yb),
-        vec4_like(s, (one - ax) * (one - ay), ax * (one - ay), (one - ax) * ay, ax * ay),
-    )
+    return True, 4, wp.vec4i(xa, xb, xa, xb), wp.vec4i(ya, ya, yb, yb), bilinear_weights(ax, ay)
 
 
 # ------------------------------------------------------------------------------------ kernels
