@@ -1,6 +1,7 @@
 """Projection and tap helpers the sweep kernels share (wp.funcs: reference rays, a point's bilinear
-taps in a source's ERP or cube grid, the seen-by-a-source test, the culled-face write) and the
-op's per-call geometry preparation (`geometry_kernel`).
+taps in a source's ERP or cube grid, the seen-by-a-source test over a launch's `SourceGrid`, the
+culled-face write), the generic and pixel kernels' dtype overloads (`declare_sweep_overloads`) and
+the op's per-call geometry preparation (`geometry_kernel`).
 """
 
 from __future__ import annotations
