@@ -21,7 +21,7 @@ from tqdm import tqdm
 from fova_warp.checkpoint import load_checkpoint
 from fova_warp.data.registry import open_dataset
 from fova_warp.data.sample import collate_samples
-from fova_warp.figures import write_sample_figures
+from fova_warp.figures import learning_curve_table, write_learning_curve, write_sample_figures
 from fova_warp.metrics import METRIC_KEYS, depth_metrics
 from fova_warp.models import FovaDepth, load_model
 from fova_warp.pipeline import full_size_prediction, model_normalises, predict_reference
@@ -57,6 +57,10 @@ def evaluate_dataset(
 ) -> dict:
     """Metrics of `model` on dataset `spec`; returns summary, per-image rows and figure material.
 
+    The summary's "refined" holds the model's final prediction and "coarse" the soft-argmin's;
+    without the refinement network (`"refinement": False`) they are the same prediction, and the
+    table reports it once.
+
     The prediction is `pipeline.predict_reference`'s (the model's own canonical size and
     normalisation: a release file's table, else the checkpoint's `train.normalise_baseline`;
     `cfg.train.normalise_baseline` only for a model that carries neither).
@@ -67,6 +71,7 @@ def evaluate_dataset(
     dataset = open_dataset(spec, cfg.data, split="test")
     count = len(dataset) if cfg.eval.max_samples is None else min(len(dataset), cfg.eval.max_samples)
     rows, gts, gt_maps, figures = [], [], [], []
+    refinement = True
     for i in tqdm(range(count), desc=f"eval {spec}", unit="sample", disable=not progress):
         batch = collate_samples([dataset[i]])
         if batch.distances is None:
@@ -75,6 +80,7 @@ def evaluate_dataset(
         canon, out, camera = pred["canon"], pred["out"], pred["camera"]
         coarse, refined = pred["coarse"].cpu(), pred["refined"].cpu()
         if out["refined"] is None:
+            refinement = False  # the model's one prediction is the coarse one, upsampled
             out = {**out, "refined": full_size_prediction(out)}  # figures draw the full-size map
         gt = batch.distances[:, 0].float()
         gt_maps.append(gt)
@@ -101,6 +107,7 @@ def evaluate_dataset(
     summary = {
         "refined": _mean(rows),
         "coarse": _mean([{k: r[f"{k}_coarse"] for k in METRIC_KEYS} for r in rows]),
+        "refinement": refinement,
         "constant": _mean(const_rows),
         "constant_distance_m": constant,
         "num_images": count,
@@ -108,14 +115,32 @@ def evaluate_dataset(
     return {"summary": summary, "rows": rows, "figures": figures}
 
 
+@torch.no_grad()
+def heldout_abs_rel(model: torch.nn.Module, dataset: torch.utils.data.Dataset, count: int, *, normalise: bool) -> float:
+    """Mean AbsRel of `model`'s final prediction over the first `count` samples of `dataset` (the
+    learning curve's held-out point). The model is left in eval mode; training steps set their own."""
+    device = next(model.parameters()).device
+    model.eval()
+    values = []
+    for i in range(min(count, len(dataset))):
+        batch = collate_samples([dataset[i]])
+        pred = predict_reference(model, batch, device=device, normalise=normalise)
+        values.append(float(depth_metrics(pred["refined"].cpu(), batch.distances[:, 0].float())["abs_rel"]))
+    return float(np.nanmean(values)) if values else float("nan")
+
+
 def format_table(results: dict[str, dict]) -> str:
-    """Markdown table: one row per (dataset, predictor)."""
+    """Markdown table: one row per (dataset, predictor): refined and coarse, or one model row for
+    a model without the refinement network, then the best constant."""
     head = "| dataset | predictor | " + " | ".join(METRIC_KEYS) + " |"
     lines = [head, "|" + "---|" * (len(METRIC_KEYS) + 2)]
     for spec, summary in results.items():
-        for predictor in ("refined", "coarse", "constant"):
+        predictors = ("refined", "coarse") if summary.get("refinement", True) else ("refined",)
+        for predictor in (*predictors, "constant"):
             vals = " | ".join(f"{summary[predictor][k]:.3f}" for k in METRIC_KEYS)
-            label = predictor if predictor != "constant" else f"constant ({summary['constant_distance_m']:.2f} m)"
+            label = predictor if len(predictors) == 2 else "model"
+            if predictor == "constant":
+                label = f"constant ({summary['constant_distance_m']:.2f} m)"
             lines.append(f"| {spec} | {label} | {vals} |")
     return "\n".join(lines)
 
@@ -156,8 +181,9 @@ def format_results(results: dict[str, dict]) -> str:
     return "\n\n".join([format_table(results), *(f"> {line}" for line in constant_verdicts(results))])
 
 
-def write_results(results: dict[str, dict], out_dir: Path, title: str) -> None:
-    """metrics.json, per-image CSVs, report.md and figure PNGs into `out_dir`."""
+def write_results(results: dict[str, dict], out_dir: Path, title: str, curve: dict | None = None) -> None:
+    """metrics.json, per-image CSVs, report.md and figure PNGs into `out_dir`; with a training
+    run's `curve` (its checkpoint's), the learning curve's picture and table too."""
     out_dir.mkdir(parents=True, exist_ok=True)
     summaries = {spec: r["summary"] for spec, r in results.items()}
     (out_dir / "metrics.json").write_text(json.dumps(summaries, indent=2))
@@ -172,6 +198,10 @@ def write_results(results: dict[str, dict], out_dir: Path, title: str) -> None:
             figure_paths += write_sample_figures(fig, out_dir / "figures", f"{safe}_{k}")
     report = [f"# {title}", "", "Zero-shot metrics (distance along the ray, metres; per image, then mean):", ""]
     report += [format_results(summaries), ""]
+    if curve and (curve.get("loss") or curve.get("heldout")):
+        picture = write_learning_curve(curve, out_dir / "figures" / "learning_curve.png")
+        report += ["## Learning curve", "", f"![learning curve](figures/{picture.name})", ""]
+        report += [learning_curve_table(curve), ""]
     report += [f"![{p.stem}](figures/{p.name})" for p in figure_paths]
     (out_dir / "report.md").write_text("\n".join(report) + "\n")
 
@@ -186,7 +216,7 @@ def evaluate_checkpoint(cfg: RunConfig, checkpoint: str | Path, specs: list[str]
 def evaluate_run(cfg: RunConfig, checkpoint: Path, run_dir: Path) -> dict:
     """Evaluate a finished training run on its configured test sets and write the report."""
     results = evaluate_checkpoint(cfg, checkpoint, cfg.data.test)
-    write_results(results, run_dir, f"Run {run_dir.name}")
+    write_results(results, run_dir, f"Run {run_dir.name}", load_checkpoint(checkpoint).get("curve"))
     print(format_results({s: r["summary"] for s, r in results.items()}))
     return results
 

@@ -132,3 +132,57 @@ def write_sample_figures(fig: dict, folder: Path, stem: str) -> list[Path]:
 def _picture(x: np.ndarray) -> np.ndarray:
     """ERP `(C, H, W)` or cube `(6, C, W, W)` -> `(C, H', W')` (cube as a cross)."""
     return x if x.ndim == 3 else cube_cross(x, background=np.nan)
+
+
+def write_learning_curve(curve: dict, path: Path, size: tuple[int, int] = (360, 640)) -> Path:
+    """A training run's learning curve as a PNG: the training loss (blue, left axis) and the
+    held-out AbsRel (orange, right axis) against the step.
+
+    curve: `{"loss": [[step, value], ...], "heldout": [[step, value], ...], "heldout_set": spec}`.
+    """
+    h, w = size
+    img = np.full((h, w, 3), 255, np.uint8)
+    left, right, top, bottom = 60, w - 60, 30, h - 45
+    loss = np.asarray(curve.get("loss") or np.empty((0, 2)), dtype=np.float64).reshape(-1, 2)
+    held = np.asarray(curve.get("heldout") or np.empty((0, 2)), dtype=np.float64).reshape(-1, 2)
+    held = held[np.isfinite(held[:, 1])]
+    last = max([1.0, *loss[:, 0], *held[:, 0]])
+    font, grey = cv2.FONT_HERSHEY_SIMPLEX, (90, 90, 90)
+    cv2.rectangle(img, (left, top), (right, bottom), grey, 1)
+    for k in range(5):  # step ticks
+        x = left + (right - left) * k // 4
+        cv2.putText(img, f"{last * k / 4:.0f}", (x - 12, bottom + 18), font, 0.4, grey, 1, cv2.LINE_AA)
+    cv2.putText(img, "step", ((left + right) // 2 - 14, h - 8), font, 0.45, grey, 1, cv2.LINE_AA)
+
+    def draw(points: np.ndarray, colour: tuple[int, int, int], axis_x: int, label: str) -> None:
+        if points.size == 0:
+            return
+        hi = float(points[:, 1].max()) * 1.05 or 1.0
+        xs = left + points[:, 0] / last * (right - left)
+        ys = bottom - points[:, 1] / hi * (bottom - top)
+        pts = np.stack([xs, ys], 1).round().astype(np.int32)
+        cv2.polylines(img, [pts], False, colour, 2, cv2.LINE_AA)
+        for x, y in pts if len(pts) < 40 else ():
+            cv2.circle(img, (int(x), int(y)), 3, colour, -1, cv2.LINE_AA)
+        for k in range(3):
+            y = bottom - (bottom - top) * k // 2
+            cv2.putText(img, f"{hi * k / 2:.2f}", (axis_x, y + 4), font, 0.4, colour, 1, cv2.LINE_AA)
+        width = cv2.getTextSize(label, font, 0.45, 1)[0][0]
+        x = axis_x if axis_x < w // 2 else w - 8 - width
+        cv2.putText(img, label, (x, 18), font, 0.45, colour, 1, cv2.LINE_AA)
+
+    draw(loss, (180, 100, 30), 8, "training loss")
+    draw(held, (0, 120, 255), right + 6, f"held-out AbsRel ({curve.get('heldout_set', 'test')})")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), img)
+    return path
+
+
+def learning_curve_table(curve: dict) -> str:
+    """The held-out points of a learning curve, with the training loss nearest each, as Markdown."""
+    loss = curve.get("loss") or []
+    lines = [f"| step | training loss | held-out AbsRel ({curve.get('heldout_set', 'test')}) |", "|---|---|---|"]
+    for step, value in curve.get("heldout") or []:
+        near = min(loss, key=lambda p: abs(p[0] - step))[1] if loss else float("nan")
+        lines.append(f"| {int(step)} | {near:.3f} | {value:.3f} |")
+    return "\n".join(lines)

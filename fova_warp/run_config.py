@@ -149,9 +149,13 @@ class EvalConfig:
     """Evaluate at most this many samples per test set."""
     figures: int = 1
     """Figure PNGs written per test set."""
+    curve_samples: int = 4
+    """Samples of the first test set whose AbsRel is measured at every checkpoint while training:
+    the held-out half of the report's learning curve (0: none)."""
 
     def __post_init__(self) -> None:
         _at_least("figures", self.figures, 0)
+        _at_least("curve_samples", self.curve_samples, 0)
         if self.max_samples is not None:
             _at_least("max_samples", self.max_samples, 1)
         if self.clamp is not None and not 0 <= self.clamp[0] < self.clamp[1]:

@@ -24,6 +24,7 @@ from fova_warp.checkpoint import load_checkpoint, save_checkpoint
 from fova_warp.data.folder import DatasetFileError
 from fova_warp.data.registry import open_dataset
 from fova_warp.data.sample import Batch, collate_samples
+from fova_warp.evaluation import heldout_abs_rel
 from fova_warp.losses import distance_loss
 from fova_warp.models import build_model
 from fova_warp.pipeline import CanonicalBatch, canonical_camera, to_canonical
@@ -407,6 +408,12 @@ def train(
     scaler = torch.amp.GradScaler("cuda", enabled=use_scaler)
     era_gen = torch.Generator().manual_seed(cfg.train.seed * 7919 + rank)
 
+    # The learning curve: the mean training loss of every log interval, and the AbsRel of a few
+    # samples of the first test set at every checkpoint (opened, and built, before the clock starts).
+    heldout = None
+    curve: dict = {"loss": [], "heldout": [], "heldout_set": cfg.data.test[0] if cfg.data.test else None}
+    if rank == 0 and cfg.eval.curve_samples > 0 and cfg.data.test and not graphs:
+        heldout = open_dataset(cfg.data.test[0], cfg.data, split="test")
     step = 0
     seconds_before = 0.0  # training-loop time of the segments before a resume
     fit_budget = cfg.train.max_minutes is not None
@@ -437,6 +444,7 @@ def train(
         if any(c["key"] == "optim.lr" for c in changes):
             _set_lr(opt, sched, cfg.optim.lr)
         history = [*state.get("history", []), *changes]
+        curve = state.get("curve", curve)
     # the run folder appears only once the run can start: a failed start leaves nothing behind
     if rank == 0:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -453,6 +461,11 @@ def train(
                 f"the weights after step {path_step} are not sane ({problem}), so no checkpoint was "
                 f"written for them; {hint()}"
             )
+        if heldout is not None and (not curve["heldout"] or curve["heldout"][-1][0] != path_step):
+            value = heldout_abs_rel(model, heldout, cfg.eval.curve_samples, normalise=cfg.train.normalise_baseline)
+            curve["heldout"].append([path_step, value])
+            if writer is not None:
+                writer.add_scalar("heldout/abs_rel", value, path_step)
         if rank == 0:
             save_checkpoint(
                 {
@@ -467,6 +480,7 @@ def train(
                     "planned_steps": total if total != cfg.train.steps else None,
                     "train_seconds": seconds_before + time.monotonic() - started,  # every segment's loop
                     "history": history,  # the keys a resume changed: [{step, key, old, new}, ...]
+                    "curve": curve,
                 },
                 path,
             )
@@ -481,6 +495,7 @@ def train(
     hint = lambda: recovery_hint(cfg, last_path, run_dir, history)  # noqa: E731
     graphed = None
     rate_from: tuple[int, float] | None = None
+    interval: list[float] = []  # the losses since the curve's last point
     try:
         with _StopFlag() as stop:
             while step < total:
@@ -520,10 +535,15 @@ def train(
                 sched.step()
                 step += 1
                 bar.update(1)
-                bar.set_postfix(loss=f"{loss.item():.4f}")
+                loss_value = loss.item()
+                bar.set_postfix(loss=f"{loss_value:.4f}")
+                interval.append(loss_value)
+                if step % cfg.train.log_every == 0 or step == total:
+                    curve["loss"].append([step, sum(interval) / len(interval)])
+                    interval = []
                 if writer is not None and (step % cfg.train.log_every == 0 or step == 1):
                     elapsed = time.monotonic() - started
-                    scalars = {"train/loss": loss.item(), "train/lr": sched.get_last_lr()[0]}
+                    scalars = {"train/loss": loss_value, "train/lr": sched.get_last_lr()[0]}
                     scalars["train/steps_per_s"] = (step - first_step) / max(elapsed, 1e-9)
                     if device.type == "cuda":
                         scalars["train/peak_mem_gib"] = torch.cuda.max_memory_allocated(device) / 2**30

@@ -48,3 +48,14 @@ def test_the_report_carries_the_note(tmp_path):
     results["erp-test"]["summary"] = _summary(0.1, 0.3)
     write_results(results, tmp_path, "Run t")
     assert "note:" not in (tmp_path / "report.md").read_text()
+
+
+def test_a_model_without_refinement_gets_one_row_and_a_refined_model_two():
+    from fova_warp.evaluation import format_table
+
+    plain = _summary(0.3, 0.4) | {"refinement": False}
+    table = format_table({"erp-test": plain}).splitlines()
+    assert [line.split(" | ")[1] for line in table[2:]] == ["model", "constant (2.00 m)"]
+    refined = _summary(0.3, 0.4) | {"refinement": True}
+    table = format_table({"erp-test": refined}).splitlines()
+    assert [line.split(" | ")[1] for line in table[2:]] == ["refined", "coarse", "constant (2.00 m)"]

@@ -92,6 +92,28 @@ def test_short_training_run_lowers_the_loss(tiny_data, tmp_path):
     assert all(v > 0 for v in scalars["train/steps_per_s"].values())
 
 
+def test_the_report_has_a_learning_curve_of_loss_and_held_out_abs_rel(tiny_data, tmp_path):
+    from fova_warp.evaluation import evaluate_run, heldout_abs_rel, load_model_from
+
+    cfg = _cfg(tiny_data, tmp_path, steps=4, log_every=1, checkpoint_every=2)
+    cfg = replace(cfg, data=replace(cfg.data, test=(f"folder:{tiny_data}",)), eval=replace(cfg.eval, curve_samples=2))
+    final = train(cfg, tmp_path / "run", progress=False)
+    curve = load_checkpoint(final)["curve"]
+    assert [s for s, _ in curve["loss"]] == [1, 2, 3, 4] and curve["heldout_set"] == f"folder:{tiny_data}"
+    assert [s for s, _ in curve["heldout"]] == [2, 4] and all(np.isfinite(v) for _, v in curve["heldout"])
+    assert [v for _, v in curve["loss"]] == pytest.approx(list(_scalars(tmp_path / "run")["train/loss"].values()))
+    # the last point is the final model's AbsRel on those samples
+    model = load_model_from(final, torch.device("cpu"))
+    dataset = open_dataset(f"folder:{tiny_data}", cfg.data, split="test")
+    assert curve["heldout"][-1][1] == pytest.approx(heldout_abs_rel(model, dataset, 2, normalise=False), rel=1e-5)
+    assert _scalars(tmp_path / "run")["heldout/abs_rel"] == pytest.approx(dict(curve["heldout"]))
+    evaluate_run(cfg, final, tmp_path / "run")
+    report = (tmp_path / "run" / "report.md").read_text()
+    assert "## Learning curve" in report and "figures/learning_curve.png" in report
+    assert (tmp_path / "run" / "figures" / "learning_curve.png").stat().st_size > 1000
+    assert "| 4 |" in report.split("## Learning curve")[1]
+
+
 def test_resume_reproduces_the_uninterrupted_run_bit_for_bit(tiny_data, tmp_path):
     full = _cfg(tiny_data, tmp_path, steps=4, checkpoint_every=100)
     straight = train(full, tmp_path / "a", progress=False)
