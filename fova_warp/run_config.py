@@ -111,6 +111,10 @@ class TrainConfig:
     """Extrinsic rotation augmentation: one Haar-random rotation per view."""
     normalise_baseline: bool = True
     """Divide translations and distances by the reference-to-source baseline."""
+    crop: bool = False
+    """Train an ERP FovaDepth on windows around each view's footprint (`fova_warp.models.crop`):
+    the feature net and regulariser skip the empty part of the sphere; evaluation sees the whole
+    frame."""
     amp: bool = True
     """Mixed precision: float16 autocast (with loss scaling) on CUDA; bfloat16 autocast on a CPU
     with native bfloat16 (AMX or AVX512-BF16), float32 on other CPUs."""

@@ -166,12 +166,18 @@ def distribute(model: torch.nn.Module, device: torch.device, local_rank: int, wo
 
 
 def step_loss(
-    net: torch.nn.Module, canon: CanonicalBatch, *, freeze_bn: bool, amp_dtype: torch.dtype | None
+    net: torch.nn.Module,
+    canon: CanonicalBatch,
+    *,
+    freeze_bn: bool,
+    amp_dtype: torch.dtype | None,
+    crop: bool = False,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """The training forward of one batch and its loss `(loss, parts)` (`distance_loss`).
 
     `net` runs in training mode, its batch-norm layers in eval mode under `freeze_bn`, inside
-    autocast to `amp_dtype` (None: the inputs' dtype). The caller runs the backward pass.
+    autocast to `amp_dtype` (None: the inputs' dtype), on footprint windows with `crop`
+    (`FovaDepth.forward`). The caller runs the backward pass.
     """
     net.train()
     if freeze_bn:
@@ -180,7 +186,8 @@ def step_loss(
                 m.eval()
     device_type = canon.images.device.type
     with torch.autocast(device_type, dtype=amp_dtype or torch.float32, enabled=amp_dtype is not None):
-        out = net(canon.images, canon.valid, canon.canon_to_world)
+        kwargs = {"crop": True} if crop else {}
+        out = net(canon.images, canon.valid, canon.canon_to_world, **kwargs)
         return distance_loss(out, canon.gt)
 
 
@@ -381,6 +388,12 @@ def train(
             "train.cuda_graphs needs one CUDA device, an ERP model (model.canonical: erp) and "
             f"train.freeze_bn false; got device {device}, {world} process(es), canonical {cfg.model.canonical!r}"
         )
+    if cfg.train.crop and (graphs or cfg.model.canonical != "erp" or cfg.model.architecture != "fova"):
+        raise ConfigError(
+            "train.crop needs a FovaDepth ERP model (model.architecture: fova, model.canonical: erp) "
+            "without train.cuda_graphs (a window's size changes from step to step); got "
+            f"{cfg.model.architecture!r}, {cfg.model.canonical!r}, cuda_graphs {graphs}"
+        )
     ckpt_dir = run_dir / "checkpoints"
 
     torch.manual_seed(cfg.train.seed)
@@ -504,7 +517,9 @@ def train(
                     loss, parts, grad_norm = graphed(canon.images, canon.valid, canon.canon_to_world, canon.gt)
                     _stop_if_non_finite(loss, grad_norm, step, hint, bar)
                 else:
-                    loss, parts = step_loss(net, canon, freeze_bn=cfg.train.freeze_bn, amp_dtype=amp_dtype)
+                    loss, parts = step_loss(
+                        net, canon, freeze_bn=cfg.train.freeze_bn, amp_dtype=amp_dtype, crop=cfg.train.crop
+                    )
                     _stop_if_non_finite(loss, None, step, hint, bar)
                     opt.zero_grad(set_to_none=True)
                     scaler.scale(loss).backward()

@@ -13,6 +13,7 @@ import torch
 from torch import nn
 
 from fova_warp.models.config import FEATURE_STRIDE, ModelConfig
+from fova_warp.models.crop import FootprintCrop
 from fova_warp.models.parts import check_inputs, pooled_valid, prepare_views
 from fova_warp.nets import (
     FACE_AXES,
@@ -53,6 +54,10 @@ class FovaDepth(nn.Module):
       distances: `(D,)` the hypotheses.
     Distances are in the units of `canon_to_world`'s translations (baseline units when the
     pipeline normalises them). The refinement sees the coarse prediction detached, as released.
+
+    `crop=True` (training, ERP only) runs the feature net, the regulariser and the refinement on
+    windows around each view's valid pixels (`fova_warp.models.crop`); the outputs keep their
+    shapes and are NaN outside the reference's window, which holds all of its valid pixels.
     """
 
     def __init__(self, config: ModelConfig) -> None:
@@ -88,15 +93,20 @@ class FovaDepth(nn.Module):
     # ----------------------------------------------------------------------------- forward
 
     def forward(
-        self, images: torch.Tensor, valid: torch.Tensor, canon_to_world: torch.Tensor
+        self, images: torch.Tensor, valid: torch.Tensor, canon_to_world: torch.Tensor, *, crop: bool = False
     ) -> dict[str, torch.Tensor | None]:
         check_inputs(images, valid, canon_to_world, canonical=self.config.canonical)
+        if crop and (self.is_cube or self.config.release_compat):
+            raise ValueError("crop: the footprint crop is for ERP models (a cube culls its empty faces instead)")
         flip = self.config.release_compat and self.is_cube  # the release's faces are upside down
         if flip:
             images, valid = images.flip(-2), valid.flip(-2)
         b, v = images.shape[:2]
         images, valid, src_from_ref = prepare_views(images, valid, canon_to_world)
         feat_valid = pooled_valid(valid, FEATURE_STRIDE)
+        windows = FootprintCrop.around(valid.flatten(0, 1)) if crop else None
+        if windows is not None and windows.is_full:
+            windows = crop = None
 
         if self.is_cube:
             present = valid.flatten(-2).any(-1)  # (B, V, 6)
@@ -108,6 +118,16 @@ class FovaDepth(nn.Module):
             to_sparse, to_dense = ref_faces.gather, ref_faces.scatter
             rgb = ref_faces.gather(images[:, 0])
             swept_faces = present[:, 0]  # the culled reference faces are not swept either
+        elif windows is not None:
+            # Zero padding at a window's border is what the full frame has there: no data.
+            pad = ErpPadding() if windows.wraps else None
+            feats = windows.scaled(FEATURE_STRIDE).place(self.features(windows.take(images.flatten(0, 1)), pad), 0.0)
+            feats = feats.reshape(b, v, *feats.shape[1:])
+            ref_window = windows.of_rows(slice(0, None, v))
+            to_sparse = ref_window.scaled(FEATURE_STRIDE).take
+            to_dense = ref_window.scaled(FEATURE_STRIDE).place
+            rgb = ref_window.take(images[:, 0])
+            swept_faces = None
         else:
             pad = ErpPadding()
             feats = self.features(images.flatten(0, 1), pad)
@@ -146,7 +166,10 @@ class FovaDepth(nn.Module):
             residual = self.refinement(torch.cat([inv0.to(rgb.dtype), rgb], dim=1), pad)
             inv = self.config.refine_scale * residual.to(inv0.dtype) + inv0
             refined = 1.0 / clamp_min_straight_through(inv, 1.0 / self.config.d_max)
-        if to_dense is not None:
+        if windows is not None:
+            coarse = to_dense(coarse, float("nan"))
+            refined = None if refined is None else ref_window.place(refined, float("nan"))
+        elif to_dense is not None:
             coarse = to_dense(coarse, float("nan"))
             refined = None if refined is None else to_dense(refined, float("nan"))
         if flip:
