@@ -92,6 +92,44 @@ def test_short_training_run_lowers_the_loss(tiny_data, tmp_path):
     assert all(v > 0 for v in scalars["train/steps_per_s"].values())
 
 
+def test_training_on_footprint_windows_lowers_the_loss(tiny_data, tmp_path):
+    # 64x128: the 50-90 deg views fill a fraction of the frame, so the windows are smaller than it
+    cfg = _cfg(tiny_data, tmp_path, steps=40, batch_size=2, era="false", crop="true", checkpoint_every=40)
+    cfg = replace(cfg, model=replace(cfg.model, height=64, width=128))
+    losses = []
+    import fova_warp.models.fova as fova
+    import fova_warp.training as tr
+
+    original, around = tr.distance_loss, fova.FootprintCrop.around
+    sizes = []
+
+    def spy(out, gt):
+        loss, parts = original(out, gt)
+        losses.append(loss.item())
+        return loss, parts
+
+    def windows(valid):
+        win = around(valid)
+        sizes.append(win.rows.shape[1] * win.cols.shape[1])
+        return win
+
+    tr.distance_loss, fova.FootprintCrop.around = spy, windows
+    try:
+        train(cfg, tmp_path / "run", progress=False)
+    finally:
+        tr.distance_loss, fova.FootprintCrop.around = original, around
+    assert len(sizes) == 40 and max(sizes) < 64 * 128, sizes
+    assert np.mean(losses[-8:]) < 0.7 * np.mean(losses[:8]), losses
+
+
+def test_crop_needs_an_erp_fova_model_without_graphs(tiny_data, tmp_path):
+    cfg = _cfg(tiny_data, tmp_path, steps=1, crop="true")
+    cube = replace(cfg, model=replace(cfg.model, canonical="cube", height=32, width=32))
+    with pytest.raises(ConfigError, match="train.crop needs a FovaDepth ERP model"):
+        train(cube, tmp_path / "cube", progress=False)
+    assert not (tmp_path / "cube").exists()
+
+
 def test_resume_reproduces_the_uninterrupted_run_bit_for_bit(tiny_data, tmp_path):
     full = _cfg(tiny_data, tmp_path, steps=4, checkpoint_every=100)
     straight = train(full, tmp_path / "a", progress=False)

@@ -82,7 +82,8 @@ class FootprintCrop:
     def scaled(self, factor: int) -> FootprintCrop:
         """The same windows on a grid `factor` times coarser (factor divides `STRIDE`)."""
         h, w = self.full
-        return FootprintCrop(self.rows[:, ::factor] // factor, self.cols[:, ::factor] // factor, (h // factor, w // factor))
+        rows, cols = self.rows[:, ::factor] // factor, self.cols[:, ::factor] // factor
+        return FootprintCrop(rows, cols, (h // factor, w // factor))
 
     def take(self, x: torch.Tensor) -> torch.Tensor:
         """`(N, ..., H, W)` -> `(N, ..., height, width)`: each frame's window."""
