@@ -67,9 +67,11 @@ def test_windows_hold_every_valid_pixel_on_the_stride_grid(seed):
     for k in range(valid.shape[0]):
         inside[k, win.rows[k][:, None], win.cols[k][None, :]] = True
     assert not (valid & ~inside).any(), "a valid pixel outside its window"
-    # the windows are no larger than the largest footprint needs, rounded to the stride grid twice
-    need = max(int(valid[k].any(-1).sum()) for k in range(valid.shape[0]))
-    assert hc <= min(h, need + 2 * STRIDE)
+    # no taller than the tallest footprint needs once its start moves back onto the stride grid
+    spans = [
+        int(r[-1] - r[0] + 1) for r in (torch.nonzero(valid[k].any(-1)).flatten() for k in range(len(valid))) if len(r)
+    ]
+    assert hc <= min(h, -(-(max(spans) + STRIDE - 1) // STRIDE) * STRIDE)
 
 
 def test_take_and_place_are_inverse_and_place_fills_the_rest():

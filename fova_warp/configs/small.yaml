@@ -9,6 +9,9 @@
 # [0.25, 20] m, the synthetic rooms' range (0.29-13.8 m), not the release's [0.1, 1000] planes for
 # baseline units: at the start every hypothesis is a plausible distance, and twice as many fall
 # in 1-8 m. The step count is fitted to max_minutes (training.py), so the schedule anneals in time.
+# train.crop: a 50-90 deg view fills a few tenths of the sphere, so the feature net and the
+# regulariser run on windows around each view's footprint (fova_warp/models/crop.py): the same
+# budget fits about twice the steps; evaluation sees the whole frame.
 name: small
 model:
   canonical: erp
@@ -24,6 +27,7 @@ train:
   checkpoint_every: 100
   max_minutes: 11
   normalise_baseline: false
+  crop: true
 optim:
   lr: 3.0e-4
   milestones: [0.6, 0.85]

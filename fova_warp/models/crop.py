@@ -19,11 +19,11 @@ from fova_warp.models.config import STRIDE
 
 def _covering_arc(cols: torch.Tensor) -> tuple[int, int]:
     """(start, length) of the shortest arc of a circle of len(cols) columns that holds every True
-    column: the complement of the longest run of empty columns (which may wrap)."""
+    column: the complement of the longest run of empty columns (which may wrap); (0, 0) for none."""
     w = cols.numel()
     idx = torch.nonzero(cols).flatten().tolist()
     if not idx:
-        return 0, w
+        return 0, 0
     gaps = [(idx[(i + 1) % len(idx)] - c - 1) % w for i, c in enumerate(idx)]
     best = max(range(len(idx)), key=gaps.__getitem__)
     start = idx[(best + 1) % len(idx)]
@@ -63,13 +63,13 @@ class FootprintCrop:
         spans = []
         for k in range(n):
             r = torch.nonzero(rows_any[k]).flatten()
-            r0, r1 = (int(r[0]), int(r[-1]) + 1) if r.numel() else (0, h)
+            r0, r1 = (int(r[0]), int(r[-1]) + 1) if r.numel() else (0, 0)  # an empty frame sizes nothing
             c0, clen = _covering_arc(cols_any[k])
             # start on the stride grid; the length then grows by what the start moved back
             r0s, c0s = r0 - r0 % STRIDE, c0 - c0 % STRIDE
             spans.append((r0s, r1 - r0s, c0s, clen + c0 - c0s))
-        hc = min(h, -(-max(s[1] for s in spans) // STRIDE) * STRIDE)
-        wc = min(w, -(-max(s[3] for s in spans) // STRIDE) * STRIDE)
+        hc = min(h, max(STRIDE, -(-max(s[1] for s in spans) // STRIDE) * STRIDE))
+        wc = min(w, max(STRIDE, -(-max(s[3] for s in spans) // STRIDE) * STRIDE))
         dev = valid.device
         rows = torch.stack([torch.arange(hc) + min(s[0], h - hc) for s in spans]).to(dev)
         cols = torch.stack([(torch.arange(wc) + (0 if wc == w else s[2])) % w for s in spans]).to(dev)
