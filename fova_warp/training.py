@@ -389,11 +389,13 @@ def train(
             "train.cuda_graphs needs one CUDA device, an ERP model (model.canonical: erp) and "
             f"train.freeze_bn false; got device {device}, {world} process(es), canonical {cfg.model.canonical!r}"
         )
-    if cfg.train.crop and (graphs or cfg.model.canonical != "erp" or cfg.model.architecture != "fova"):
+    m = cfg.model
+    if cfg.train.crop and (graphs or m.canonical != "erp" or m.architecture != "fova" or m.release_compat):
         raise ConfigError(
-            "train.crop needs a FovaDepth ERP model (model.architecture: fova, model.canonical: erp) "
-            "without train.cuda_graphs (a window's size changes from step to step); got "
-            f"{cfg.model.architecture!r}, {cfg.model.canonical!r}, cuda_graphs {graphs}"
+            "train.crop needs a FovaDepth ERP model (model.architecture: fova, model.canonical: erp, "
+            "model.release_compat: false) without train.cuda_graphs (a window's size changes from step "
+            f"to step); got {m.architecture!r}, {m.canonical!r}, release_compat {m.release_compat}, "
+            f"cuda_graphs {graphs}: set train.crop=false"
         )
     ckpt_dir = run_dir / "checkpoints"
 

@@ -158,6 +158,7 @@ def test_train_init_from_a_release_file_runs_a_step(pair, tmp_path):
     release = ["model.num_hypotheses=48", "model.d_min=0.1", "model.d_max=1000.0", "model.feature_mixing=false"]
     release += ["model.refine=true", "model.view_weighting=mean", "model.release_compat=true"]
     sets = [*SMALL, *release, f"data.train=folder:{pair}", "train.steps=1", "train.batch_size=1", "train.era=false"]
+    sets += ["train.crop=false"]  # the release's function has no footprint windows
     sets += ["train.max_minutes=null", "optim.milestones=[]", f"runs_dir={tmp_path / 'runs'}", "train.device=cpu"]
     args = ["--init-from", str(ckpt), "--no-eval", *[a for s in sets for a in ("--set", s)]]
     assert train_main(args) == 0
