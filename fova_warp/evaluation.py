@@ -116,16 +116,25 @@ def evaluate_dataset(
 
 
 @torch.no_grad()
-def heldout_abs_rel(model: torch.nn.Module, dataset: torch.utils.data.Dataset, count: int, *, normalise: bool) -> float:
-    """Mean AbsRel of `model`'s final prediction over the first `count` samples of `dataset` (the
-    learning curve's held-out point). The model is left in eval mode; training steps set their own."""
+def heldout_abs_rel(
+    model: torch.nn.Module,
+    dataset: torch.utils.data.Dataset,
+    count: int,
+    *,
+    normalise: bool,
+    clamp: tuple[float, float] | None = None,
+) -> float:
+    """Mean AbsRel of `model`'s final prediction over the first `count` samples of `dataset`, as
+    `evaluate_dataset` measures it (the learning curve's held-out point). The model is left in
+    eval mode; training steps set their own."""
     device = next(model.parameters()).device
     model.eval()
     values = []
     for i in range(min(count, len(dataset))):
         batch = collate_samples([dataset[i]])
         pred = predict_reference(model, batch, device=device, normalise=normalise)
-        values.append(float(depth_metrics(pred["refined"].cpu(), batch.distances[:, 0].float())["abs_rel"]))
+        gt = batch.distances[:, 0].float()
+        values.append(float(depth_metrics(pred["refined"].cpu(), gt, clamp=clamp)["abs_rel"]))
     return float(np.nanmean(values)) if values else float("nan")
 
 
@@ -135,12 +144,10 @@ def format_table(results: dict[str, dict]) -> str:
     head = "| dataset | predictor | " + " | ".join(METRIC_KEYS) + " |"
     lines = [head, "|" + "---|" * (len(METRIC_KEYS) + 2)]
     for spec, summary in results.items():
-        predictors = ("refined", "coarse") if summary.get("refinement", True) else ("refined",)
-        for predictor in (*predictors, "constant"):
+        rows = {"refined": "refined", "coarse": "coarse"} if summary.get("refinement", True) else {"refined": "model"}
+        rows["constant"] = f"constant ({summary['constant_distance_m']:.2f} m)"
+        for predictor, label in rows.items():
             vals = " | ".join(f"{summary[predictor][k]:.3f}" for k in METRIC_KEYS)
-            label = predictor if len(predictors) == 2 else "model"
-            if predictor == "constant":
-                label = f"constant ({summary['constant_distance_m']:.2f} m)"
             lines.append(f"| {spec} | {label} | {vals} |")
     return "\n".join(lines)
 

@@ -477,7 +477,9 @@ def train(
                 f"written for them; {hint()}"
             )
         if heldout is not None and (not curve["heldout"] or curve["heldout"][-1][0] != path_step):
-            value = heldout_abs_rel(model, heldout, cfg.eval.curve_samples, normalise=cfg.train.normalise_baseline)
+            value = heldout_abs_rel(
+                model, heldout, cfg.eval.curve_samples, normalise=cfg.train.normalise_baseline, clamp=cfg.eval.clamp
+            )
             curve["heldout"].append([path_step, value])
             if writer is not None:
                 writer.add_scalar("heldout/abs_rel", value, path_step)

@@ -46,7 +46,7 @@ class FootprintCrop:
     @property
     def is_full(self) -> bool:
         """Whether every window is its whole frame (cropping would change nothing)."""
-        return self.rows.shape[1] == self.full[0] and self.wraps and bool((self.cols[:, 0] == 0).all())
+        return self.rows.shape[1] == self.full[0] and self.wraps  # a full-width window starts at 0
 
     @property
     def wraps(self) -> bool:

@@ -106,7 +106,7 @@ class FovaDepth(nn.Module):
         feat_valid = pooled_valid(valid, FEATURE_STRIDE)
         windows = FootprintCrop.around(valid.flatten(0, 1)) if crop else None
         if windows is not None and windows.is_full:
-            windows = crop = None
+            windows = None
 
         if self.is_cube:
             present = valid.flatten(-2).any(-1)  # (B, V, 6)
@@ -116,6 +116,7 @@ class FovaDepth(nn.Module):
             ref_faces = CubeFaces(present[:, 0], self.pad_maps, self.config.cube_padding)
             pad: Any = ref_faces
             to_sparse, to_dense = ref_faces.gather, ref_faces.scatter
+            to_dense_full = to_dense  # a face scatter works at any resolution
             rgb = ref_faces.gather(images[:, 0])
             swept_faces = present[:, 0]  # the culled reference faces are not swept either
         elif windows is not None:
@@ -125,14 +126,14 @@ class FovaDepth(nn.Module):
             feats = feats.reshape(b, v, *feats.shape[1:])
             ref_window = windows.of_rows(slice(0, None, v))
             to_sparse = ref_window.scaled(FEATURE_STRIDE).take
-            to_dense = ref_window.scaled(FEATURE_STRIDE).place
+            to_dense, to_dense_full = ref_window.scaled(FEATURE_STRIDE).place, ref_window.place
             rgb = ref_window.take(images[:, 0])
             swept_faces = None
         else:
             pad = ErpPadding()
             feats = self.features(images.flatten(0, 1), pad)
             feats = feats.reshape(b, v, *feats.shape[1:])
-            to_sparse = to_dense = None
+            to_sparse = to_dense = to_dense_full = None
             rgb = images[:, 0]
             swept_faces = None
 
@@ -166,12 +167,9 @@ class FovaDepth(nn.Module):
             residual = self.refinement(torch.cat([inv0.to(rgb.dtype), rgb], dim=1), pad)
             inv = self.config.refine_scale * residual.to(inv0.dtype) + inv0
             refined = 1.0 / clamp_min_straight_through(inv, 1.0 / self.config.d_max)
-        if windows is not None:
+        if to_dense is not None:
             coarse = to_dense(coarse, float("nan"))
-            refined = None if refined is None else ref_window.place(refined, float("nan"))
-        elif to_dense is not None:
-            coarse = to_dense(coarse, float("nan"))
-            refined = None if refined is None else to_dense(refined, float("nan"))
+            refined = None if refined is None else to_dense_full(refined, float("nan"))
         if flip:
             coarse, refined = coarse.flip(-2), None if refined is None else refined.flip(-2)
         return {"coarse": coarse, "refined": refined, "distances": self.hypotheses}
