@@ -33,9 +33,10 @@ def vec2_like(s: Any, x: Any, y: Any):
 def erp_dir_to_uv(d: Any):
     """Unit-free direction -> normalised ERP (u, v); u in [-1, 1), v in [-1, 1]."""
     one = type(d[0])(1.0)
-    r = wp.length(d)
     lon = wp.atan2(d[0], d[2])
-    theta = wp.acos(wp.clamp(-d[1] / r, -one, one))
+    # the polar angle as an atan2, not acos(-y / r): acos loses half its digits near the poles,
+    # where ERP texels are narrowest
+    theta = wp.atan2(wp.sqrt(d[0] * d[0] + d[2] * d[2]), -d[1])
     pi = type(d[0])(wp.pi)
     u = lon / pi
     if u >= one:  # atan2 may return +pi; the meridian belongs to u = -1

@@ -1,6 +1,6 @@
 """The masked sweep checks (tests/twins.py, run by bench/gpu_sweep.py on the GPU), here on the CPU
-with the generic kernel: well posed where float32 and float64 geometry see a point through
-different taps, and still able to fail."""
+with the generic kernel: passing with no point left out on a draw that holds a point a rounding
+error from a texel centre, and still able to fail."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ CHECK_HW = {False: (32, 64), True: (16, 16)}  # bench/gpu_sweep.py's ERP (H, W) 
 
 def _first_cube_case_inputs() -> torch.Generator:
     """The generator as check_all leaves it before its first masked cube case (--grads-only): the
-    draw on which the H100 run of 2026-12-14 met a point whose source row was 8.999999981 texels.
+    draw on which a GPU run of the checks met a point whose source row was 8.999999981 texels.
     (It repeats check_masked's ERP draws; were they to change, the test below that the draw holds
     a flip would fail rather than pass on other inputs.)"""
     gen = torch.Generator().manual_seed(1)
@@ -35,14 +35,10 @@ def _check_first_cube_case(sweep=sweep_with) -> list[str]:
     return twins.check_masked(True, "gwc", False, gen, dist, case, sweep, impl="generic")
 
 
-def test_masked_check_leaves_out_tap_flips_and_passes_float32_geometry(monkeypatch):
-    failed = _check_first_cube_case()
-    assert failed == []
-    # the draw does hold a flip: with nothing left out the same check fails, as it did on the H100
-    monkeypatch.setattr(twins, "TIE_TEXELS", 0.0)
-    monkeypatch.setattr(twins, "TIE_FACE", 0.0)
-    failed = _check_first_cube_case()
-    assert failed == ["cube V=2 gwc masked float32 grad"]
+def test_masked_check_passes_at_every_point_on_a_draw_with_a_tap_flip():
+    # float32 geometry once saw that point through other taps than float64 did, so the check had to
+    # leave such points out; with the geometry float64 in every dtype it passes at every point
+    assert _check_first_cube_case() == []
 
 
 def test_masked_check_fails_on_a_wrong_column():
@@ -55,17 +51,3 @@ def test_masked_check_fails_on_a_wrong_column():
 
     failed = _check_first_cube_case(one_column_off)
     assert "cube V=2 gwc masked float32 grad" in failed
-
-
-def test_stable_points_flags_a_point_on_a_texel_centre():
-    # a source straight ahead of the reference ray through ERP pixel (row 3, col 5) at every
-    # distance: the point projects onto that pixel's centre, a tap flip by construction
-    h, w = 8, 16
-    pose = torch.eye(4, dtype=torch.float64)[None, None]
-    dist = torch.tensor([1.0, 2.0], dtype=torch.float64)
-    ok = twins.stable_points(False, h, w, pose, dist, per_view=False)
-    assert ok.shape == (1, 1, 2, h, w)
-    assert not ok.any()  # with no motion every pixel lands on its own centre
-    pose[0, 0, 0, 3] = 0.1234
-    ok = twins.stable_points(False, h, w, pose, dist, per_view=False)
-    assert ok.float().mean() > 0.9

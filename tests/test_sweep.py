@@ -323,6 +323,30 @@ def test_sweep_low_precision_features_match_twin(cube, dtype):
         torch.testing.assert_close(valid, want_valid)
 
 
+@pytest.mark.parametrize("impl", ["generic", "pixel"])
+def test_float32_volume_is_exact_at_every_row_near_the_sources_poles(impl):
+    """At the paper's ERP size and a pose rotated 1.1 rad about a tilted axis, many hypotheses
+    land a few texels from a source's pole, where a column spans a hundredth of its width at the
+    equator: the float32 volume must stay within 1e-5 of its largest value of the float64
+    twin's at every reference row (float32 geometry was off by 1e-3 there)."""
+    gen = torch.Generator().manual_seed(29)
+    h, w, c, groups = 96, 256, 16, 8
+    ref = torch.randn(1, c, h, w, generator=gen, dtype=torch.float64).float()
+    src = torch.randn(1, 1, c, h, w, generator=gen, dtype=torch.float64).float()
+    axis = torch.tensor([0.3, 1.0, 0.2], dtype=torch.float64)
+    axis = axis / axis.norm()
+    k = torch.tensor([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]], dtype=torch.float64)
+    pose = torch.eye(4, dtype=torch.float64)[None, None].clone()
+    pose[0, 0, :3, :3] = torch.eye(3, dtype=torch.float64) + math.sin(1.1) * k + (1 - math.cos(1.1)) * k @ k
+    pose[0, 0, :3, 3] = 0.3 * torch.tensor([1.0, 0.2, 0.1], dtype=torch.float64) / math.sqrt(1.05)
+    dist = torch.tensor([0.5, 0.58, 1.4, 6.0], dtype=torch.float64)
+    vol, valid = sweep_with(ref, src, pose, dist, groups=groups, impl=impl)
+    want, want_valid = twin_cost_volume(ref.double(), src.double(), pose, dist, "gwc", groups)
+    err = (vol.double() - want).abs().amax(dim=(0, 1, 2, 4)) / want.abs().max()  # per reference row
+    assert err.max() < 1e-5, (int(err.argmax()), float(err.max()))
+    assert torch.equal(valid, want_valid)
+
+
 @pytest.mark.parametrize(("fusion", "impl"), FUSION_IMPLS, ids=lambda x: x)
 @pytest.mark.parametrize("per_view", [False, True])
 @pytest.mark.parametrize("cube", [False, True], ids=["erp", "cube"])

@@ -327,8 +327,8 @@ class Taps:
 
 @wp.kernel(enable_backward=False)
 def project_both(
-    rot: wp.array(dtype=wp.mat33f),
-    trans_point: wp.array2d(dtype=wp.vec3f),
+    rot: wp.array(dtype=wp.mat33d),
+    trans_point: wp.array2d(dtype=wp.vec3d),
     grid: wp.vec4i,
     valid: wp.array2d(dtype=wp.uint8),
     # outputs: [i, 0] by view_taps; [i, 1] by erp_view_taps_lean, for an ERP source only
@@ -337,7 +337,7 @@ def project_both(
     i = wp.tid()
     cube, width, height, has_valid = grid[0], grid[1], grid[2], grid[3]
     trans, point = trans_point[i, 0], trans_point[i, 1]
-    s0, f0, t0, w0, c0 = sk.view_taps(cube, rot[i], trans, point, width, height, valid, 0, has_valid)
+    s0, f0, t0, w0, c0 = sk.view_taps(cube, rot[i], trans, point, width, height, valid, 0, has_valid, wp.float32(0.0))
     taps[i, 0] = Taps(wp.where(s0, 1, 0), f0, t0, w0)
     if cube == 0:
         s1, f1, t1, w1, c1 = sk.erp_view_taps_lean(rot[i], trans, point, width, height, valid, 0, has_valid)
@@ -346,14 +346,14 @@ def project_both(
 
 def project(rots, trans, points, cube: int, width: int, height: int, valid: np.ndarray, has_valid: int):
     """`project_both` on the CPU over (n, 3, 3) rotations and (n, 3) translations and points
-    (rounded to float32); -> an (n, 2) structured array with Taps' fields."""
+    (float64, the sweep's geometry dtype); -> an (n, 2) structured array with Taps' fields."""
     taps = wp.zeros((len(rots), 2), dtype=Taps, device="cpu")
     wp.launch(
         project_both,
         dim=len(rots),
         inputs=[
-            wp.array(np.asarray(rots, np.float32), dtype=wp.mat33f, device="cpu"),
-            wp.array(np.stack([trans, points], axis=1).astype(np.float32), dtype=wp.vec3f, device="cpu"),
+            wp.array(np.asarray(rots, np.float64), dtype=wp.mat33d, device="cpu"),
+            wp.array(np.stack([trans, points], axis=1).astype(np.float64), dtype=wp.vec3d, device="cpu"),
             wp.vec4i(cube, width, height, has_valid),
             wp.array(valid, dtype=wp.uint8, device="cpu"),
         ],
@@ -366,7 +366,7 @@ def project(rots, trans, points, cube: int, width: int, height: int, valid: np.n
 def test_projection_of_non_finite_values_stays_on_valid_texels():
     """The CUDA op queues its kernels before it reads the verdict on the poses and distances, so
     a non-finite pose or distance must still project to texels inside the grid."""
-    bad = (float("nan"), float("inf"), -float("inf"), 3.0e38)
+    bad = (float("nan"), float("inf"), -float("inf"), 1.0e300)  # the last one's square overflows
     rng = np.random.default_rng(0)
     rots, transs, points = [], [], []
     for x in bad:
@@ -402,10 +402,10 @@ def test_texel_forward_rejects_settings_it_has_no_kernel_for():
 
 
 def test_lean_erp_projection_matches_view_taps():
-    """The texel forward's ERP projection (`erp_view_taps_lean`, one reciprocal square root and
-    the coordinates as multiply-adds) against `view_taps`: the same texels, weights to float32
-    rounding, the same `seen` under a source mask; random points plus points on the seam, at
-    the poles, at the source centre and non-finite ones."""
+    """The texel forward's ERP projection (`erp_view_taps_lean`, the coordinates as multiply-adds)
+    against `view_taps`: both in float64, so the same texels and `seen` under a source mask and
+    the same float32 weights to their rounding; random points plus points on the seam, at the
+    poles, at the source centre and non-finite ones."""
     rng = np.random.default_rng(1)
     n = 4000
     rots = np.stack([np.linalg.qr(rng.normal(size=(3, 3)))[0] for _ in range(n)])
@@ -413,8 +413,8 @@ def test_lean_erp_projection_matches_view_taps():
     points = rng.normal(size=(n, 3)) * rng.uniform(0.1, 20.0, size=(n, 1))
     # exact directions after the pose: the seam (x = 0, z < 0), the poles (+-y), the centre
     special = [(0.0, 0.3, -1.0), (0.0, -2.0, -0.5), (0.0, 1.0, 0.0), (0.0, -1.0, 0.0), (1e-9, 5.0, 1e-9)]
-    # unseen: the centre, a NaN, a range whose square overflows float32
-    special += [(0.0, 0.0, 0.0), (float("nan"), 0.0, 1.0), (1.0e20, 0.0, 0.0)]
+    # unseen: the centre, a NaN, a range whose square overflows float64
+    special += [(0.0, 0.0, 0.0), (float("nan"), 0.0, 1.0), (1.0e200, 0.0, 0.0)]
     for k, q in enumerate(special):
         rots[k] = np.eye(3)
         trans[k] = 0.0
@@ -424,23 +424,13 @@ def test_lean_erp_projection_matches_view_taps():
             mask = (rng.random((1, width * height)) > 0.1).astype(np.uint8)
             taps = project(rots, trans, points, 0, width, height, mask, has_valid)
             s, t, w = taps["seen"], taps["texels"], taps["weights"]
-            # `seen` may differ only where rounding moved a (zero-weight) tap to another texel
-            differ = (s[:, 0] != s[:, 1]) & (t[:, 0, :4] == t[:, 1, :4]).all(1)
-            assert not differ.any(), (width, has_valid, np.flatnonzero(differ))
-            assert (s[:, 0] != s[:, 1]).mean() < 1e-3
-            on = (s[:, 0] == 1) & (s[:, 1] == 1)
+            np.testing.assert_array_equal(s[:, 1], s[:, 0], err_msg=f"seen, {width}x{height}, mask {has_valid}")
+            on = s[:, 0] == 1
             good, bad = len(special) - 3, len(special)
             assert not s[good:bad].any() and (has_valid or on[:good].all())
             assert t.min() >= 0 and t.max() < width * height
-            # a tap whose weight is ~0 may move to a neighbouring texel under rounding; the
-            # bilinear sample of any map may not
-            feat = rng.normal(size=width * height)
-            sample0 = (w[on, 0] * feat[t[on, 0, :4]]).sum(1)
-            sample1 = (w[on, 1] * feat[t[on, 1, :4]]).sum(1)
-            np.testing.assert_allclose(sample1, sample0, atol=2e-4 * max(width / 64, 1))
-            same = (t[on, 0] == t[on, 1]).all(1)
-            assert same.mean() > 0.99, same.mean()
-            np.testing.assert_allclose(w[on, 1][same], w[on, 0][same], atol=1e-4 * max(width / 64, 1))
+            np.testing.assert_array_equal(t[on, 1, :4], t[on, 0, :4])
+            np.testing.assert_allclose(w[on, 1], w[on, 0], rtol=0, atol=1e-6)
 
 
 @pytest.mark.parametrize("per_view", [False, True])

@@ -11,7 +11,7 @@ import warp as wp
 from fova_warp.ops.sweep import SweepTuning, default_tuning
 from fova_warp.ops.sweep import cuda as sweep_cuda
 
-_TORCH = {wp.float32: torch.float32, wp.float16: torch.float16, wp.uint8: torch.uint8}
+_TORCH = {wp.float64: torch.float64, wp.float32: torch.float32, wp.float16: torch.float16, wp.uint8: torch.uint8}
 
 
 def _check(kernel, args: list, sizes: dict[str, int], scalars: dict[str, int]) -> None:
@@ -44,9 +44,10 @@ def test_cooperative_launches_put_each_tensor_at_its_parameter(monkeypatch, dtyp
     f, npix, height, width = (6, 16, 4, 4) if cube else (1, 32, 4, 8)
     ref = torch.randn((b * f, npix, c)).to(dtype)
     src = torch.randn((b * v * f, npix, c)).to(dtype)
-    rot = torch.eye(3).repeat(b * v, 1, 1)
-    trans = torch.zeros((b * v, 3))
-    dist = torch.linspace(1.0, 3.0, d).reshape(1, 1, d, 1).expand(b, f, d, npix)
+    # the geometry is float64 whatever the features' dtype (ops.sweep.common.GEOMETRY_DTYPE)
+    rot = torch.eye(3, dtype=torch.float64).repeat(b * v, 1, 1)
+    trans = torch.zeros((b * v, 3), dtype=torch.float64)
+    dist = torch.linspace(1.0, 3.0, d, dtype=torch.float64).reshape(1, 1, d, 1).expand(b, f, d, npix)
     flags = (cube, width, height, groups, 0, False)
     launches = []
     monkeypatch.setattr(sweep_cuda, "launch_tensors", lambda kernel, dim, args, *rest: launches.append((kernel, args)))
@@ -81,11 +82,12 @@ def _texel_launch(monkeypatch, tuning: SweepTuning) -> tuple:
     c, d, npix, height, width = 128, 6, 32, 4, 8
     ref = torch.randn((1, npix, c))
     src = torch.randn((1, npix, c))
-    dist = torch.linspace(1.0, 3.0, d).reshape(1, 1, d, 1).expand(1, 1, d, npix)
+    dist = torch.linspace(1.0, 3.0, d, dtype=torch.float64).reshape(1, 1, d, 1).expand(1, 1, d, npix)
     launches = []
     monkeypatch.setattr(sweep_cuda, "launch_tensors", lambda kernel, dim, args, *rest: launches.append((kernel, args)))
     flags = (False, width, height, 8, 0, False)
-    sweep_cuda.sweep_coop_impl(ref, src, None, torch.eye(3)[None], torch.zeros((1, 3)), dist, *flags, tuning.as_ints())
+    rot, trans = torch.eye(3, dtype=torch.float64)[None], torch.zeros((1, 3), dtype=torch.float64)
+    sweep_cuda.sweep_coop_impl(ref, src, None, rot, trans, dist, *flags, tuning.as_ints())
     (launch,) = launches
     return launch
 

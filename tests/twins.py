@@ -171,32 +171,6 @@ def rel(a: torch.Tensor, b: torch.Tensor) -> float:
     return float((a - b).norm() / b.norm().clamp(min=1e-300))
 
 
-# A masked source's tap set flips where a projected coordinate crosses a texel centre or the cube's
-# face choice flips: there float32 and float64 geometry may both be right yet see a point
-# differently. Points this close to a flip (in texels, and in the face axes' lead over the point's
-# norm) are left out of the masked checks; float32 geometry is off by about 1e-6 texel.
-TIE_TEXELS = 1e-4
-TIE_FACE = 1e-5
-
-
-def stable_points(cube: bool, h: int, w: int, pose: torch.Tensor, dist: torch.Tensor, per_view: bool) -> torch.Tensor:
-    """Bool mask, broadcastable to the volume, of the (pixel, hypothesis) points that no source
-    sees near a flip of its taps (TIE_TEXELS, TIE_FACE)."""
-    b, v = pose.shape[:2]
-    q = source_points(pose, ref_rays(cube, h, w, pose.dtype, pose.device), dist)  # (B*V, D*N, 3)
-    px, py, _ = source_pixels(cube, h, w, q)
-    ok = ((px - px.round()).abs() > TIE_TEXELS) & ((py - py.round()).abs() > TIE_TEXELS)
-    if cube:
-        lead = torch.topk(q.abs(), 2, dim=-1).values  # the face is the largest |component|'s axis
-        ok &= (lead[..., 0] - lead[..., 1]) / q.norm(dim=-1) > TIE_FACE
-    ok = ok.reshape(b, v, dist.shape[-1], -1).all(dim=1)  # (B, D, N)
-    if cube:  # the volume is (B, [V,] 6, G, D, W, W)
-        ok = ok.reshape(b, -1, 6, w, w).permute(0, 2, 1, 3, 4)[:, :, None]
-    else:  # (B, [V,] G, D, H, W)
-        ok = ok.reshape(b, -1, h, w)[:, None]
-    return ok[:, None] if per_view else ok
-
-
 def check_masked(
     cube: bool,
     fusion: str,
@@ -209,24 +183,19 @@ def check_masked(
     poison: Callable[[], None] = lambda: None,
 ) -> list[str]:
     """Masked forward, valid and both gradients of `sweep(..., impl=impl)` (ops.sweep.sweep_with
-    or a stand-in) in float32 and float16 against the generic kernel in float64, at the points
-    away from a tap flip; `case`: factories.masked_case's (pose, ref64, src64, mask), on the
-    sweep's device; `poison` runs before each checked call. Prints each check and returns the
-    failed ones' names."""
+    or a stand-in) in float32 and float16 against the generic kernel in float64, at every point:
+    the sweep's geometry is float64 in every dtype, so a source mask's taps are the reference's
+    even where a point lies a rounding error from a texel centre; `case`: factories.masked_case's
+    (pose, ref64, src64, mask), on the sweep's device; `poison` runs before each checked call.
+    Prints each check and returns the failed ones' names."""
     pose, ref64, src64, mask = case
     v = pose.shape[1]
-    if cube:
-        h = w = ref64.shape[-1]
-    else:
-        h, w = ref64.shape[-2:]
     device = ref64.device
     ref64.requires_grad_(True)
     src64.requires_grad_(True)
     want, want_valid = sweep(ref64, src64, pose, dist, fusion=fusion, src_valid=mask, per_view=per_view, impl="generic")
-    stable = stable_points(cube, h, w, pose, dist, per_view)
-    seed = torch.randn(want.shape, generator=gen).to(device, torch.float64) * stable
+    seed = torch.randn(want.shape, generator=gen).to(device, torch.float64)
     g_ref, g_src = torch.autograd.grad((want * seed).sum(), (ref64, src64))
-    vstable = stable.squeeze(-4)  # valid has no group axis
     failed = []
     for dtype, tol in ((torch.float32, 1e-5), (torch.float16, 3e-3)):
         r = ref64.detach().to(dtype).requires_grad_(True)
@@ -234,14 +203,14 @@ def check_masked(
         poison()
         vol, valid = sweep(r, s, pose, dist, fusion=fusion, src_valid=mask, per_view=per_view, impl=impl)
         gr, gs = torch.autograd.grad((vol.double() * seed).sum(), (r, s))
-        errs = (rel(vol * stable, want * stable), rel(gr, g_ref), rel(gs, g_src))
-        same = torch.equal(valid & vstable, want_valid & vstable)
+        errs = (rel(vol, want), rel(gr, g_ref), rel(gs, g_src))
+        same = torch.equal(valid, want_valid)
         ok = all(x < tol * 3 for x in errs) and same
         kind = f"{'cube' if cube else 'erp'} V={v} {fusion}{' per_view' if per_view else ''}"
         name = f"{kind} masked {str(dtype)[6:]}"
         print(
             f"check fwd+grad {name} {impl}: vol {errs[0]:.2e} d_ref {errs[1]:.2e} d_src {errs[2]:.2e} "
-            f"valid {'equal' if same else 'DIFFER'} ({int((~stable).sum())} points by a tap flip left out) "
+            f"valid {'equal' if same else 'DIFFER'} "
             f"{'ok' if ok else 'FAIL'}",
             flush=True,
         )

@@ -90,9 +90,9 @@ def coop_kernels(
         ref: wp.array(dtype=feat_dtype),
         src: wp.array(dtype=feat_dtype),
         src_valid: wp.array2d(dtype=wp.uint8),
-        rot: wp.array(dtype=wp.mat33f),
-        trans: wp.array(dtype=wp.vec3f),
-        distances: wp.array4d(dtype=wp.float32),
+        rot: wp.array(dtype=wp.mat33d),
+        trans: wp.array(dtype=wp.vec3d),
+        distances: wp.array4d(dtype=wp.float64),
         cube: int,
         width: int,
         height: int,
@@ -133,14 +133,14 @@ def coop_kernels(
                 p = p0 + j
                 if p < npix:
                     r = wp.static(load)(ref, (rrow * npix + p) * wp.static(chans) + e)
-                    ray = ref_ray(cube, f, p % width, p / width, width, height, wp.float32(0.0))
+                    ray = ref_ray(cube, f, p % width, p / width, width, height, wp.float64(0.0))
                     dist = distances[b, f, d0 + wp.min(lane, nd - 1), p]
                     point = ray * dist
                     for vv in range(views_per_pass):
                         bv = b * num_views + vp + vv
                         srow = bv * num_faces
                         seen, faces, texels, w, corner = view_taps(
-                            cube, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
+                            cube, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid, wp.float32(0.0)
                         )
                         if wp.static(not quad):
                             seen_i = wp.where(seen and lane < nd, 1, 0)
@@ -298,9 +298,9 @@ def coop_kernels(
         ref: wp.array(dtype=feat_dtype),
         src: wp.array(dtype=feat_dtype),
         src_valid: wp.array2d(dtype=wp.uint8),
-        rot: wp.array(dtype=wp.mat33f),
-        trans: wp.array(dtype=wp.vec3f),
-        distances: wp.array4d(dtype=wp.float32),
+        rot: wp.array(dtype=wp.mat33d),
+        trans: wp.array(dtype=wp.vec3d),
+        distances: wp.array4d(dtype=wp.float64),
         cube: int,
         width: int,
         height: int,
@@ -338,7 +338,7 @@ def coop_kernels(
                     j = warp_id + jj * COOP_WARPS
                     p = p0 + j
                     if p < npix:
-                        ray = ref_ray(cube, f, p % width, p / width, width, height, wp.float32(0.0))
+                        ray = ref_ray(cube, f, p % width, p / width, width, height, wp.float64(0.0))
                         dist = distances[b, f, d0 + wp.min(lane, nd - 1), p]
                         grid = source_grid(cube, width, height, num_views, has_valid)
                         n = count_seen(grid, rot, trans, src_valid, ray * dist, b)
@@ -368,7 +368,7 @@ def coop_kernels(
                 p = p0 + j
                 if p < npix:
                     r = wp.static(load)(ref, (rrow * npix + p) * wp.static(chans) + e)
-                    ray = ref_ray(cube, f, p % width, p / width, width, height, wp.float32(0.0))
+                    ray = ref_ray(cube, f, p % width, p / width, width, height, wp.float64(0.0))
                     dist = distances[b, f, d0 + wp.min(lane, nd - 1), p]
                     point = ray * dist
                     grad_r = lane_vec(0.0)
@@ -376,7 +376,7 @@ def coop_kernels(
                         bv = b * num_views + vp + vv
                         srow = bv * num_faces
                         seen, faces, texels, w, corner = view_taps(
-                            cube, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
+                            cube, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid, wp.float32(0.0)
                         )
                         m_own = wp.where(seen and lane < nd, 1.0, 0.0)
                         o_tab = wp.vec4i(

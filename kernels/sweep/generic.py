@@ -10,6 +10,7 @@ from typing import Any
 import warp as wp
 
 from .geometry import (
+    compute_unit,
     count_seen,
     culled,
     declare_sweep_overloads,
@@ -61,18 +62,19 @@ def sweep_gwc_fwd(
         write_culled(out, valid, b, f, d, p, num_views, grid.num_faces, per_view)
         return
     dist = distances[b, f, d, p]
-    point = reference_ray(grid, f, p, dist) * dist
+    point = reference_ray(grid, f, p) * dist
+    s = compute_unit(ref[rrow, 0, p])  # the features' compute dtype; the geometry is float64
     cg = ref.shape[1] / groups
-    zero = type(dist)(0.0)
-    scale = type(dist)(1.0) / type(dist)(cg)
+    zero = type(s)(0.0)
+    scale = type(s)(1.0) / type(s)(cg)
     n = 1
     if per_view == 0 and num_views > 1:  # one source: its own `seen` is the count (no second projection)
         n = count_seen(grid, rot, trans, src_valid, point, b)
         if n > 0:
-            scale = scale / type(dist)(n)
+            scale = scale / type(s)(n)
     first = bool(True)  # noqa: UP018 (Warp: mutated in a loop, so declared dynamic)
     for v in range(num_views):
-        srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v)
+        srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v, s)
         if num_views == 1:
             n = wp.where(seen, 1, 0)
         orow = rrow
@@ -85,12 +87,12 @@ def sweep_gwc_fwd(
                 if seen:
                     for k in range(cg):
                         c = g * cg + k
-                        acc += type(dist)(ref[rrow, c, p]) * tap_sample(src, srow, c, faces, texels, w, corner)
+                        acc += type(s)(ref[rrow, c, p]) * tap_sample(src, srow, c, faces, texels, w, corner)
                 acc = acc * scale
                 if first or per_view != 0:
                     out[orow, g, d, p] = out.dtype(acc)
                 else:
-                    out[orow, g, d, p] = out.dtype(type(dist)(out[orow, g, d, p]) + acc)
+                    out[orow, g, d, p] = out.dtype(type(s)(out[orow, g, d, p]) + acc)
             first = False
     if per_view == 0:
         valid[rrow, d, p] = wp.where(n > 0, wp.uint8(1), wp.uint8(0))
@@ -135,14 +137,15 @@ def sweep_variance_fwd(
         write_culled(out, valid, b, f, d, p, num_views, grid.num_faces, per_view)
         return
     dist = distances[b, f, d, p]
-    point = reference_ray(grid, f, p, dist) * dist
+    point = reference_ray(grid, f, p) * dist
+    s = compute_unit(ref[rrow, 0, p])  # the features' compute dtype; the geometry is float64
     cg = ref.shape[1] / groups
-    zero = type(dist)(0.0)
-    one = type(dist)(1.0)
-    inv_cg = one / type(dist)(cg)
+    zero = type(s)(0.0)
+    one = type(s)(1.0)
+    inv_cg = one / type(s)(cg)
     if per_view != 0:
         for v in range(num_views):
-            srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v)
+            srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v, s)
             orow = srow + f
             valid[orow, d, p] = wp.where(seen, wp.uint8(1), wp.uint8(0))
             for g in range(groups):
@@ -150,22 +153,22 @@ def sweep_variance_fwd(
                 if seen:
                     for k in range(cg):
                         c = g * cg + k
-                        y = tap_sample(src, srow, c, faces, texels, w, corner) - type(dist)(ref[rrow, c, p])
+                        y = tap_sample(src, srow, c, faces, texels, w, corner) - type(s)(ref[rrow, c, p])
                         acc += y * y
-                out[orow, g, d, p] = out.dtype(acc * inv_cg * type(dist)(0.25))
+                out[orow, g, d, p] = out.dtype(acc * inv_cg * type(s)(0.25))
         return
     n = 1 + count_seen(grid, rot, trans, src_valid, point, b)
-    nf = type(dist)(n)
+    nf = type(s)(n)
     diag = (one / nf - one / (nf * nf)) * inv_cg
-    cross = -type(dist)(2.0) / (nf * nf) * inv_cg
+    cross = -type(s)(2.0) / (nf * nf) * inv_cg
     valid[rrow, d, p] = wp.where(n > 1, wp.uint8(1), wp.uint8(0))
     first = bool(True)  # noqa: UP018 (Warp: mutated in a loop, so declared dynamic)
     for v in range(num_views):
-        srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v)
+        srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v, s)
         if seen:
             for u in range(v, num_views):
                 urow, seen_u, faces_u, texels_u, w_u, corner_u = source_view_taps(
-                    grid, rot, trans, src_valid, point, b, u
+                    grid, rot, trans, src_valid, point, b, u, s
                 )
                 if seen_u:
                     coef = cross
@@ -175,7 +178,7 @@ def sweep_variance_fwd(
                         acc = zero
                         for k in range(cg):
                             c = g * cg + k
-                            r = type(dist)(ref[rrow, c, p])
+                            r = type(s)(ref[rrow, c, p])
                             yv = tap_sample(src, srow, c, faces, texels, w, corner) - r
                             yu = yv
                             if u != v:
@@ -184,7 +187,7 @@ def sweep_variance_fwd(
                         if first:
                             out[rrow, g, d, p] = out.dtype(coef * acc)
                         else:
-                            out[rrow, g, d, p] = out.dtype(type(dist)(out[rrow, g, d, p]) + coef * acc)
+                            out[rrow, g, d, p] = out.dtype(type(s)(out[rrow, g, d, p]) + coef * acc)
                     first = False
     if first:
         for g in range(groups):
@@ -224,26 +227,27 @@ def sweep_gwc_bwd(
     if culled(ref_faces, has_faces, rrow):
         return
     dist = distances[b, f, d, p]
-    point = reference_ray(grid, f, p, dist) * dist
+    point = reference_ray(grid, f, p) * dist
+    s = compute_unit(ref[rrow, 0, p])  # the features' compute dtype; the geometry is float64
     cg = ref.shape[1] / groups
-    scale = type(dist)(1.0) / type(dist)(cg)
+    scale = type(s)(1.0) / type(s)(cg)
     if per_view == 0 and num_views > 1:  # one source: the mean is over it alone where it sees the point
         n = count_seen(grid, rot, trans, src_valid, point, b)
         if n > 0:
-            scale = scale / type(dist)(n)
+            scale = scale / type(s)(n)
     for v in range(num_views):
-        srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v)
+        srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v, s)
         orow = rrow
         if per_view != 0:
             orow = srow + f
         if seen:
             for g in range(groups):
-                gg = type(dist)(grad_out[orow, g, d, p]) * scale
+                gg = type(s)(grad_out[orow, g, d, p]) * scale
                 for k in range(cg):
                     c = g * cg + k
                     sample = tap_sample(src, srow, c, faces, texels, w, corner)
                     wp.atomic_add(grad_ref, rrow, c, p, gg * sample)
-                    tap_scatter(grad_src, srow, c, faces, texels, w, corner, gg * type(dist)(ref[rrow, c, p]))
+                    tap_scatter(grad_src, srow, c, faces, texels, w, corner, gg * type(s)(ref[rrow, c, p]))
 
 
 @wp.kernel
@@ -278,40 +282,41 @@ def sweep_variance_bwd(
     if culled(ref_faces, has_faces, rrow):
         return
     dist = distances[b, f, d, p]
-    point = reference_ray(grid, f, p, dist) * dist
+    point = reference_ray(grid, f, p) * dist
+    s = compute_unit(ref[rrow, 0, p])  # the features' compute dtype; the geometry is float64
     cg = ref.shape[1] / groups
-    one = type(dist)(1.0)
-    inv_cg = one / type(dist)(cg)
+    one = type(s)(1.0)
+    inv_cg = one / type(s)(cg)
     if per_view != 0:
         for v in range(num_views):
-            srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v)
+            srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v, s)
             if seen:
                 for g in range(groups):
-                    gg = type(dist)(grad_out[srow + f, g, d, p]) * inv_cg * type(dist)(0.5)
+                    gg = type(s)(grad_out[srow + f, g, d, p]) * inv_cg * type(s)(0.5)
                     for k in range(cg):
                         c = g * cg + k
-                        y = tap_sample(src, srow, c, faces, texels, w, corner) - type(dist)(ref[rrow, c, p])
+                        y = tap_sample(src, srow, c, faces, texels, w, corner) - type(s)(ref[rrow, c, p])
                         wp.atomic_add(grad_ref, rrow, c, p, -gg * y)
                         tap_scatter(grad_src, srow, c, faces, texels, w, corner, gg * y)
         return
     n = 1 + count_seen(grid, rot, trans, src_valid, point, b)
     if n < 2:
         return
-    nf = type(dist)(n)
-    two_n = type(dist)(2.0) / nf * inv_cg
+    nf = type(s)(n)
+    two_n = type(s)(2.0) / nf * inv_cg
     for v in range(num_views):
-        srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v)
+        srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v, s)
         if seen:
             for u in range(num_views):
                 urow, seen_u, faces_u, texels_u, w_u, corner_u = source_view_taps(
-                    grid, rot, trans, src_valid, point, b, u
+                    grid, rot, trans, src_valid, point, b, u, s
                 )
                 if seen_u:
                     for g in range(groups):
-                        gg = type(dist)(grad_out[rrow, g, d, p]) * two_n
+                        gg = type(s)(grad_out[rrow, g, d, p]) * two_n
                         for k in range(cg):
                             c = g * cg + k
-                            r = type(dist)(ref[rrow, c, p])
+                            r = type(s)(ref[rrow, c, p])
                             if u == v:
                                 y = tap_sample(src, srow, c, faces, texels, w, corner) - r
                                 wp.atomic_add(grad_ref, rrow, c, p, -gg / nf * y)

@@ -21,6 +21,37 @@ vec8i = wp.types.vector(length=8, dtype=wp.int32)
 # A point closer than this to a source's centre has no direction there: that source does not see it.
 MIN_SOURCE_RANGE = wp.constant(1.0e-6)
 
+# The sweep's geometry (reference rays, hypotheses, poses, the projection into the sources up to
+# the texel coordinates) is float64 whatever the features' dtype; only the bilinear weights come
+# out in the compute dtype. In float32 a point near a source's pole, where ERP columns are
+# narrowest, loses about 8 of its 24 bits in the rotation, and a float32 texel coordinate alone
+# rounds the weights by up to half an ulp of a few hundred texels: together about 1e-3 of the
+# volume's largest value (bench/RESULTS.md). The features and their sums stay in the compute dtype.
+
+
+@wp.func
+def compute_unit(x: wp.float16) -> wp.float32:
+    """1 in the compute dtype of a feature value x: float32 for float16 features."""
+    return wp.float32(1.0)
+
+
+@wp.func
+def compute_unit(x: wp.float32) -> wp.float32:  # noqa: F811 (a Warp overload)
+    """1 in the compute dtype of a float32 feature value."""
+    return wp.float32(1.0)
+
+
+@wp.func
+def compute_unit(x: wp.float64) -> wp.float64:  # noqa: F811 (a Warp overload)
+    """1 in the compute dtype of a float64 feature value."""
+    return wp.float64(1.0)
+
+
+@wp.func
+def weights_like(s: Any, w: Any):
+    """Bilinear weights w (float64) in the scalar type of s."""
+    return wp.vector(type(s)(w[0]), type(s)(w[1]), type(s)(w[2]), type(s)(w[3]), length=4, dtype=type(s))
+
 
 @wp.func
 def ref_ray(cube: int, face: int, x: int, y: int, width: int, height: int, s: Any):
@@ -107,8 +138,10 @@ def view_taps(
     src_valid: wp.array2d(dtype=wp.uint8),
     row: int,
     has_valid: int,
+    s: Any,
 ):
-    """Project `point` into one source; -> (seen, faces, texels, weights, corner)."""
+    """Project `point` (float64, as rot and trans) into one source; -> (seen, faces, texels,
+    weights in the scalar type of s, corner)."""
     q = rot * point + trans
     r = wp.length(q)
     # A non-finite point (a bad pose or distance, which the op rejects after queuing the CUDA
@@ -122,7 +155,7 @@ def view_taps(
         for k in range(8):
             if src_valid[row + faces[k], texels[k]] == wp.uint8(0):
                 seen = False
-    return seen, faces, texels, weights, corner
+    return seen, faces, texels, weights_like(s, weights), corner
 
 
 @wp.func
@@ -203,9 +236,9 @@ def source_grid(cube: int, width: int, height: int, num_views: int, has_valid: i
 
 
 @wp.func
-def reference_ray(grid: SourceGrid, f: int, p: int, s: Any):
-    """`ref_ray` through reference pixel p (row-major) of face f, in the scalar type of s."""
-    return ref_ray(grid.cube, f, p % grid.width, p / grid.width, grid.width, grid.height, s)
+def reference_ray(grid: SourceGrid, f: int, p: int):
+    """`ref_ray` through reference pixel p (row-major) of face f, in float64 (the geometry's dtype)."""
+    return ref_ray(grid.cube, f, p % grid.width, p / grid.width, grid.width, grid.height, wp.float64(0.0))
 
 
 @wp.func
@@ -217,13 +250,14 @@ def source_view_taps(
     point: Any,
     b: int,
     v: int,
+    s: Any,
 ):
     """`view_taps` of source v of sample b (poses rot/trans[b * V + v]) -> (that source's first
-    face row, seen, faces, texels, weights, corner)."""
+    face row, seen, faces, texels, weights in the scalar type of s, corner)."""
     bv = b * grid.num_views + v
     srow = bv * grid.num_faces
     seen, faces, texels, w, corner = view_taps(
-        grid.cube, rot[bv], trans[bv], point, grid.width, grid.height, src_valid, srow, grid.has_valid
+        grid.cube, rot[bv], trans[bv], point, grid.width, grid.height, src_valid, srow, grid.has_valid, s
     )
     return srow, seen, faces, texels, w, corner
 
@@ -240,7 +274,7 @@ def count_seen(
     """How many of sample b's sources see `point`."""
     n = int(0)  # noqa: UP018 (Warp: mutated in a loop, so declared dynamic)
     for v in range(grid.num_views):
-        srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v)
+        srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v, point[0])
         if seen:
             n += 1
     return n
@@ -284,19 +318,15 @@ def write_culled(
 
 def declare_sweep_overloads(forward: tuple[wp.Kernel, ...], backward: tuple[wp.Kernel, ...]) -> None:
     """The float16, float32 and float64 overloads of sweep kernels whose arguments are those of
-    `sweep_gwc_fwd` (forward) or `sweep_gwc_bwd` (backward): float16 features accumulate in float32,
-    so their distances and gradient buffers are float32."""
-    for feat, comp, mat, vec in (
-        (wp.float16, wp.float32, wp.mat33f, wp.vec3f),
-        (wp.float32, wp.float32, wp.mat33f, wp.vec3f),
-        (wp.float64, wp.float64, wp.mat33d, wp.vec3d),
-    ):
+    `sweep_gwc_fwd` (forward) or `sweep_gwc_bwd` (backward): the geometry (poses, distances) is
+    float64 throughout; float16 features accumulate in float32, so their gradient buffers are float32."""
+    for feat, comp in ((wp.float16, wp.float32), (wp.float32, wp.float32), (wp.float64, wp.float64)):
         common = {
             "ref": wp.array3d(dtype=feat),
             "src": wp.array3d(dtype=feat),
-            "rot": wp.array(dtype=mat),
-            "trans": wp.array(dtype=vec),
-            "distances": wp.array4d(dtype=comp),
+            "rot": wp.array(dtype=wp.mat33d),
+            "trans": wp.array(dtype=wp.vec3d),
+            "distances": wp.array4d(dtype=wp.float64),
         }
         for kernel in forward:
             wp.overload(kernel, {**common, "out": wp.array4d(dtype=feat)})

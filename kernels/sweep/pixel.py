@@ -10,6 +10,7 @@ from typing import Any
 import warp as wp
 
 from .geometry import (
+    compute_unit,
     count_seen,
     culled,
     declare_sweep_overloads,
@@ -149,9 +150,9 @@ def pixel_kernels(width: int) -> tuple[wp.Kernel, wp.Kernel]:
             for d in range(num_d):
                 write_culled(out, valid, b, f, d, p, num_views, grid.num_faces, per_view)
             return
-        s = distances[b, f, 0, p]
+        s = compute_unit(ref[rrow, p, 0])  # the features' compute dtype; the geometry is float64
         zero = type(s)(0.0)
-        ray = reference_ray(grid, f, p, s)
+        ray = reference_ray(grid, f, p)
         cg = ref.shape[2] / groups
         scale = type(s)(1.0) / type(s)(cg)
         keys = vec_slots(-1)
@@ -163,7 +164,7 @@ def pixel_kernels(width: int) -> tuple[wp.Kernel, wp.Kernel]:
             acc = zero_g
             n = int(0)  # noqa: UP018 (Warp: mutated in a loop, so declared dynamic)
             for v in range(num_views):
-                srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v)
+                srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v, s)
                 if seen:
                     n += 1
                     # past a corner, a tap is the mean of two texels
@@ -223,9 +224,9 @@ def pixel_kernels(width: int) -> tuple[wp.Kernel, wp.Kernel]:
         rrow = b * grid.num_faces + f
         if culled(ref_faces, has_faces, rrow):
             return
-        s = distances[b, f, 0, p]
+        s = compute_unit(ref[rrow, p, 0])  # the features' compute dtype; the geometry is float64
         zero = type(s)(0.0)
-        ray = reference_ray(grid, f, p, s)
+        ray = reference_ray(grid, f, p)
         cg = ref.shape[2] / groups
         scale = type(s)(1.0) / type(s)(cg)
         keys = vec_slots(-1)
@@ -240,7 +241,7 @@ def pixel_kernels(width: int) -> tuple[wp.Kernel, wp.Kernel]:
                 if n > 1:
                     sc = scale / type(s)(n)
             for v in range(num_views):
-                srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v)
+                srow, seen, faces, texels, w, corner = source_view_taps(grid, rot, trans, src_valid, point, b, v, s)
                 if seen:
                     orow = rrow
                     if per_view != 0:

@@ -9,7 +9,7 @@ import functools
 
 import warp as wp
 
-from .geometry import MIN_SOURCE_RANGE, bilinear_taps, ref_ray, vec8i, view_taps
+from .geometry import MIN_SOURCE_RANGE, bilinear_taps, ref_ray, vec8i, view_taps, weights_like
 from .native import (
     COOP_BLOCK,
     COOP_SMEM_FLOATS,
@@ -27,7 +27,7 @@ from .native import (
     block_work,
     quad_dots,
     quad_sums,
-    shfl_float,
+    shfl_double,
 )
 
 # Backward passes are hand-written scatter kernels, so no adjoint code is generated here.
@@ -245,42 +245,36 @@ def texel_counts(mode: int, i: int, x: int) -> int:
 def warp_sync(): ...
 
 
-@wp.func_native(ON_CUDA.format(cuda="return rsqrtf(x);", cpu="return 1.0f / sqrtf(x);"))
-def rsqrt_f32(x: wp.float32) -> wp.float32: ...
-
-
 @wp.func
 def erp_view_taps_lean(
-    rot: wp.mat33f,
-    trans: wp.vec3f,
-    point: wp.vec3f,
+    rot: wp.mat33d,
+    trans: wp.vec3d,
+    point: wp.vec3d,
     width: int,
     height: int,
     src_valid: wp.array2d(dtype=wp.uint8),
     row: int,
     has_valid: int,
 ):
-    """`view_taps` for an ERP source in float32, in fewer instructions (the texel forward's
-    projection): one reciprocal square root instead of a length and two divisions, the texel
-    coordinates as one multiply-add from each angle, the pole and seam wraps once per row and
-    column. The same taps and weights up to float32 rounding (a few ulps of the coordinates); so
-    `seen` may differ under a mask where rounding moves a zero-weight tap onto another texel, as it
-    may between float32 and float64 `view_taps`."""
+    """`view_taps` for an ERP source in fewer instructions (the texel forward's projection): the
+    texel coordinates as one multiply-add from each angle, the pole and seam wraps once per row and
+    column. The geometry is float64 as `view_taps`' (geometry.py says why) and the weights float32:
+    the same taps and weights up to float64 rounding."""
     q = rot * point + trans
     r2 = wp.dot(q, q)
-    seen = r2 > MIN_SOURCE_RANGE * MIN_SOURCE_RANGE and wp.isfinite(r2)
+    seen = r2 > wp.float64(MIN_SOURCE_RANGE * MIN_SOURCE_RANGE) and wp.isfinite(r2)
     if not seen:  # any direction keeps the arithmetic finite; the taps are never read
-        q = wp.vec3f(0.0, 0.0, 1.0)
-        r2 = 1.0
-    fw = float(width)
-    fh = float(height)
+        q = wp.vec3d(0.0, 0.0, 1.0)
+    fw = wp.float64(width)
+    fh = wp.float64(height)
+    half = wp.float64(0.5)
     lon = wp.atan2(q[0], q[2])
-    theta = wp.acos(wp.clamp(-q[1] * rsqrt_f32(r2), -1.0, 1.0))
-    px = lon * (fw / (2.0 * wp.pi)) + (0.5 * fw - 0.5)
-    if px >= fw - 0.5:  # atan2 may return +pi; the meridian belongs to u = -1
+    theta = wp.atan2(wp.sqrt(q[0] * q[0] + q[2] * q[2]), -q[1])  # not acos: exact near the poles
+    px = lon * (fw / (wp.float64(2.0) * wp.float64(wp.pi))) + (half * fw - half)
+    if px >= fw - half:  # atan2 may return +pi; the meridian belongs to u = -1
         px = px - fw
-    px = wp.clamp(px, -0.5, fw - 0.5)
-    py = wp.clamp(theta * (fh / wp.pi) - 0.5, -0.5, fh - 0.5)
+    px = wp.clamp(px, -half, fw - half)
+    py = wp.clamp(theta * (fh / wp.float64(wp.pi)) - half, -half, fh - half)
     x0, y0, weights = bilinear_taps(px, py)
     # rows y0 and y0 + 1; one past the top or bottom continues across the pole, half a turn on
     ya = y0
@@ -307,7 +301,7 @@ def erp_view_taps_lean(
         for k in range(4):
             if src_valid[row, texels[k]] == wp.uint8(0):
                 seen = False
-    return seen, vec8i(), texels, weights, False
+    return seen, vec8i(), texels, weights_like(wp.float32(0.0), weights), False
 
 
 @wp.func
@@ -382,11 +376,10 @@ def texel_forward(
     a block and faces * pixels < TEX_MAX_KEYS), plus `big` and `small_quads` after `d_chunk`: the
     block schedule (`texel_block`; `small_quads` = 0 and one block a tile for the plain one).
     `batch`: distinct texels the forward loads per step (4 or 8: more loads in flight, more registers);
-    `min_blocks` as `coop_kernels`'; `fast_math`: the forward's projection with the GPU's approximate
-    trigonometry and division (errors of a few float32 ulps on the directions, far below a texel);
-    `loads_first`: a step issues all its loads before its first correlations (the compiler then
-    keeps every load of a step in flight; which order is faster depends on the dtype,
-    bench/RESULTS.md).
+    `min_blocks` as `coop_kernels`'; `fast_math`: the GPU's approximate float32 division and
+    transcendentals (the projection is float64, which they leave alone); `loads_first`: a step
+    issues all its loads before its first correlations (the compiler then keeps every load of a
+    step in flight; which order is faster depends on the dtype, bench/RESULTS.md).
 
     Its shared memory is free of bank conflicts (`tile_slot`, `texel_values`); each warp computes
     its pixels' reference rays once, in a few lanes; an ERP source projects through
@@ -420,9 +413,9 @@ def texel_forward(
         ref: wp.array(dtype=feat_dtype),
         src: wp.array(dtype=feat_dtype),
         src_valid: wp.array2d(dtype=wp.uint8),
-        rot: wp.array(dtype=wp.mat33f),
-        trans: wp.array(dtype=wp.vec3f),
-        distances: wp.array4d(dtype=wp.float32),
+        rot: wp.array(dtype=wp.mat33d),
+        trans: wp.array(dtype=wp.vec3d),
+        distances: wp.array4d(dtype=wp.float64),
         cube: int,
         width: int,
         height: int,
@@ -467,7 +460,7 @@ def texel_forward(
         # by shuffles: one ray computation for all of them, where every lane would otherwise
         # compute the same ray for each
         pr = wp.min(p0 + warp_id + (lane % wp.static(per_warp)) * COOP_WARPS, npix - 1)
-        ray_lane = ref_ray(rep, f, pr % width, pr / width, width, height, wp.float32(0.0))
+        ray_lane = ref_ray(rep, f, pr % width, pr / width, width, height, wp.float64(0.0))
         # the hash table is cleared once here; after each unit its lanes empty only the slots their
         # keys took (TABLE_EMPTY): 4 stores a lane instead of the 256-slot sweep and its warp syncs
         texel_table(wp.static(TABLE_CLEAR), warp_id, lane)[0]
@@ -486,8 +479,8 @@ def texel_forward(
                 p = p0 + j
                 if p < p_end:
                     r = wp.static(load)(ref, (rrow * npix + p) * wp.static(chans) + e)
-                    ray = wp.vec3f(
-                        shfl_float(ray_lane[0], jj), shfl_float(ray_lane[1], jj), shfl_float(ray_lane[2], jj)
+                    ray = wp.vec3d(
+                        shfl_double(ray_lane[0], jj), shfl_double(ray_lane[1], jj), shfl_double(ray_lane[2], jj)
                     )
                     dist = distances[b, f, d0 + wp.min(lane, nd - 1), p]
                     point = ray * dist
@@ -500,7 +493,16 @@ def texel_forward(
                             )
                         else:
                             seen, faces, texels, w, corner = view_taps(
-                                rep, rot[bv], trans[bv], point, width, height, src_valid, srow, has_valid
+                                rep,
+                                rot[bv],
+                                trans[bv],
+                                point,
+                                width,
+                                height,
+                                src_valid,
+                                srow,
+                                has_valid,
+                                wp.float32(0.0),
                             )
                         live = seen and lane < nd
                         if lane < nd:

@@ -14,7 +14,7 @@ from fova_warp._warp import WP_DTYPE, launch_stream, launch_tensors, wp_device
 from fova_warp.checks import check_device, check_floating, check_mask
 from fova_warp.kernels import sweep as _k
 
-from .common import FUSIONS, compute_dtype
+from .common import FUSIONS, GEOMETRY_DTYPE
 from .cuda import coop_config, sweep_coop_grad, sweep_coop_impl, sweep_coop_op, sweep_coop_setup
 from .eager import dispatch
 from .generic import sweep_grad, sweep_impl, sweep_op, sweep_setup
@@ -127,9 +127,8 @@ def sweep_with(
     check_floating("distances", distances, device)
     if distances.numel() == 0:
         raise ValueError(f"distances must hold at least one hypothesis, got {tuple(distances.shape)}")
-    comp = compute_dtype(ref_feat.dtype)
-    dist_comp = distances.detach().to(comp)  # converted once, for the views and the checks
-    dist = _distance_view(dist_comp, cube, b, h, w)
+    dist_geo = distances.detach().to(GEOMETRY_DTYPE)  # converted once, for the views and the checks
+    dist = _distance_view(dist_geo, cube, b, h, w)
     # Warp arrays and the kernels' flat offsets are 32-bit: a larger tensor would wrap silently.
     volume = b * (v if per_view else 1) * dist.shape[1] * groups * dist.shape[2] * dist.shape[3]
     largest = max(volume, src_feats.numel(), distances.numel())
@@ -138,7 +137,7 @@ def sweep_with(
             f"build_cost_volume: this call's volume or inputs hold {largest} elements, more than the "
             f"kernels' 32-bit indices reach ({_MAX_ELEMENTS}); sweep fewer hypotheses, views or samples at a time"
         )
-    rot, trans, bad = _prepare_geometry(src_from_ref, dist_comp, comp)
+    rot, trans, bad = _prepare_geometry(src_from_ref, dist_geo)
     pending = None
     # Reading the verdict needs the host to see it, which CUDA-graph capture forbids: a captured
     # call (fova_warp.graphs) checks its inputs on the host before every replay instead.
@@ -261,11 +260,12 @@ def _check_features(ref_feat: object, src_feats: object) -> tuple[bool, int, int
 
 
 def _prepare_geometry(
-    src_from_ref: torch.Tensor, distances: torch.Tensor, comp: torch.dtype
+    src_from_ref: torch.Tensor, distances: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """distances in the compute dtype -> rotations (B*V, 3, 3) and translations (B*V, 3) in the
-    compute dtype, and the value checks' verdict (2,) int32 (see kernels.sweep.geometry_kernel),
+    """distances in GEOMETRY_DTYPE -> rotations (B*V, 3, 3) and translations (B*V, 3) in
+    GEOMETRY_DTYPE, and the value checks' verdict (2,) int32 (see kernels.sweep.geometry_kernel),
     from one launch."""
+    comp = GEOMETRY_DTYPE
     b, v = src_from_ref.shape[:2]
     pose = src_from_ref.detach().reshape(b * v, 4, 4)
     if pose.dtype not in (torch.float32, torch.float64):

@@ -10,6 +10,7 @@ import warp as wp
 
 __all__ = [
     "FUSIONS",
+    "GEOMETRY_DTYPE",
     "SWEEP_INPUTS",
     "compute_dtype",
     "dummy_valid",
@@ -21,13 +22,15 @@ __all__ = [
 ]
 
 FUSIONS = {"gwc": 0, "variance": 1}
-_MAT33 = {torch.float32: wp.mat33f, torch.float64: wp.mat33d}
-_VEC3 = {torch.float32: wp.vec3f, torch.float64: wp.vec3d}
+
+# The dtype of the sweep's geometry (poses, hypotheses, rays, projections) whatever the features'
+# (kernels.sweep.geometry says why).
+GEOMETRY_DTYPE = torch.float64
 
 
 # The inputs every sweep op takes first, in this order: features (B*F rows), the sources' mask
-# ((B*V*F, Pf) uint8 or None), rotations (B*V, 3, 3) and translations (B*V, 3) in the compute
-# dtype, distances (B, F, D, Pf), then the layout. Written once for the four custom ops' schemas;
+# ((B*V*F, Pf) uint8 or None), rotations (B*V, 3, 3) and translations (B*V, 3) and distances
+# (B, F, D, Pf) in GEOMETRY_DTYPE, then the layout. Written once for the four custom ops' schemas;
 # their implementations take the same arguments positionally.
 SWEEP_INPUTS = (
     "Tensor ref, Tensor src, Tensor? src_valid, Tensor rot, Tensor trans, Tensor distances, "
@@ -43,7 +46,7 @@ def op_schema(path_inputs: str, backward: bool = False) -> str:
 
 
 def compute_dtype(dtype: torch.dtype) -> torch.dtype:
-    """The dtype geometry and accumulation run in: float64 for float64 features, else float32."""
+    """The dtype the features are summed in: float64 for float64 features, else float32."""
     return torch.float64 if dtype == torch.float64 else torch.float32
 
 
@@ -101,8 +104,8 @@ def sweep_args(
         ref,
         src,
         valid,
-        (rot, _MAT33[rot.dtype]),
-        (trans, _VEC3[trans.dtype]),
+        (rot, wp.mat33d),
+        (trans, wp.vec3d),
         distances,
         int(cube),
         width,

@@ -31,8 +31,8 @@ class SweepTuning:
     texel_loads_first: bool = False
     """The texel forward issues a step's loads before its first correlations."""
     texel_fast_math: bool = True
-    """The texel forward's projection with the GPU's approximate trigonometry and division; the
-    float64 checks pass as with exact arithmetic."""
+    """The texel forward built with the GPU's approximate float32 division and transcendentals;
+    its projection is float64 (kernels.sweep.geometry), which they leave alone."""
     texel_balance: bool = True
     """The blocks of the texel forward's last wave sweep fewer pixels (`schedule.texel_schedule`),
     so the last wave ends sooner; the volume is the same bit for bit."""
