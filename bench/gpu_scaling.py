@@ -136,7 +136,7 @@ def table(rows: list[dict]) -> str:
         "|---" * 15 + "|",
     ]
     for r in rows:
-        notes = [n for n in r["notes"] if not n.endswith(": OOM")]  # those read OOM in their cells
+        notes = [n for n in r["notes"] if not n.endswith("_ms: OOM")]  # those read OOM in their cells
         lines.append(
             f"| {r['axis']} | {r['h']}x{r['w']} | {r['d']} | {r['v']} | {r['b']} "
             f"| {fmt(r, 'naive_fwd_ms', '.3f')} | {fmt(r, 'fused_fwd_ms', '.3f')} | {fmt(r, 'x_fwd', '.1f')} "
@@ -179,6 +179,8 @@ def main() -> int:
     ap.add_argument("--tiny", action="store_true", help="tiny shapes, one or two calls a figure (the smoke mode)")
     ap.add_argument("--budget-s", type=float, default=None, help="skip the configurations left after this many seconds")
     args = ap.parse_args()
+    if args.device == "cpu" and not args.tiny:
+        ap.error("--device cpu is the smoke mode: add --tiny (the full sizes need a GPU's memory)")
     common.use_device(args.device)
     info = header()
     axes = TINY if args.tiny else QUICK if args.quick else FULL

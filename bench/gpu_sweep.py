@@ -520,6 +520,8 @@ def main() -> int:
     if not args.user_layout and (args.device != "cuda" or args.tiny or args.compile != "auto"):
         ap.error("--device, --tiny and --compile apply to --user-layout only")
     if args.user_layout:
+        if args.device == "cpu" and not args.tiny:
+            ap.error("--device cpu is the smoke mode: add --tiny")
         if args.coop != "default" or any(
             x is not None for x in (args.texel_min_blocks, args.texel_batch, args.texel_fast_math)
         ):

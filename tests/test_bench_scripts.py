@@ -11,6 +11,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -26,6 +28,7 @@ def _run(script: str, out: Path, *args: str) -> str:
     return run.stdout
 
 
+@pytest.mark.slow
 def test_gpu_sweep_user_layout_runs_in_its_cpu_smoke_mode(tmp_path):
     stdout = _run("gpu_sweep.py", tmp_path, "--user-layout")
     assert "exactness float32 within 1e-5: PASS" in stdout
@@ -47,6 +50,7 @@ def test_gpu_sweep_user_layout_runs_in_its_cpu_smoke_mode(tmp_path):
         assert math.isfinite(row["host_fwd_new_pose_ms"]) and math.isfinite(row["host_fb_new_pose_ms"])
 
 
+@pytest.mark.slow
 def test_gpu_scaling_runs_in_its_cpu_smoke_mode(tmp_path):
     stdout = _run("gpu_scaling.py", tmp_path)
     result = json.loads((tmp_path / "gpu_scaling.json").read_text())
