@@ -290,8 +290,10 @@ def error_stats(vol: torch.Tensor, want: torch.Tensor) -> dict:
     err = torch.where(torch.isfinite(err), err, torch.full_like(err, float("inf")))
     rows = err.amax(dim=(0, 1, 2, 4)).cpu()
     order = torch.argsort(rows, descending=True)[:5]
+    worst = torch.unravel_index(torch.argmax(err), err.shape)
     return {
         "max": float(err.max()),
+        "worst_entry": [int(i) for i in worst],  # (B, G, D, row, column)
         "worst_row": int(order[0]),
         "rows": err.shape[-2],
         "worst_rows": [(int(i), float(rows[i])) for i in order],
@@ -331,6 +333,16 @@ def exactness(shape: UserShape, b: int = 1, v: int = 1) -> tuple[dict, bool]:
             agree = error_stats(refs["generic64"], refs["naive64"])["max"]
             print(f"  references: generic float64 against naive float64 {agree:.2e}")
             out["references"] = agree
+            # the share of float32 geometry alone: the naive sweep on the float64 features with its
+            # projection done in float32 (the op's own float32 projection is another formula)
+            with torch.no_grad():
+                grid32 = sampling_grid(False, shape.h, shape.w, pose.float(), dist).double()
+                geo = error_stats(naive_cost_volume(r64, s64, grid32, shape.d, shape.g), refs["naive64"])
+            print(
+                f"  float32 projection alone (naive sweep, float64 features): max {geo['max']:.2e}, worst row "
+                f"{geo['worst_row']}, fraction > 1e-5 {geo['frac_1e-5']:.2e}"
+            )
+            out["float32_projection_alone"] = geo
         for ref_name, want in refs.items():
             st = error_stats(vol, want)
             st["valid_fraction"] = float(valid.double().mean())
@@ -342,8 +354,9 @@ def exactness(shape: UserShape, b: int = 1, v: int = 1) -> tuple[dict, bool]:
                 verdict = "(report only; float16 rounding of the largest value 4.9e-04)"
             worst = ", ".join(f"{i}: {e:.1e}" for i, e in st["worst_rows"])
             print(
-                f"  {name} vs {ref_name}: max {st['max']:.2e}, worst row {st['worst_row']} of {st['rows']} "
-                f"(worst rows {worst}; poles {st['pole_rows'][0]:.1e} / {st['pole_rows'][1]:.1e}), "
+                f"  {name} vs {ref_name}: max {st['max']:.2e} at (B, G, D, row, col) {tuple(st['worst_entry'])}, "
+                f"worst row {st['worst_row']} of {st['rows']} "
+                f"(worst rows {worst}; rows 0 / {st['rows'] - 1} {st['pole_rows'][0]:.1e} / {st['pole_rows'][1]:.1e}), "
                 f"fraction > 1e-5 {st['frac_1e-5']:.2e}, > 1e-4 {st['frac_1e-4']:.2e}, "
                 f"valid {st['valid_fraction']:.3f}  {verdict}",
                 flush=True,
