@@ -121,6 +121,16 @@ def run_config(axis: str, cfg: Config, reps: int, cap_ms: float) -> dict:
     return row
 
 
+def warm_up(base: Config) -> float:
+    """One small forward+backward of each sweep with the base's C, G and dtype: Warp builds or loads
+    the op's kernels here, before the time budget starts. -> seconds taken."""
+    t0 = time.perf_counter()
+    small = replace(base, h=8, w=16, d=4)
+    run_config("warm-up", small, reps=1, cap_ms=0.0)
+    common.sync()
+    return time.perf_counter() - t0
+
+
 def fmt(r: dict, key: str, spec: str) -> str:
     """A figure of a row; a time or memory whose measurement ran out of memory reads OOM."""
     x = r.get(key, math.nan)
@@ -177,7 +187,12 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="a reduced set (D 48/192, V 2/5, no D=96 corner), fewer calls")
     ap.add_argument("--device", choices=["cuda", "cpu"], default="cuda", help="cpu: the smoke mode (with --tiny)")
     ap.add_argument("--tiny", action="store_true", help="tiny shapes, one or two calls a figure (the smoke mode)")
-    ap.add_argument("--budget-s", type=float, default=None, help="skip the configurations left after this many seconds")
+    ap.add_argument(
+        "--budget-s",
+        type=float,
+        default=None,
+        help="skip the configurations left after this many seconds from the warm-up's end (300; --quick 120)",
+    )
     args = ap.parse_args()
     if args.device == "cpu" and not args.tiny:
         ap.error("--device cpu is the smoke mode: add --tiny (the full sizes need a GPU's memory)")
@@ -185,7 +200,8 @@ def main() -> int:
     info = header()
     axes = TINY if args.tiny else QUICK if args.quick else FULL
     reps, cap_ms = (1, 0.0) if args.tiny else (2, 300.0) if args.quick else (3, 600.0)
-    budget_s = args.budget_s if args.budget_s is not None else (100.0 if args.quick else 300.0)
+    budget_s = args.budget_s if args.budget_s is not None else (120.0 if args.quick else 300.0)
+    print(f"warm-up (the op's kernels built or loaded): {warm_up(axes['base']):.0f} s", flush=True)
     started = time.perf_counter()
     rows = []
     for axis, cfg in plan(axes):
