@@ -48,11 +48,14 @@ def to_canonical(
     camera: Equirect | Cube,
     *,
     era: bool,
+    era_shared: bool = False,
     generator: torch.Generator | None = None,
     normalise: bool = True,
     device: torch.device | str = "cpu",
 ) -> CanonicalBatch:
-    """Warp every view of `batch` into `camera`, with one Haar-random rotation per view if `era`.
+    """Warp every view of `batch` into `camera`, with one Haar-random rotation per view if `era`
+    (with `era_shared`, one per sample applied to each view relative to its camera: the rig
+    turned as a whole).
 
     Without ERA each canonical frame is aligned with its camera (the release's evaluation mode).
     With `normalise`, translations and distances are divided by the reference-to-first-source
@@ -66,7 +69,10 @@ def to_canonical(
     else:
         baseline = torch.ones(bsz, dtype=torch.float64, device=device)
     rotations = None
-    if era:
+    if era and era_shared:
+        turn = era_rotations(bsz, generator=generator, dtype=torch.float64).to(device)
+        rotations = cam_to_world[:, :, :3, :3] @ turn[:, None]  # canonical -> world, per view
+    elif era:
         rotations = era_rotations(bsz * nviews, generator=generator, dtype=torch.float64)
         rotations = rotations.to(device).reshape(bsz, nviews, 3, 3)
     images, valids, poses = [], [], []

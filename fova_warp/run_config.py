@@ -109,6 +109,12 @@ class TrainConfig:
     """Samples per step, summed over all processes."""
     era: bool = True
     """Extrinsic rotation augmentation: one Haar-random rotation per view."""
+    era_shared: bool = False
+    """ERA with one Haar-random rotation per sample, applied to every view relative to its own
+    camera (the rig turned as a whole) instead of one per view: the views keep the relative
+    orientation they have at test time, so matching needs no features invariant to in-plane
+    rotation, while the canonical regions are still spanned. The authors' ERA is the default
+    (False); without `era` this has no effect."""
     normalise_baseline: bool = True
     """Divide translations and distances by the reference-to-source baseline."""
     crop: bool = False

@@ -147,7 +147,13 @@ def rank_batch(
     batch = collate_samples([dataset[i] for i in order.indices(epoch, index)])
     batch = _jitter(batch, cfg.data.color_jitter, generator)
     canon = to_canonical(
-        batch, camera, era=cfg.train.era, generator=generator, normalise=cfg.train.normalise_baseline, device=device
+        batch,
+        camera,
+        era=cfg.train.era,
+        era_shared=cfg.train.era_shared,
+        generator=generator,
+        normalise=cfg.train.normalise_baseline,
+        device=device,
     )
     if dtype is None:
         return canon

@@ -37,13 +37,14 @@ def _photo_consistent_fraction(canon, invert_pose: bool = False) -> float:
     return float((((best - gt).abs() / gt)[ok] < 0.15).float().mean())
 
 
-@pytest.mark.parametrize("era", [False, True])
-def test_true_distance_is_photo_consistent_through_the_canonical_pipeline(pinhole_pairs, era):
+@pytest.mark.parametrize(("era", "shared"), [(False, False), (True, False), (True, True)])
+def test_true_distance_is_photo_consistent_through_the_canonical_pipeline(pinhole_pairs, era, shared):
     camera = canonical_camera("erp", 64, 128)
     good, wrong = [], []
     for i in range(len(pinhole_pairs)):
         batch = collate_samples([pinhole_pairs[i]])
-        canon = to_canonical(batch, camera, era=era, generator=torch.Generator().manual_seed(i), normalise=True)
+        gen = torch.Generator().manual_seed(i)
+        canon = to_canonical(batch, camera, era=era, era_shared=shared, generator=gen, normalise=True)
         good.append(_photo_consistent_fraction(canon))
         wrong.append(_photo_consistent_fraction(canon, invert_pose=True))
     # Raw pixel colours match ambiguously (texture-less walls), so only a fraction of pixels is
@@ -51,3 +52,18 @@ def test_true_distance_is_photo_consistent_through_the_canonical_pipeline(pinhol
     print(f"era={era}: within 15 %: {good} with the right poses, {wrong} with inverted ones")
     assert sum(good) / len(good) > 0.15
     assert sum(good) > 2 * sum(wrong)
+
+
+def test_shared_era_turns_each_sample_as_a_whole(pinhole_pairs):
+    # one rotation per sample, relative to every view's camera: the views' canonical frames keep
+    # the cameras' relative orientation; per view (the authors' ERA) they do not
+    batch = collate_samples([pinhole_pairs[0], pinhole_pairs[1]])
+    cam = batch.cam_to_world[..., :3, :3].double()
+    camera = canonical_camera("erp", 16, 32)
+    for shared in (True, False):
+        canon = to_canonical(batch, camera, era=True, era_shared=shared, generator=torch.Generator().manual_seed(3))
+        turn = cam.transpose(-1, -2) @ canon.canon_to_world[..., :3, :3].double()  # (B, V, 3, 3)
+        same_in_sample = torch.allclose(turn[:, 0], turn[:, 1], atol=1e-6)
+        assert same_in_sample == shared
+        assert not torch.allclose(turn[0, 0], turn[1, 0], atol=1e-3)  # samples turn differently
+        assert not torch.allclose(turn[0, 0], torch.eye(3, dtype=torch.float64), atol=1e-3)
