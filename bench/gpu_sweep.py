@@ -460,8 +460,9 @@ def user_layout_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def run_user_layout(info: dict, tiny: bool, compile_naive: bool) -> int:
-    """The --user-layout run: exactness, then the rows; prints the table, writes the JSON."""
+def run_user_layout(info: dict, tiny: bool, compile_naive: bool, exact_only: bool = False) -> int:
+    """The --user-layout run: exactness, then (unless `exact_only`) the rows; prints the table,
+    writes the JSON."""
     shape, timing = (TINY_SHAPE, TINY_TIMING) if tiny else (USER_SHAPE, Timing())
     started = time.perf_counter()
     try:
@@ -471,6 +472,11 @@ def run_user_layout(info: dict, tiny: bool, compile_naive: bool) -> int:
         exact, passed = {"error": f"{type(exc).__name__}: {exc}"}, False
         print("exactness: ERROR", exc, flush=True)
     free()
+    if exact_only:
+        if os.environ.get("OUT"):
+            with open(os.path.join(os.environ["OUT"], "gpu_sweep_exactness.json"), "w") as fh:
+                json.dump({**info, "exactness": exact, "exact_float32": passed}, fh, indent=1)
+        return 0 if passed else 1
     rows = []
     for b, v, dtype in USER_ROWS:
         try:
@@ -521,6 +527,11 @@ def main() -> int:
         help="only the user-layout rows (build_cost_volume on channels-first features, the fixed pose, against the "
         "naive sweep eager and compiled) and their float64 exactness check; one markdown table",
     )
+    ap.add_argument(
+        "--exact-only",
+        action="store_true",
+        help="--user-layout's exactness check alone (at full size on the CPU too: --device cpu)",
+    )
     ap.add_argument("--device", choices=["cuda", "cpu"], default="cuda", help="cpu: --user-layout's smoke mode")
     ap.add_argument("--tiny", action="store_true", help="--user-layout at tiny shapes, one or two calls a figure")
     ap.add_argument(
@@ -530,11 +541,11 @@ def main() -> int:
         help="--user-layout's torch.compile'd naive sweep (auto: on CUDA only)",
     )
     args = ap.parse_args()
-    if not args.user_layout and (args.device != "cuda" or args.tiny or args.compile != "auto"):
-        ap.error("--device, --tiny and --compile apply to --user-layout only")
+    if not args.user_layout and (args.device != "cuda" or args.tiny or args.compile != "auto" or args.exact_only):
+        ap.error("--device, --tiny, --compile and --exact-only apply to --user-layout only")
     if args.user_layout:
-        if args.device == "cpu" and not args.tiny:
-            ap.error("--device cpu is the smoke mode: add --tiny")
+        if args.device == "cpu" and not (args.tiny or args.exact_only):
+            ap.error("--device cpu is the smoke mode or the exactness check: add --tiny or --exact-only")
         if args.coop != "default" or any(
             x is not None for x in (args.texel_min_blocks, args.texel_batch, args.texel_fast_math)
         ):
@@ -545,7 +556,7 @@ def main() -> int:
             for dt in (torch.float32, torch.float16):
                 print(f"tuning {str(dt)[6:]} ERP: {default_tuning(dt, False)}")
         compile_naive = args.compile == "on" or (args.compile == "auto" and common.DEV.type == "cuda")
-        return run_user_layout(info, args.tiny, compile_naive)
+        return run_user_layout(info, args.tiny, compile_naive, args.exact_only)
     if args.grads_only and args.skip_checks:
         ap.error("--grads-only runs checks only; it cannot be combined with --skip-checks")
     changes = {"texel": args.coop == "default", "quad": args.coop != "shuffle"}

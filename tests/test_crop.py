@@ -146,3 +146,13 @@ def test_crop_is_refused_where_it_does_not_apply():
     valid = torch.ones(1, 2, 6, 32, 32, dtype=torch.bool)
     with pytest.raises(ValueError, match="crop: the footprint crop is for ERP models"):
         cube(images, valid, torch.eye(4).repeat(1, 2, 1, 1), crop=True)
+
+
+def test_a_one_pixel_footprint_gets_a_window_two_strides_wide():
+    # one stride would leave the regulariser's coarsest level one value per channel, on which
+    # batch norm cannot train at one sample a process
+    valid = torch.zeros(1, 4 * STRIDE, 8 * STRIDE, dtype=torch.bool)
+    valid[0, STRIDE + 3, 5 * STRIDE + 1] = True
+    win = FootprintCrop.around(valid)
+    assert (win.rows.shape[1], win.cols.shape[1]) == (STRIDE, 2 * STRIDE)
+    assert bool(valid[0][win.rows[0][:, None], win.cols[0][None, :]].any())

@@ -12,6 +12,12 @@
 # train.crop: a 50-90 deg view fills a few tenths of the sphere, so the feature net and the
 # regulariser run on windows around each view's footprint (fova_warp/models/crop.py): the same
 # budget fits about twice the steps; evaluation sees the whole frame.
+# train.era_shared: ERA turns each pair as a whole (one Haar-random rotation a sample, relative to
+# each view's camera) where the authors' draws one per view. Every canonical region is still
+# spanned, but the two views keep the relative orientation they have at test time, so matching
+# needs no features invariant to in-plane rotation, which are slow to learn: two seeds gave
+# ERP AbsRel 0.402 / 0.377 and fisheye 0.488 / 0.421, against 0.484 and 0.656 (mean of two) with
+# one rotation per view (bench/RESULTS.md). The paper presets keep the authors' ERA.
 name: small
 model:
   canonical: erp
@@ -28,6 +34,7 @@ train:
   max_minutes: 11
   normalise_baseline: false
   crop: true
+  era_shared: true
 optim:
   lr: 3.0e-4
   milestones: [0.6, 0.85]

@@ -68,8 +68,10 @@ class FootprintCrop:
             # start on the stride grid; the length then grows by what the start moved back
             r0s, c0s = r0 - r0 % STRIDE, c0 - c0 % STRIDE
             spans.append((r0s, r1 - r0s, c0s, clen + c0 - c0s))
+        # at least two strides wide: a window of one stride leaves the regulariser's coarsest level
+        # a single value per channel, which batch norm cannot train on at one sample a process
         hc = min(h, max(STRIDE, -(-max(s[1] for s in spans) // STRIDE) * STRIDE))
-        wc = min(w, max(STRIDE, -(-max(s[3] for s in spans) // STRIDE) * STRIDE))
+        wc = min(w, max(2 * STRIDE, -(-max(s[3] for s in spans) // STRIDE) * STRIDE))
         dev = valid.device
         rows = torch.stack([torch.arange(hc) + min(s[0], h - hc) for s in spans]).to(dev)
         cols = torch.stack([(torch.arange(wc) + (0 if wc == w else s[2])) % w for s in spans]).to(dev)
