@@ -89,8 +89,23 @@ def run_config(axis: str, cfg: Config, reps: int, cap_ms: float) -> dict:
     pose = user_pose(cfg.b, cfg.v)
     dist = reciprocal_tangent_distances(0.5, 50.0, cfg.d).to(dev)
     seed = torch.randn((cfg.b, cfg.g, cfg.d, cfg.h, cfg.w), generator=gen, device=dev)
+
+    def naive(r, s):
+        # cuDNN's grid sampler refuses large inputs (CUDNN_STATUS_NOT_SUPPORTED from 256x768 on):
+        # there the naive sweep goes on with torch's own kernel, as a user would, and says so
+        if not row.get("naive_no_cudnn"):
+            try:
+                return user_naive(r, s, pose, dist, cfg.g)
+            except RuntimeError as exc:
+                if "CUDNN_STATUS_NOT_SUPPORTED" not in str(exc):
+                    raise
+                row["naive_no_cudnn"] = True
+                row["notes"].append("naive: grid_sample without cuDNN (cuDNN refuses this size)")
+        with torch.backends.cudnn.flags(enabled=False):
+            return user_naive(r, s, pose, dist, cfg.g)
+
     sweeps = {
-        "naive": lambda r, s: user_naive(r, s, pose, dist, cfg.g),
+        "naive": naive,
         "fused": lambda r, s: build_cost_volume(r, s, pose, dist, groups=cfg.g)[0],
     }
     timing = {"budget_ms": cap_ms / reps, "reps": reps, "min_iters": 1, "warmup": 1}
