@@ -46,7 +46,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))  
 
 import gpu_common as common  # noqa: E402
 from factories import features as _features  # noqa: E402
-from factories import masked_case  # noqa: E402
+from factories import masked_case, turned_pose  # noqa: E402
 from factories import random_pose as _random_pose  # noqa: E402
 from gpu_common import free, header, host_ms, kernel_ms, measure, median_ms, peak_extra_mb, sync  # noqa: E402
 from twins import (  # noqa: E402
@@ -262,17 +262,7 @@ def user_pose(b: int, v: int, angles: tuple[float, ...] = USER_ANGLES, shift: fl
     and translated `shift` along USER_SHIFT."""
     if v > len(angles):
         raise ValueError(f"v must be at most {len(angles)} (one angle a view), got {v}")
-    axis = torch.tensor(USER_AXIS, dtype=torch.float64)
-    axis = axis / axis.norm()
-    k = torch.zeros(3, 3, dtype=torch.float64)
-    k[0, 1], k[0, 2], k[1, 2] = -axis[2], axis[1], -axis[0]
-    k = k - k.T
-    move = torch.tensor(USER_SHIFT, dtype=torch.float64)
-    pose = torch.eye(4, dtype=torch.float64).repeat(b, v, 1, 1)
-    for j, a in enumerate(angles[:v]):
-        pose[:, j, :3, :3] = torch.eye(3, dtype=torch.float64) + math.sin(a) * k + (1 - math.cos(a)) * (k @ k)
-    pose[:, :, :3, 3] = shift * move / move.norm()
-    return pose.to(common.DEV)
+    return turned_pose(b, angles[:v], USER_AXIS, USER_SHIFT, shift, device=common.DEV)
 
 
 def user_naive(ref: torch.Tensor, src: torch.Tensor, pose: torch.Tensor, dist: torch.Tensor, groups: int):

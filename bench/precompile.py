@@ -88,8 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         for kernel in sweep_kernels.pixel_kernels(width):
             labels[kernel.module.name] = f"{kernel.key} width {width}"
     for pose_dtype in (wp.float32, wp.float64):  # the op's per-call geometry preparation
-        for comp_dtype in (wp.float32, wp.float64):
-            sweep_kernels.geometry_kernel(pose_dtype, comp_dtype)
+        sweep_kernels.geometry_kernel(pose_dtype)
     from warp._src.context import user_modules
 
     started = time.monotonic()

@@ -5,6 +5,7 @@ the files a prediction reads (a view's image, calibration and pose; an untrained
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -64,6 +65,30 @@ def random_pose(
         pose[:, :, :3, :3] = random_rotations(b * v, gen).reshape(b, v, 3, 3)
     t = torch.randn(b, v, 3, dtype=torch.float64, generator=gen)
     pose[:, :, :3, 3] = shift * t / t.norm(dim=-1, keepdim=True)
+    return pose.to(device)
+
+
+def turned_pose(
+    b: int,
+    angles: Sequence[float],
+    axis: Sequence[float] = (0.3, 1.0, 0.2),
+    direction: Sequence[float] = (1.0, 0.2, 0.1),
+    shift: float = 0.3,
+    device="cpu",
+) -> torch.Tensor:
+    """(B, V, 4, 4) float64 src_from_ref, V = len(angles): view j turned angles[j] rad about `axis`
+    (Rodrigues) and moved `shift` along `direction` (both normalised), the same for every sample.
+    With angles (1.1,), the pose of the sweep's user-layout benchmark."""
+    k = torch.tensor(axis, dtype=torch.float64)
+    k = k / k.norm()
+    cross = torch.zeros(3, 3, dtype=torch.float64)
+    cross[0, 1], cross[0, 2], cross[1, 2] = -k[2], k[1], -k[0]
+    cross = cross - cross.T
+    move = torch.tensor(direction, dtype=torch.float64)
+    pose = torch.eye(4, dtype=torch.float64).repeat(b, len(angles), 1, 1)
+    for j, a in enumerate(angles):
+        pose[:, j, :3, :3] = torch.eye(3, dtype=torch.float64) + math.sin(a) * cross + (1 - math.cos(a)) * cross @ cross
+    pose[:, :, :3, 3] = shift * move / move.norm()
     return pose.to(device)
 
 

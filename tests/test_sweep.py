@@ -12,7 +12,7 @@ import math
 
 import pytest
 import torch
-from factories import face_axes, random_rotations
+from factories import face_axes, random_rotations, turned_pose
 
 from fova_warp.kernels import sweep as sweep_kernels
 from fova_warp.ops.sweep import build_cost_volume, sweep_with
@@ -333,12 +333,7 @@ def test_float32_volume_is_exact_at_every_row_near_the_sources_poles(impl):
     h, w, c, groups = 96, 256, 16, 8
     ref = torch.randn(1, c, h, w, generator=gen, dtype=torch.float64).float()
     src = torch.randn(1, 1, c, h, w, generator=gen, dtype=torch.float64).float()
-    axis = torch.tensor([0.3, 1.0, 0.2], dtype=torch.float64)
-    axis = axis / axis.norm()
-    k = torch.tensor([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]], dtype=torch.float64)
-    pose = torch.eye(4, dtype=torch.float64)[None, None].clone()
-    pose[0, 0, :3, :3] = torch.eye(3, dtype=torch.float64) + math.sin(1.1) * k + (1 - math.cos(1.1)) * k @ k
-    pose[0, 0, :3, 3] = 0.3 * torch.tensor([1.0, 0.2, 0.1], dtype=torch.float64) / math.sqrt(1.05)
+    pose = turned_pose(1, (1.1,))  # the user-layout benchmark's: 1.1 rad about a tilted axis, 0.3 m
     dist = torch.tensor([0.5, 0.58, 1.4, 6.0], dtype=torch.float64)
     vol, valid = sweep_with(ref, src, pose, dist, groups=groups, impl=impl)
     want, want_valid = twin_cost_volume(ref.double(), src.double(), pose, dist, "gwc", groups)

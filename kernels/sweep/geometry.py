@@ -343,20 +343,19 @@ def declare_sweep_overloads(forward: tuple[wp.Kernel, ...], backward: tuple[wp.K
 
 
 @functools.cache
-def geometry_kernel(pose_dtype: type, comp_dtype: type) -> wp.Kernel:
-    """The sweep's per-call preparation in one launch: (B*V, 4, 4) poses -> rotations (B*V) and
-    translations (B*V) in the compute dtype, and the value checks' verdict, bad[0] = 1 where a pose
-    holds a non-finite entry, bad[1] = 1 where a distance (flat, compute dtype) is not finite and
-    > 0 (`bad` zeroed first). Launch with dim = max(B*V, number of distances)."""
-    mat = wp.types.matrix(shape=(3, 3), dtype=comp_dtype)
-    vec = wp.types.vector(length=3, dtype=comp_dtype)
+def geometry_kernel(pose_dtype: type) -> wp.Kernel:
+    """The sweep's per-call preparation in one launch: (B*V, 4, 4) poses of `pose_dtype` ->
+    float64 rotations (B*V) and translations (B*V) (the geometry's dtype), and the value checks'
+    verdict, bad[0] = 1 where a pose holds a non-finite entry, bad[1] = 1 where a distance (flat,
+    float64) is not finite and > 0 (`bad` zeroed first). Launch with dim = max(B*V, number of
+    distances)."""
 
     @wp.kernel(module="unique", enable_backward=False)
     def prepare_geometry(
         pose: wp.array3d(dtype=pose_dtype),
-        distances: wp.array(dtype=comp_dtype),
-        rot: wp.array(dtype=mat),
-        trans: wp.array(dtype=vec),
+        distances: wp.array(dtype=wp.float64),
+        rot: wp.array(dtype=wp.mat33d),
+        trans: wp.array(dtype=wp.vec3d),
         bad: wp.array(dtype=wp.int32),
     ):
         pose_unit = pose_dtype(1.0)  # (names pose_dtype in the body, so the annotations can see it)
@@ -367,19 +366,19 @@ def geometry_kernel(pose_dtype: type, comp_dtype: type) -> wp.Kernel:
                 for c in range(4):
                     if not wp.isfinite(pose[i, r, c]):
                         finite = False
-            m = mat()
-            t = vec()
+            m = wp.mat33d()
+            t = wp.vec3d()
             for r in range(3):
-                t[r] = comp_dtype(pose[i, r, 3])
+                t[r] = wp.float64(pose[i, r, 3])
                 for c in range(3):
-                    m[r, c] = comp_dtype(pose[i, r, c])
+                    m[r, c] = wp.float64(pose[i, r, c])
             rot[i] = m
             trans[i] = t
             if not finite:
                 bad[0] = 1
         if i < distances.shape[0]:
             d = distances[i]
-            if not (wp.isfinite(d) and d > comp_dtype(0.0)):
+            if not (wp.isfinite(d) and d > wp.float64(0.0)):
                 bad[1] = 1
 
     return prepare_geometry

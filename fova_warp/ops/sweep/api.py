@@ -265,7 +265,6 @@ def _prepare_geometry(
     """distances in GEOMETRY_DTYPE -> rotations (B*V, 3, 3) and translations (B*V, 3) in
     GEOMETRY_DTYPE, and the value checks' verdict (2,) int32 (see kernels.sweep.geometry_kernel),
     from one launch."""
-    comp = GEOMETRY_DTYPE
     b, v = src_from_ref.shape[:2]
     pose = src_from_ref.detach().reshape(b * v, 4, 4)
     if pose.dtype not in (torch.float32, torch.float64):
@@ -273,11 +272,11 @@ def _prepare_geometry(
     pose = pose.contiguous()
     flat = distances.reshape(-1)
     device = pose.device
-    rot = torch.empty((b * v, 3, 3), dtype=comp, device=device)
-    trans = torch.empty((b * v, 3), dtype=comp, device=device)
+    rot = torch.empty((b * v, 3, 3), dtype=GEOMETRY_DTYPE, device=device)
+    trans = torch.empty((b * v, 3), dtype=GEOMETRY_DTYPE, device=device)
     bad = torch.zeros(2, dtype=torch.int32, device=device)
     launch_tensors(
-        _k.geometry_kernel(WP_DTYPE[pose.dtype], WP_DTYPE[comp]),
+        _k.geometry_kernel(WP_DTYPE[pose.dtype]),
         max(b * v, flat.numel()),
         [pose, flat, rot, trans, bad],
         wp_device(pose),
