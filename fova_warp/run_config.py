@@ -139,6 +139,10 @@ class TrainConfig:
     of the run it continues (the clock restarts with it)."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """'auto' (CUDA when present), 'cpu' or 'cuda'."""
+    ema: float | None = None
+    """Decay of an exponential moving average of the weights and batch-norm statistics
+    (`fova_warp.averaging`), updated every step; the checkpoint keeps it beside the weights, and
+    evaluation, prediction and the learning curve use it. None: the last step's weights."""
     cuda_graphs: bool = False
     """Replay each training step from one CUDA graph (fova_warp.graphs; one GPU, ERP models;
     with `amp` the autocast is bfloat16, which needs no loss scaling)."""
@@ -149,6 +153,8 @@ class TrainConfig:
                 raise ValueError(f"{key} must be >= 1, got {getattr(self, key)}")
         if self.max_minutes is not None and not self.max_minutes > 0:
             raise ValueError(f"max_minutes must be > 0 or null (no budget), got {self.max_minutes}")
+        if self.ema is not None and not 0 < self.ema < 1:
+            raise ValueError(f"ema must lie in (0, 1) or be null (no average), got {self.ema}")
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,7 @@ import yaml
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
+from fova_warp.averaging import WeightAverage
 from fova_warp.cameras import Cube, Equirect
 from fova_warp.checkpoint import load_checkpoint, save_checkpoint
 from fova_warp.data.folder import DatasetFileError
@@ -26,7 +27,7 @@ from fova_warp.data.registry import open_dataset
 from fova_warp.data.sample import Batch, collate_samples
 from fova_warp.evaluation import heldout_abs_rel
 from fova_warp.losses import distance_loss
-from fova_warp.models import build_model
+from fova_warp.models import build_model, inference_weights
 from fova_warp.pipeline import CanonicalBatch, canonical_camera, to_canonical
 from fova_warp.release import (
     convert_state_dict,
@@ -365,7 +366,7 @@ def load_initial_weights(model: torch.nn.Module, source: str | Path) -> None:
     if is_release_checkpoint(source):
         model.load_state_dict(convert_state_dict(state, model, key_set))
     else:
-        model.load_state_dict(saved["model"])
+        model.load_state_dict(inference_weights(saved))
 
 
 def train(
@@ -428,6 +429,7 @@ def train(
     use_scaler = amp_dtype == torch.float16  # bfloat16 has float32's range: no loss scaling
     scaler = torch.amp.GradScaler("cuda", enabled=use_scaler)
     era_gen = torch.Generator().manual_seed(cfg.train.seed * 7919 + rank)
+    average = WeightAverage(model, cfg.train.ema) if cfg.train.ema is not None else None
 
     # The learning curve: the mean training loss of every log interval, and the AbsRel of a few
     # samples of the first test set at every checkpoint (opened, and built, before the clock starts).
@@ -446,6 +448,11 @@ def train(
         _set_adamw_flags(opt, adamw, device)
         sched.load_state_dict(state["scheduler"])
         scaler.load_state_dict(state["scaler"])
+        if average is not None:
+            if "ema" in state:
+                average.load_state_dict(state["ema"])
+            else:  # the run it continues kept no average: it starts from the weights
+                average = WeightAverage(model, cfg.train.ema)
         torch.set_rng_state(state["rng"]["torch"])
         era_gen.set_state(state["rng"]["era"])
         if "cuda" in state["rng"] and torch.cuda.is_available():
@@ -484,7 +491,11 @@ def train(
             )
         if heldout is not None and (not curve["heldout"] or curve["heldout"][-1][0] != path_step):
             value = heldout_abs_rel(
-                model, heldout, cfg.eval.curve_samples, normalise=cfg.train.normalise_baseline, clamp=cfg.eval.clamp
+                model if average is None else average.average,
+                heldout,
+                cfg.eval.curve_samples,
+                normalise=cfg.train.normalise_baseline,
+                clamp=cfg.eval.clamp,
             )
             curve["heldout"].append([path_step, value])
             if writer is not None:
@@ -495,6 +506,7 @@ def train(
                     "run_config": to_dict(cfg),
                     "model_config": to_dict(cfg.model),
                     "model": model.state_dict(),
+                    **({} if average is None else {"ema": average.state_dict()}),
                     "optimizer": _plain_lr(opt.state_dict()),
                     "scheduler": sched.state_dict(),
                     "scaler": scaler.state_dict(),
@@ -557,6 +569,8 @@ def train(
                         _stop_if_non_finite(None, grad_norm, step, hint, bar)
                     scaler.step(opt)
                     scaler.update()
+                if average is not None:
+                    average.update(model)
                 sched.step()
                 step += 1
                 bar.update(1)

@@ -69,11 +69,14 @@ class CostRegulariser(nn.Module):
         return self.prob(x, pad)
 
 
-def soft_argmin(logits: torch.Tensor, distances: torch.Tensor) -> torch.Tensor:
-    """Expected distance under softmax(logits) over hypotheses.
+def soft_argmin(logits: torch.Tensor, distances: torch.Tensor, *, log: bool = False) -> torch.Tensor:
+    """Expected distance under softmax(logits) over hypotheses; with `log`, the exponential of the
+    expected log distance (the probability-weighted geometric mean of the hypotheses).
 
     logits `(N, D, ...)`, distances `(D,)` or `(N, D)` -> `(N, 1, ...)`; computed in float32 or
-    wider (softmax under float16 autocast would lose the far planes).
+    wider (softmax under float16 autocast would lose the far planes). The hypotheses are dense
+    near and sparse far, so a broad or two-peaked distribution pulls the plain expectation toward
+    the far planes; the log one weighs a factor of distance the same at every range.
     """
     dtype = torch.promote_types(logits.dtype, torch.float32)
     prob = torch.softmax(logits.to(dtype), dim=1)
@@ -83,6 +86,8 @@ def soft_argmin(logits: torch.Tensor, distances: torch.Tensor) -> torch.Tensor:
         if d.dim() == 1
         else d.reshape(*d.shape, *([1] * (logits.dim() - 2)))
     )
+    if log:
+        return torch.exp((prob * torch.log(d)).sum(dim=1, keepdim=True))
     return (prob * d).sum(dim=1, keepdim=True)
 
 

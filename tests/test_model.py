@@ -246,6 +246,39 @@ def test_soft_argmin_is_the_expected_distance():
     torch.testing.assert_close(out.flatten(), torch.tensor([7.0 / 3.0, 2.0]))
 
 
+def test_the_geometric_mean_estimate_is_the_eval_models_and_training_keeps_the_expectation():
+    d = torch.tensor([1.0, 2.0, 4.0])
+    logits = torch.tensor([[0.0, 0.0, 0.0], [0.0, 50.0, 0.0], [3.0, -60.0, 3.0]]).reshape(3, 3, 1, 1)
+    out = soft_argmin(logits, d, log=True).flatten()
+    # equal weights: (1 * 2 * 4)^(1/3) = 2; one peak: its plane; two equal peaks at 1 and 4: 2, where
+    # the plain expectation gives 2.5
+    torch.testing.assert_close(out, torch.tensor([2.0, 2.0, 2.0]))
+    assert soft_argmin(logits, d).flatten()[2] == pytest.approx(2.5)
+    gen = torch.Generator().manual_seed(0)
+    logits = torch.randn(2, 8, 3, 5, generator=gen)
+    d = torch.sort(torch.rand(8, generator=gen) * 10 + 0.1).values
+    p = torch.softmax(logits.double(), dim=1)
+    want = torch.exp((p * torch.log(d.double()).reshape(1, -1, 1, 1)).sum(1, keepdim=True))
+    torch.testing.assert_close(soft_argmin(logits, d, log=True).double(), want, rtol=1e-5, atol=0)
+    config = model_preset("small", height=32, width=64, num_hypotheses=8, refine=False)
+    torch.manual_seed(0)
+    plain = FovaDepth(config).eval()
+    geometric = FovaDepth(dataclasses.replace(config, estimate="geometric_mean")).eval()
+    geometric.load_state_dict(plain.state_dict())
+    images, poses, _ = box_room("erp", 64)
+    valid = all_valid(images)
+    with torch.no_grad():
+        a, b = plain(images, valid, poses)["coarse"], geometric(images, valid, poses)["coarse"]
+        assert ((b <= a * (1 + 1e-5)) & (b >= config.d_min)).all()  # the geometric mean is at most the mean
+        assert not torch.allclose(a, b)
+        plain.train(), geometric.train()
+        torch.testing.assert_close(geometric(images, valid, poses)["coarse"], plain(images, valid, poses)["coarse"])
+    with pytest.raises(ValueError, match="estimate"):
+        model_preset("small", estimate="median")
+    with pytest.raises(ValueError, match="estimate"):
+        model_preset("small", release_compat=True, estimate="geometric_mean")
+
+
 def test_view_weighting_ignores_sources_that_did_not_see_a_voxel():
     gen = torch.Generator().manual_seed(1)
     vw = ViewWeighting(4)

@@ -16,9 +16,11 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
+from fova_warp.averaging import WeightAverage
 from fova_warp.checkpoint import load_checkpoint, save_checkpoint
 from fova_warp.data.prerender import build_preset
 from fova_warp.data.registry import open_dataset
+from fova_warp.models import load_model
 from fova_warp.run_config import compose, run_config_from_dict
 from fova_warp.schema import ConfigError
 from fova_warp.training import TrainingStopped, _adamw_flags, _set_adamw_flags, train
@@ -164,6 +166,49 @@ def test_resume_reproduces_the_uninterrupted_run_bit_for_bit(tiny_data, tmp_path
     assert load_checkpoint(resumed)["train_seconds"] > first > 0  # the loop time of both segments
     for key in a:
         assert torch.equal(a[key], b[key]), key
+
+
+def test_the_weight_average_is_the_ramped_exponential_average_of_every_steps_weights():
+    net = torch.nn.Sequential(torch.nn.Linear(3, 2), torch.nn.BatchNorm1d(2))
+    average = WeightAverage(net, decay=0.9)
+    expected = {k: v.double().clone() for k, v in net.state_dict().items()}
+    gen = torch.Generator().manual_seed(0)
+    for n in range(30):
+        for p in net.parameters():
+            p.data.add_(torch.randn(p.shape, generator=gen))
+        net.train()(torch.randn(4, 3, generator=gen))  # moves the batch-norm statistics too
+        d = min(0.9, (1 + n) / (10 + n))
+        for k, v in net.state_dict().items():
+            if v.is_floating_point():
+                expected[k] = d * expected[k] + (1 - d) * v.double()
+            else:
+                expected[k] = v.clone()
+        average.update(net)
+    got = average.average.state_dict()
+    assert int(got["1.num_batches_tracked"]) == 30
+    for k, v in expected.items():
+        assert torch.allclose(got[k].double(), v.double(), rtol=1e-5, atol=1e-6), k
+    assert not torch.allclose(got["0.weight"], net.state_dict()["0.weight"])  # an average, not a copy
+    with pytest.raises(ValueError, match="decay"):
+        WeightAverage(net, decay=1.0)
+
+
+def test_a_run_with_a_weight_average_resumes_bit_for_bit_and_predicts_with_the_average(tiny_data, tmp_path):
+    full = _cfg(tiny_data, tmp_path, steps=4, checkpoint_every=100, ema=0.5)
+    straight = load_checkpoint(train(full, tmp_path / "a", progress=False))
+    half = replace(full, train=replace(full.train, steps=2))
+    train(half, tmp_path / "b", progress=False)
+    resumed = load_checkpoint(train(full, tmp_path / "b", resume=True, progress=False))
+    assert straight["ema"]["updates"] == resumed["ema"]["updates"] == 4
+    for key, value in straight["ema"]["weights"].items():
+        assert torch.equal(value, resumed["ema"]["weights"][key]), key
+    model = load_model(straight)
+    for key, value in model.state_dict().items():
+        assert torch.equal(value, straight["ema"]["weights"][key]), key
+    weight = next(k for k, v in straight["model"].items() if v.is_floating_point() and v.dim() == 4)
+    assert not torch.equal(straight["model"][weight], straight["ema"]["weights"][weight])
+    with pytest.raises(ConfigError, match="ema"):
+        _cfg(tiny_data, tmp_path, ema=1.5)
 
 
 def test_an_optimiser_state_saved_by_a_cuda_run_resumes_on_the_cpu_with_this_runs_flags():

@@ -18,6 +18,12 @@
 # needs no features invariant to in-plane rotation, which are slow to learn: two seeds gave
 # ERP AbsRel 0.402 / 0.377 and fisheye 0.488 / 0.421, against 0.484 and 0.656 (mean of two) with
 # one rotation per view (bench/RESULTS.md). The paper presets keep the authors' ERA.
+# model.estimate: training regresses the probability volume's expected distance (the paper's loss);
+# the trained model reads its distance as the volume's geometric mean. At this budget the volume
+# is broad where matching is weak (the ERP's polar rows, the epipoles), and its plain mean is then
+# pulled toward the sparse far planes (a model of this budget overestimated ERP distances by a
+# median 11 %); read as the geometric mean, six models of this budget lost 0.03-0.07 AbsRel on
+# ERP and 0.07-0.14 on fisheye, and one lost 0.04 on its own training pairs (bench/RESULTS.md).
 name: small
 model:
   canonical: erp
@@ -27,6 +33,7 @@ model:
   d_min: 0.25
   d_max: 20.0
   refine: false
+  estimate: geometric_mean
 train:
   steps: 2000
   batch_size: 2

@@ -56,6 +56,12 @@ def build_model(config: ModelConfig) -> nn.Module:
     return MODELS[config.architecture](config)
 
 
+def inference_weights(state: dict[str, Any]) -> dict[str, Any]:
+    """The state_dict a checkpoint's model predicts with: its weight average (`train.ema`) when it
+    keeps one, else the last step's weights."""
+    return state["ema"]["weights"] if "ema" in state else state["model"]
+
+
 def load_model(
     checkpoint: str | Path | dict[str, Any],
     map_location: str | torch.device = "cpu",
@@ -65,7 +71,8 @@ def load_model(
     """The model (`build_model`) rebuilt from a checkpoint file (or its loaded dict), in eval mode.
 
     The file is read with `torch.load(weights_only=True)`; it must hold `model_config` (a
-    `ModelConfig.to_dict()`) and `model` (the state_dict). `resnet_weights` is not re-read: the
+    `ModelConfig.to_dict()`) and `model` (the state_dict; `inference_weights` picks the weight
+    average instead where the run kept one). `resnet_weights` is not re-read: the
     state_dict already holds every weight. A `model_config` with unknown keys or wrong types
     raises `fova_warp.schema.ConfigError` (a ValueError) listing the valid keys. `source` names the
     file that a loaded dict came from, for the errors.
@@ -81,10 +88,11 @@ def load_model(
         from_dict(ModelConfig, dict(state["model_config"]), f"{what}: model_config"), resnet_weights=None
     )
     model = build_model(config)
-    problem = _state_mismatch(model.state_dict(), state["model"])
+    weights = inference_weights(state)
+    problem = _state_mismatch(model.state_dict(), weights)
     if problem:
         raise CheckpointError(f"{what}: its weights do not fit its model_config ({config.architecture}): {problem}")
-    model.load_state_dict(state["model"])
+    model.load_state_dict(weights)
     return model.to(map_location).eval()
 
 

@@ -32,6 +32,11 @@ class ModelConfig:
     """Farthest hypothesis."""
     sampling: Literal["reciprocal_tangent", "inverse"] = "reciprocal_tangent"
     """Hypothesis spacing: the paper's reciprocal tangent, or uniform in inverse distance."""
+    estimate: Literal["mean", "geometric_mean"] = "mean"
+    """The distance an eval-mode model reads from its probability volume: the expectation of
+    distance (the paper's) or of log distance (the probability-weighted geometric mean of the
+    hypotheses, which a broad or two-peaked distribution pulls less toward the sparse far planes).
+    Training regresses the expectation either way (the paper's loss)."""
     fusion: Literal["gwc", "variance"] = "gwc"
     """Cost-volume fusion of reference and source features."""
     groups: int = 8
@@ -87,6 +92,13 @@ class ModelConfig:
             raise ValueError(f"need 0 < d_min < d_max, got {self.d_min}, {self.d_max}")
         if self.sampling not in ("reciprocal_tangent", "inverse"):
             raise ValueError(f"sampling must be 'reciprocal_tangent' or 'inverse', got {self.sampling!r}")
+        if self.estimate not in ("mean", "geometric_mean"):
+            raise ValueError(f"estimate must be 'mean' or 'geometric_mean', got {self.estimate!r}")
+        if self.estimate != "mean" and (self.release_compat or self.architecture != "fova"):
+            raise ValueError(
+                "estimate 'geometric_mean' is FovaDepth's own (architecture 'fova', release_compat false), "
+                f"got architecture {self.architecture!r}, release_compat {self.release_compat}"
+            )
         if self.fusion not in ("gwc", "variance"):
             raise ValueError(f"fusion must be 'gwc' or 'variance', got {self.fusion!r}")
         if 128 % self.groups:

@@ -159,7 +159,9 @@ class FovaDepth(nn.Module):
         if to_sparse is not None:
             volume = to_sparse(volume)
         logits = self.regulariser(volume, pad)  # (N, 1, D, h, w)
-        coarse = soft_argmin(logits[:, 0], self.hypotheses)  # (N, 1, h, w)
+        # training regresses the expectation (the paper's loss); eval reads `config.estimate`
+        geometric = not self.training and self.config.estimate == "geometric_mean"
+        coarse = soft_argmin(logits[:, 0], self.hypotheses, log=geometric)  # (N, 1, h, w)
 
         refined = None
         if self.refinement is not None:
