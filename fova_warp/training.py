@@ -344,7 +344,8 @@ def make_run_dir(cfg: RunConfig) -> Path:
     return run_dir
 
 
-_SIZE_FIELDS = ("height", "width", "resnet_weights")  # may differ: the weights do not depend on them
+# may differ: the weights do not depend on them
+_SIZE_FIELDS = ("height", "width", "resnet_weights", "estimate")
 
 
 def load_initial_weights(model: torch.nn.Module, source: str | Path) -> None:

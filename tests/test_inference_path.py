@@ -156,7 +156,7 @@ def test_train_init_from_a_release_file_runs_a_step(pair, tmp_path):
 
     ckpt = _release_file(tmp_path / "erp_scannet.ckpt")
     release = ["model.num_hypotheses=48", "model.d_min=0.1", "model.d_max=1000.0", "model.feature_mixing=false"]
-    release += ["model.refine=true", "model.view_weighting=mean", "model.release_compat=true"]
+    release += ["model.refine=true", "model.view_weighting=mean", "model.release_compat=true", "model.estimate=mean"]
     sets = [*SMALL, *release, f"data.train=folder:{pair}", "train.steps=1", "train.batch_size=1", "train.era=false"]
     sets += ["train.crop=false"]  # the release's function has no footprint windows
     sets += ["train.max_minutes=null", "optim.milestones=[]", f"runs_dir={tmp_path / 'runs'}", "train.device=cpu"]

@@ -26,13 +26,16 @@ def fisheye_pair(tmp_path_factory) -> Path:
 @pytest.mark.slow
 def test_predict_writes_every_file_and_beats_the_constant_after_brief_training(fisheye_pair, tmp_path):
     # Train briefly on the pair itself: the test checks the prediction path end to end (files,
-    # calibrations, poses, canonical warp and back), not generalisation.
+    # calibrations, poses, canonical warp and back), not generalisation. On the very pair it was
+    # fitted to, the expectation the loss trained is the calibrated estimate (the geometric mean,
+    # always the lower, reads it short).
     cfg = compose(
         "small",
         overrides=[
             "model.height=32", "model.width=64", "model.num_hypotheses=16", f"data.train=folder:{fisheye_pair}",
             "data.test=[]", "data.color_jitter=0.0", "optim.milestones=[]", "optim.lr=1.0e-3", "train.era=false",
             "train.steps=60", "train.batch_size=1", "train.max_minutes=null", "train.checkpoint_every=1000",
+            "model.estimate=mean",
             f"runs_dir={tmp_path}",
         ],
     )  # fmt: skip

@@ -97,7 +97,7 @@ class ModelConfig:
         if self.estimate != "mean" and (self.release_compat or self.architecture != "fova"):
             raise ValueError(
                 "estimate 'geometric_mean' is FovaDepth's own (architecture 'fova', release_compat false), "
-                f"got architecture {self.architecture!r}, release_compat {self.release_compat}"
+                f"got architecture {self.architecture!r}, release_compat {self.release_compat}: set estimate=mean"
             )
         if self.fusion not in ("gwc", "variance"):
             raise ValueError(f"fusion must be 'gwc' or 'variance', got {self.fusion!r}")
