@@ -56,10 +56,16 @@ METHODS: dict[str, Method] = {
     "360mvsnet-resnet-era": Method("360mvsnet", (), (("360MVSNet-ResNet-ERA", "coarse", 0),)),
     "ours-cube": Method("small-cube", (), (("Ours Cube", "coarse", 1), ("Ours Cube+R", "refined", 2))),
     # the small run preset trains metric without refinement over [0.25, 20] m; the comparison
-    # keeps the paper's model, distances in baseline units and hypotheses
+    # keeps the paper's model, distances in baseline units, hypotheses and estimate
     "ours-erp": Method(
         "small",
-        ("model.refine=true", "train.normalise_baseline=true", "model.d_min=0.1", "model.d_max=1000.0"),
+        (
+            "model.refine=true",
+            "train.normalise_baseline=true",
+            "model.d_min=0.1",
+            "model.d_max=1000.0",
+            "model.estimate=mean",
+        ),
         (("Ours ERP", "coarse", 1), ("Ours ERP+R", "refined", 2)),
     ),
     "cascade-erp": Method("cascade", (), (("Ours Cascade ERP", "coarse", 1), ("Ours Cascade ERP+R", "refined", 2))),
