@@ -344,14 +344,14 @@ def make_run_dir(cfg: RunConfig) -> Path:
     return run_dir
 
 
-# may differ: the weights do not depend on them
-_SIZE_FIELDS = ("height", "width", "resnet_weights", "estimate")
+_WEIGHT_FREE_FIELDS = ("height", "width", "resnet_weights", "estimate")  # may differ: the weights do not depend on them
 
 
 def load_initial_weights(model: torch.nn.Module, source: str | Path) -> None:
-    """The weights of checkpoint `source` (ours, or an authors' release .ckpt) into `model`, whose
-    config must equal the file's but for the canonical size; ConfigError listing the differing
-    fields (`model.FIELD: run VALUE, file VALUE`) otherwise."""
+    """The weights of checkpoint `source` (ours, or an authors' release .ckpt; of ours, its weight
+    average where it keeps one) into `model`, whose config must equal the file's but for the
+    fields the weights do not depend on (`_WEIGHT_FREE_FIELDS`: the canonical size, the estimate);
+    ConfigError listing the differing fields (`model.FIELD: run VALUE, file VALUE`) otherwise."""
     if is_release_checkpoint(source):
         state = read_release_state_dict(source)
         key_set = detect_key_set(list(state))
@@ -360,7 +360,7 @@ def load_initial_weights(model: torch.nn.Module, source: str | Path) -> None:
         saved = load_checkpoint(source)
         theirs = dict(saved["model_config"])
     ours = model.config.to_dict()
-    differ = [k for k in ours if k not in _SIZE_FIELDS and ours[k] != theirs.get(k)]
+    differ = [k for k in ours if k not in _WEIGHT_FREE_FIELDS and ours[k] != theirs.get(k)]
     if differ:
         listed = "; ".join(f"model.{k}: run {ours[k]!r}, file {theirs.get(k)!r}" for k in differ)
         raise ConfigError(f"--init-from {source}: the run's model differs from the file's: {listed}")
@@ -430,7 +430,6 @@ def train(
     use_scaler = amp_dtype == torch.float16  # bfloat16 has float32's range: no loss scaling
     scaler = torch.amp.GradScaler("cuda", enabled=use_scaler)
     era_gen = torch.Generator().manual_seed(cfg.train.seed * 7919 + rank)
-    average = WeightAverage(model, cfg.train.ema) if cfg.train.ema is not None else None
 
     # The learning curve: the mean training loss of every log interval, and the AbsRel of a few
     # samples of the first test set at every checkpoint (opened, and built, before the clock starts).
@@ -449,11 +448,6 @@ def train(
         _set_adamw_flags(opt, adamw, device)
         sched.load_state_dict(state["scheduler"])
         scaler.load_state_dict(state["scaler"])
-        if average is not None:
-            if "ema" in state:
-                average.load_state_dict(state["ema"])
-            else:  # the run it continues kept no average: it starts from the weights
-                average = WeightAverage(model, cfg.train.ema)
         torch.set_rng_state(state["rng"]["torch"])
         era_gen.set_state(state["rng"]["era"])
         if "cuda" in state["rng"] and torch.cuda.is_available():
@@ -474,6 +468,10 @@ def train(
             _set_lr(opt, sched, cfg.optim.lr)
         history = [*state.get("history", []), *changes]
         curve = state.get("curve", curve)
+    # built from the weights the run continues from; a run that kept no average starts one there
+    average = WeightAverage(model, cfg.train.ema) if cfg.train.ema is not None else None
+    if average is not None and resume and "ema" in state:
+        average.load_state_dict(state["ema"])
     # the run folder appears only once the run can start: a failed start leaves nothing behind
     if rank == 0:
         run_dir.mkdir(parents=True, exist_ok=True)

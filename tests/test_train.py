@@ -191,6 +191,8 @@ def test_the_weight_average_is_the_ramped_exponential_average_of_every_steps_wei
     assert not torch.allclose(got["0.weight"], net.state_dict()["0.weight"])  # an average, not a copy
     with pytest.raises(ValueError, match="decay"):
         WeightAverage(net, decay=1.0)
+    with pytest.raises(ValueError, match="state entries"):
+        average.update(torch.nn.Linear(3, 2))
 
 
 def test_a_run_with_a_weight_average_resumes_bit_for_bit_and_predicts_with_the_average(tiny_data, tmp_path):

@@ -84,6 +84,8 @@ def load_model(
     for key in ("model_config", "model"):
         if key not in state:
             raise CheckpointError(f"{what} has no {key!r} entry (keys: {sorted(state)})")
+    if "ema" in state and not (isinstance(state["ema"], dict) and "weights" in state["ema"]):
+        raise CheckpointError(f"{what}: its 'ema' entry holds no 'weights' (a weight average saved by train.ema)")
     config = dataclasses.replace(
         from_dict(ModelConfig, dict(state["model_config"]), f"{what}: model_config"), resnet_weights=None
     )
