@@ -55,12 +55,14 @@ METHODS: dict[str, Method] = {
     "360mvsnet-resnet": Method("360mvsnet-no-era", (), (("360MVSNet-ResNet", "coarse", 0),)),
     "360mvsnet-resnet-era": Method("360mvsnet", (), (("360MVSNet-ResNet-ERA", "coarse", 0),)),
     "ours-cube": Method("small-cube", (), (("Ours Cube", "coarse", 1), ("Ours Cube+R", "refined", 2))),
-    # the small run preset trains metric without refinement over [0.25, 20] m; the comparison
-    # keeps the paper's model, distances in baseline units, hypotheses and estimate
+    # the small run preset trains metric without refinement over [0.25, 20] m, coarser than it is
+    # read; the comparison keeps the paper's model, distances in baseline units, hypotheses and
+    # estimate, and trains every method at the shared size
     "ours-erp": Method(
         "small",
         (
             "model.refine=true",
+            "train.canonical_scale=1.0",
             "train.normalise_baseline=true",
             "model.d_min=0.1",
             "model.d_max=1000.0",

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from fova_warp.checkpoint import load_checkpoint
 from fova_warp.evaluation import evaluate_dataset, format_results, load_model_from, write_results
+from fova_warp.models.config import STRIDE
 from fova_warp.prediction import device_from_option
 from fova_warp.release import is_release_checkpoint
 from fova_warp.run_config import EvalConfig, RunConfig, run_config_from_dict
@@ -56,6 +57,10 @@ def parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     p.add_argument("--max-samples", type=int, default=None, help="evaluate at most this many samples per dataset")
     p.add_argument(
+        "--canonical-size", type=int, nargs=2, metavar=("H", "W"), default=None,
+        help="canonical resolution to run at (multiples of 32; for a cube H = W = the face); default the checkpoint's",
+    )  # fmt: skip
+    p.add_argument(
         "--device", default="auto", choices=["auto", "cpu", "cuda"],
         help="where the model runs (default auto: CUDA when present)",
     )  # fmt: skip
@@ -63,7 +68,10 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    p = parser()
+    args = p.parse_args(argv)
+    if args.canonical_size and any(v < STRIDE or v % STRIDE for v in args.canonical_size):
+        p.error(f"--canonical-size H W must be positive multiples of {STRIDE}, got {args.canonical_size}")
     try:
         ckpt_path = Path(args.checkpoint)
         if is_release_checkpoint(ckpt_path):
@@ -81,7 +89,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         specs = args.data or list(cfg.data.test)
         parent = Path(args.out) if args.out else default_parent(ckpt_path)
         device = device_from_option(args.device)
-        model = load_model_from(ckpt_path, device)
+        model = load_model_from(ckpt_path, device, canonical_size=args.canonical_size and tuple(args.canonical_size))
         results = {spec: evaluate_dataset(model, cfg, spec, device) for spec in specs}
     except (ConfigError, FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

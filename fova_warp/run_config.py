@@ -7,6 +7,7 @@ optional `--config FILE`, and `--set key.path=value` overrides, applied in that 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -14,7 +15,7 @@ from pathlib import Path
 from typing import Literal
 
 from fova_warp.data.presets import PRESETS
-from fova_warp.models.config import ModelConfig
+from fova_warp.models.config import STRIDE, ModelConfig
 from fova_warp.schema import ConfigError, from_dict, merge, parse_override, read_yaml, to_dict
 
 
@@ -117,6 +118,11 @@ class TrainConfig:
     (False); without `era` this has no effect."""
     normalise_baseline: bool = True
     """Divide translations and distances by the reference-to-source baseline."""
+    canonical_scale: float = 1.0
+    """The canonical frame the training batches are warped into, as a fraction of the model's
+    `model.height` x `model.width` (rounded to multiples of the model's stride, the aspect kept),
+    which evaluation, prediction and the learning curve keep. The networks are fully convolutional
+    and the sweep's geometry is exact at any size, so a model may train coarser than it is read."""
     crop: bool = False
     """Train an ERP FovaDepth on windows around each view's footprint (`fova_warp.models.crop`):
     the feature net and regulariser skip the empty part of the sphere; evaluation sees the whole
@@ -151,6 +157,7 @@ class TrainConfig:
         for key in ("steps", "batch_size", "log_every", "checkpoint_every"):
             if getattr(self, key) < 1:
                 raise ValueError(f"{key} must be >= 1, got {getattr(self, key)}")
+        _positive("canonical_scale", self.canonical_scale)
         if self.max_minutes is not None and not self.max_minutes > 0:
             raise ValueError(f"max_minutes must be > 0 or null (no budget), got {self.max_minutes}")
         if self.ema is not None and not 0 < self.ema < 1:
@@ -189,6 +196,22 @@ class RunConfig:
     """Run name, the prefix of the run folder."""
     runs_dir: str = "runs"
     """Parent folder of run folders."""
+
+    def __post_init__(self) -> None:
+        try:
+            self.training_model()
+        except ValueError as exc:
+            raise ValueError(f"train.canonical_scale {self.train.canonical_scale}: {exc}") from exc
+
+    def training_model(self) -> ModelConfig:
+        """The model config at the canonical size of the training batches (`train.canonical_scale`)."""
+        scale = self.train.canonical_scale
+        if scale == 1.0:
+            return self.model
+        h, w = self.model.height, self.model.width
+        height = max(STRIDE, round(h * scale / STRIDE) * STRIDE)
+        width = max(STRIDE, round(height * w / h / STRIDE) * STRIDE)
+        return dataclasses.replace(self.model, height=height, width=width)
 
 
 def compose(

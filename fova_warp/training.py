@@ -415,7 +415,8 @@ def train(
     except ValueError as exc:  # e.g. data.num_views above the folder's group size
         raise ConfigError(f"data.train={cfg.data.train!r}: {exc}") from exc
     order = EpochOrder(len(dataset), cfg.train.batch_size, cfg.train.seed, rank, world)
-    camera = canonical_camera(cfg.model.canonical, cfg.model.height, cfg.model.width)
+    sized = cfg.training_model()  # training may warp into a coarser canonical than the model is read at
+    camera = canonical_camera(sized.canonical, sized.height, sized.width)
 
     model = build_model(cfg.model)
     if init_from is not None and not resume:

@@ -634,6 +634,13 @@ CASES += [
         ("out",),
     ),
     cli_case(
+        "evaluate_canonical_size_off_the_stride_is_refused_by_option",
+        evaluate_main,
+        lambda root: ["--checkpoint", root / "no.pt", "--data", "folder:x", "--canonical-size", "64", "100"],
+        ("--canonical-size", "multiples of 32", "100"),
+        ("eval*",),
+    ),
+    cli_case(
         "predict_folder_without_dataset_yaml_is_refused_by_name",
         predict_main,
         lambda root: ["--checkpoint", root / "no.pt", "--folder", root, "--out", root / "out"],

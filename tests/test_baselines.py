@@ -123,6 +123,7 @@ def test_comparison_gives_every_method_the_same_data_budget_and_size():
         )
         size = (cfg.model.height, cfg.model.width)
         assert size == ((64, 64) if cfg.model.canonical == "cube" else (128, 256))
+        assert cfg.training_model() == cfg.model  # every method trains at the shared size too
         assert cfg.train.era == (cfg.name not in ("360mvsnet-fcn", "360mvsnet-resnet"))
     assert cfgs["360mvsnet-fcn"].model.mvsnet_features == "fcn"
     assert cfgs["ours-erp"].model.architecture == "fova" and cfgs["cascade-erp"].model.architecture == "cascade"

@@ -118,6 +118,20 @@ def test_a_release_checkpoint_runs_in_predict_and_evaluate(pair, tmp_path):
     assert (tmp_path / "ev" / f"eval-folder_{str(pair).replace('/', '_')}" / "metrics.json").is_file()
 
 
+def test_evaluate_runs_a_checkpoint_at_a_chosen_canonical_size(pair, tmp_path):
+    ckpt = _our_checkpoint(tmp_path / "c.pt", False)
+    cfg = compose("small", overrides=SMALL)
+    for size in [(32, 64), (64, 128)]:
+        out = tmp_path / f"ev{size[0]}"
+        args = ["--checkpoint", str(ckpt), "--data", f"folder:{pair}", "--device", "cpu", "--out", str(out)]
+        assert evaluate_main([*args, "--canonical-size", *map(str, size)]) == 0
+        (metrics,) = out.glob("eval-*/metrics.json")
+        got = json.loads(metrics.read_text())[f"folder:{pair}"]["coarse"]["abs_rel"]
+        model = load_model_from(ckpt, torch.device("cpu"), canonical_size=size)
+        expected = evaluate_dataset(model, cfg, f"folder:{pair}", torch.device("cpu"), progress=False)
+        assert got == pytest.approx(expected["summary"]["coarse"]["abs_rel"], rel=1e-6), size
+
+
 def test_device_cuda_without_a_gpu_names_the_option(tmp_path, capsys):
     if torch.cuda.is_available():
         pytest.skip("this machine has CUDA")

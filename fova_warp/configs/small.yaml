@@ -1,9 +1,16 @@
 # The CPU default: trained on the embedded synthetic pinhole set with ERA, evaluated zero-shot on
 # synthetic ERP and fisheye views, within train.max_minutes on a small CPU. The paper's feature
-# net, sweep and regulariser on a 192x384 canonical ERP, D=32, without the refinement network (on
-# a CPU it would take most of each step): the model learns to match only once a pinhole view
-# covers enough feature texels to resolve its parallax, so canonical pixels are what the budget
-# buys (bench/RESULTS.md has the size at which it beats the best constant).
+# net, sweep and regulariser, D=32, without the refinement network (on a CPU it would take most of
+# each step): the model learns to match only once a pinhole view covers enough feature texels to
+# resolve its parallax, so canonical pixels are what the budget buys (bench/RESULTS.md has the size
+# at which it beats the best constant).
+# train.canonical_scale: training warps into a 192x384 ERP; the model is read (evaluation, predict,
+# the learning curve) at 256x512, its own model.height/width. The networks are fully convolutional
+# and the sweep's geometry is exact at any size; read 4/3 finer, the coarse map has 1.8x the texels
+# and the volume samples the features more finely. Two models of this budget lost 0.02-0.05 AbsRel
+# on the ERP and fisheye test sets that way, and 0.03-0.04 on 30 held-out pinhole pairs of the
+# training distribution (another seed), so it is not tuned to the test sets; 320x640 gained at
+# most 0.016 more at 1.6x the cost (bench/RESULTS.md).
 # Metric distances: the synthetic data is metric throughout, and a model that has not yet learned
 # to match cannot recover metric scale from baseline-normalised distances. Hypotheses over
 # [0.25, 20] m, the synthetic rooms' range (0.29-13.8 m), not the release's [0.1, 1000] planes for
@@ -27,8 +34,8 @@
 name: small
 model:
   canonical: erp
-  height: 192
-  width: 384
+  height: 256
+  width: 512
   num_hypotheses: 32
   d_min: 0.25
   d_max: 20.0
@@ -40,6 +47,7 @@ train:
   checkpoint_every: 100
   max_minutes: 11
   normalise_baseline: false
+  canonical_scale: 0.75
   crop: true
   era_shared: true
 optim:

@@ -130,7 +130,7 @@ PRESETS: dict[str, ModelConfig] = {
     "paper-erp": ModelConfig(canonical="erp", height=384, width=1024),
     "paper-cube": ModelConfig(canonical="cube", height=256, width=256),
     # CPU-sized architectures (benchmarks, tests): small canonical images and 32 hypotheses. The
-    # `small` run preset (configs/small.yaml) trains at 192x384 without refinement.
+    # `small` run preset (configs/small.yaml) trains at 192x384, is read at 256x512, without refinement.
     "small": ModelConfig(canonical="erp", height=64, width=128, num_hypotheses=32),
     "small-cube": ModelConfig(canonical="cube", height=32, width=32, num_hypotheses=32),
 }
