@@ -197,14 +197,9 @@ class RunConfig:
     runs_dir: str = "runs"
     """Parent folder of run folders."""
 
-    def __post_init__(self) -> None:
-        try:
-            self.training_model()
-        except ValueError as exc:
-            raise ValueError(f"train.canonical_scale {self.train.canonical_scale}: {exc}") from exc
-
     def training_model(self) -> ModelConfig:
-        """The model config at the canonical size of the training batches (`train.canonical_scale`)."""
+        """The model config at the canonical size of the training batches (`train.canonical_scale`);
+        rounded to the stride with the aspect kept, it is always a size the model allows."""
         scale = self.train.canonical_scale
         if scale == 1.0:
             return self.model
