@@ -18,8 +18,7 @@ from pathlib import Path
 
 from fova_warp.checkpoint import load_checkpoint
 from fova_warp.evaluation import evaluate_dataset, format_results, load_model_from, write_results
-from fova_warp.models.config import STRIDE
-from fova_warp.prediction import device_from_option
+from fova_warp.prediction import add_canonical_size_option, device_from_option
 from fova_warp.release import is_release_checkpoint
 from fova_warp.run_config import EvalConfig, RunConfig, run_config_from_dict
 from fova_warp.schema import ConfigError, from_dict
@@ -56,10 +55,7 @@ def parser() -> argparse.ArgumentParser:
         help="clamp prediction and ground truth to [LO, HI] metres before the metrics (the release: 0.2 10)",
     )  # fmt: skip
     p.add_argument("--max-samples", type=int, default=None, help="evaluate at most this many samples per dataset")
-    p.add_argument(
-        "--canonical-size", type=int, nargs=2, metavar=("H", "W"), default=None,
-        help="canonical resolution to run at (multiples of 32; for a cube H = W = the face); default the checkpoint's",
-    )  # fmt: skip
+    add_canonical_size_option(p)
     p.add_argument(
         "--device", default="auto", choices=["auto", "cpu", "cuda"],
         help="where the model runs (default auto: CUDA when present)",
@@ -68,10 +64,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = parser()
-    args = p.parse_args(argv)
-    if args.canonical_size and any(v < STRIDE or v % STRIDE for v in args.canonical_size):
-        p.error(f"--canonical-size H W must be positive multiples of {STRIDE}, got {args.canonical_size}")
+    args = parser().parse_args(argv)
     try:
         ckpt_path = Path(args.checkpoint)
         if is_release_checkpoint(ckpt_path):

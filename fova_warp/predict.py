@@ -20,11 +20,11 @@ from pathlib import Path
 
 from fova_warp.cameras.poses import POSE_CONVENTIONS
 from fova_warp.evaluation import load_model_from
-from fova_warp.models.config import STRIDE
 from fova_warp.pipeline import model_normalises
 from fova_warp.prediction import (
     CONFIDENCE,
     OUTPUTS,
+    add_canonical_size_option,
     check_out_dir,
     device_from_option,
     matched_canonical_size,
@@ -99,10 +99,7 @@ def parser() -> argparse.ArgumentParser:
         "clip at 65535 and outputs.json counts them; e.g. 10 for up to 655.35 m)",
     )  # fmt: skip
     size = p.add_mutually_exclusive_group()
-    size.add_argument(
-        "--canonical-size", type=int, nargs=2, metavar=("H", "W"), default=None,
-        help="canonical resolution to run at (multiples of 32; for a cube H = W = the face); default the checkpoint's",
-    )  # fmt: skip
+    add_canonical_size_option(size)
     size.add_argument(
         "--match-resolution", action="store_true",
         help="pick the canonical resolution from the reference camera's angular resolution at its centre, "
@@ -153,8 +150,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.ref is not None and not args.src:
         p.error("--ref needs at least one --src IMAGE CALIB POSE")
-    if args.canonical_size and any(v < STRIDE or v % STRIDE for v in args.canonical_size):
-        p.error(f"--canonical-size H W must be positive multiples of {STRIDE}, got {args.canonical_size}")
     if args.sources < 1:
         p.error(f"--sources must be >= 1, got {args.sources}")
     if args.ref is None and args.src:

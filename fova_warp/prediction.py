@@ -9,6 +9,7 @@ Any camera model of `fova_warp.cameras` works for any view; calibrations and pos
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 from collections.abc import Sequence
@@ -250,6 +251,23 @@ def device_from_option(choice: str, option: str = "--device") -> torch.device:
     if choice == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"no CUDA device is available; use {option} cpu")
     return pick_device(choice)
+
+
+def add_canonical_size_option(parser: argparse._ActionsContainer) -> None:
+    """`--canonical-size H W` on `parser` (or an argument group): the canonical resolution a
+    command runs a checkpoint at, each value a positive multiple of the model's stride."""
+
+    def size(text: str) -> int:
+        value = int(text)
+        if value < STRIDE or value % STRIDE:
+            raise argparse.ArgumentTypeError(f"H W must be positive multiples of {STRIDE}, got {value}")
+        return value
+
+    parser.add_argument(
+        "--canonical-size", type=size, nargs=2, metavar=("H", "W"), default=None,
+        help=f"canonical resolution to run at (multiples of {STRIDE}; for a cube H = W = the face); "
+        "default the checkpoint's",
+    )  # fmt: skip
 
 
 def check_out_dir(out: str | Path) -> Path:
