@@ -10,7 +10,7 @@
 # and the volume samples the features more finely. Two models of this budget lost 0.02-0.05 AbsRel
 # on the ERP and fisheye test sets that way, and 0.03-0.04 on 30 held-out pinhole pairs of the
 # training distribution (another seed), so it is not tuned to the test sets; 320x640 gained at
-# most 0.016 more at 1.6x the cost (bench/RESULTS.md).
+# most 0.016 more for 1.6x the pixels (bench/RESULTS.md).
 # Metric distances: the synthetic data is metric throughout, and a model that has not yet learned
 # to match cannot recover metric scale from baseline-normalised distances. Hypotheses over
 # [0.25, 20] m, the synthetic rooms' range (0.29-13.8 m), not the release's [0.1, 1000] planes for
