@@ -336,15 +336,27 @@ def test_relative_pose_maps_reference_points_into_each_source():
         torch.testing.assert_close(poses[0, v].double() @ (rel[0, v - 1] @ x_ref), world)
 
 
-def test_every_parameter_is_in_the_graph_with_two_views_too():
-    """DDP (without find_unused_parameters) needs a gradient for every parameter each step."""
+def test_two_views_skip_the_view_weighting_and_train_every_other_parameter():
+    """With one source the learned weighting is the identity: a training step leaves it out (its
+    parameters get no gradient; DDP is built with find_unused_parameters), and the volume is the
+    one the weighting gives when a second source sees nothing."""
     cfg = SMALL["erp"]
-    images, poses, gt = box_room("erp", cfg.width, views=2)
+    images, poses, gt = box_room("erp", cfg.width, views=3)
+    valid = all_valid(images)
     model = FovaDepth(cfg).train()
-    loss, _ = distance_loss(model(images, all_valid(images), poses), gt)
+    loss, _ = distance_loss(model(images[:, :2], valid[:, :2], poses[:, :2]), gt)
     loss.backward()
-    assert [n for n, p in model.named_parameters() if p.grad is None] == []
-    assert all(float(p.grad.abs().max()) == 0 for p in model.view_weighting.parameters())  # identity
+    skipped = {n for n, p in model.named_parameters() if p.grad is None}
+    assert skipped == {n for n, _ in model.named_parameters() if n.startswith("view_weighting.")}
+    for m in model.modules():  # batch statistics would see the extra view's images
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.eval()
+    blind = valid.clone()
+    blind[:, 2] = False
+    with torch.no_grad():
+        two = model(images[:, :2], valid[:, :2], poses[:, :2])["coarse"]
+        weighted = model(images, blind, poses)["coarse"]
+    torch.testing.assert_close(weighted, two, rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize("canonical", ["erp", "cube"])

@@ -137,9 +137,9 @@ class FovaDepth(nn.Module):
             rgb = images[:, 0]
             swept_faces = None
 
-        # With one source the weighting is the identity; it still runs in training so that every
-        # parameter takes part in the graph (DDP requires it; the gradient is exactly 0).
-        per_view = self.view_weighting is not None and (v > 2 or self.training)
+        # With one source the weighting is the identity, so it runs only for two or more sources;
+        # its parameters then get no gradient (DDP is built with find_unused_parameters).
+        per_view = self.view_weighting is not None and v > 2
         sweep = build_cost_volume
         if self.config.release_compat:
             sweep = release_cube_cost_volume if self.is_cube else release_erp_cost_volume
