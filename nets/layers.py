@@ -41,7 +41,24 @@ class Conv3d(nn.Conv3d):
     def forward(self, x: torch.Tensor, pad: Padding | None = None) -> torch.Tensor:  # type: ignore[override]
         p = self.kernel_size[0] // 2
         x, (ph, pw) = pad_or_default(pad, x, p)
+        if _single_cpu_volume(x, self.weight):
+            return torch.ops.aten.mkldnn_convolution(x, self.weight, self.bias, [p, ph, pw], self.stride, [1] * 3, 1)
         return F.conv3d(x, self.weight, self.bias, self.stride, (p, ph, pw))
+
+
+def _single_cpu_volume(x: torch.Tensor, weight: torch.Tensor) -> bool:
+    """Whether torch would run this 3D conv on its slow im2col path though oneDNN can: for one
+    float32 volume (evaluation and `predict` run batch 1) of few channels, its heuristic (N*C*D*H
+    <= 20480) skips oneDNN, which computes the same convolution about ten times faster. Under
+    autocast torch's own dispatch keeps its casts."""
+    return (
+        x.device.type == "cpu"
+        and x.shape[0] == 1
+        and x.dtype == weight.dtype == torch.float32
+        and torch.backends.mkldnn.is_available()
+        and torch.backends.mkldnn.enabled
+        and not torch.is_autocast_enabled("cpu")
+    )
 
 
 class MaxPool2d(nn.Module):

@@ -163,6 +163,24 @@ def test_erp_conv3d_wraps_longitude_and_zero_pads_latitude_and_hypotheses(rng):
     torch.testing.assert_close(conv(x, ErpPadding()), expected, rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("stride", [1, 2])
+def test_conv3d_of_one_float32_volume_matches_a_float64_reference_with_gradients(rng, stride):
+    """Batch 1 in float32 on a CPU takes oneDNN rather than torch's im2col path: the same function."""
+    x = torch.from_numpy(rng.standard_normal((1, 8, 8, 12, 16))).float().requires_grad_()
+    conv = Conv3d(8, 16, 3, stride, bias=True)
+    out = conv(x, ErpPadding())
+    ref_x = x.detach().double().requires_grad_()
+    weight, bias = conv.weight.detach().double().requires_grad_(), conv.bias.detach().double().requires_grad_()
+    ref = F.conv3d(wrap(ref_x, 1), weight, bias, stride, (1, 1, 0))
+    scale = float(ref.detach().abs().max())
+    torch.testing.assert_close(out.double(), ref, rtol=0, atol=1e-5 * scale)
+    g = torch.from_numpy(rng.standard_normal(ref.shape))
+    out.backward(g.float())
+    ref.backward(g)
+    for got, want in [(x.grad, ref_x.grad), (conv.weight.grad, weight.grad), (conv.bias.grad, bias.grad)]:
+        torch.testing.assert_close(got.double(), want, rtol=0, atol=1e-5 * float(want.abs().max()))
+
+
 def test_erp_max_pool_and_bilinear_upsampling_cross_the_seam(rng):
     x = torch.from_numpy(rng.standard_normal((1, 2, 6, 8)))
     pooled = MaxPool2d(3, 2)(x, ErpPadding())
