@@ -11,6 +11,11 @@
 # on the ERP and fisheye test sets that way, and 0.03-0.04 on 30 held-out pinhole pairs of the
 # training distribution (another seed), so it is not tuned to the test sets; 320x640 gained at
 # most 0.016 more for 1.6x the pixels (bench/RESULTS.md).
+# optim.milestones: the rate stays at 3e-4 for 80 % of the fitted steps (then x0.3 twice). A model
+# of this budget is still learning to match when the rate first falls: at 900 steps two seeds lost
+# 0.04 AbsRel on 30 held-out pinhole pairs against milestones at 60 % and 85 % (0.213 and 0.216
+# against 0.258 and 0.257) and 0.01-0.06 on both test sets; a lower or higher rate, D=24 and a
+# coarser training canonical did not (a GPU sweep at the CPU's step counts, bench/RESULTS.md).
 # Metric distances: the synthetic data is metric throughout, and a model that has not yet learned
 # to match cannot recover metric scale from baseline-normalised distances. Hypotheses over
 # [0.25, 20] m, the synthetic rooms' range (0.29-13.8 m), not the release's [0.1, 1000] planes for
@@ -52,7 +57,7 @@ train:
   era_shared: true
 optim:
   lr: 3.0e-4
-  milestones: [0.6, 0.85]
+  milestones: [0.8, 0.95]
   gamma: 0.3
 data:
   train: synthetic:indoor-pinhole-train
