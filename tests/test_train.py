@@ -370,7 +370,8 @@ def test_a_diverging_learning_rate_keeps_a_sane_checkpoint_and_the_suggested_res
     assert rc == 2 and "not sane" in err and "start a new run with a lower learning rate" in err, err
     assert not list((tmp_path / "fresh").glob("*/checkpoints/last.pt"))
 
-    rc, err = _train_cli(capsys, "--no-eval", *_tiny_sets(tiny_data, tmp_path / "runs", "train.steps=2"))
+    milestones = "optim.milestones=[0.5, 1.0]"  # steps 1 and 2
+    rc, err = _train_cli(capsys, "--no-eval", *_tiny_sets(tiny_data, tmp_path / "runs", "train.steps=2", milestones))
     assert rc == 0, err
     (run,) = (tmp_path / "runs").iterdir()
     last = run / "checkpoints" / "last.pt"
