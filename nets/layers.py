@@ -47,10 +47,10 @@ class Conv3d(nn.Conv3d):
 
 
 def _single_cpu_volume(x: torch.Tensor, weight: torch.Tensor) -> bool:
-    """Whether torch would run this 3D conv on its slow im2col path though oneDNN can: for one
-    float32 volume (evaluation and `predict` run batch 1) of few channels, its heuristic (N*C*D*H
-    <= 20480) skips oneDNN, which computes the same convolution about ten times faster. Under
-    autocast torch's own dispatch keeps its casts."""
+    """Whether torch would run this 3D conv on its im2col path though oneDNN can: for one float32
+    volume (evaluation and `predict` run batch 1) of few channels, its heuristic (N*C*D*H <= 20480)
+    skips oneDNN, which computes the same convolution far faster (bench/RESULTS.md). Under autocast
+    torch's own dispatch keeps its casts."""
     return (
         x.device.type == "cpu"
         and x.shape[0] == 1
