@@ -147,25 +147,21 @@ def test_training_on_footprint_windows_lowers_the_loss(tiny_data, tmp_path):
     assert np.mean(losses[-8:]) < 0.7 * np.mean(losses[:8]), losses
 
 
-def test_a_model_trains_at_its_scaled_canonical_size_and_is_read_at_its_own(tiny_data, tmp_path):
+def test_a_model_trains_at_its_scaled_canonical_size_and_is_read_at_its_own(tiny_data, tmp_path, monkeypatch):
+    import fova_warp.training as tr
     from fova_warp.evaluation import load_model_from
     from fova_warp.pipeline import canonical_cameras
 
     cfg = _cfg(tiny_data, tmp_path, steps=2, checkpoint_every=2, canonical_scale=0.5)
     cfg = replace(cfg, model=replace(cfg.model, height=64, width=128))
-    import fova_warp.training as tr
-
     original, shapes = tr.distance_loss, []
 
     def spy(out, gt):
         shapes.append(tuple(gt.shape))
         return original(out, gt)
 
-    tr.distance_loss = spy
-    try:
-        final = train(cfg, tmp_path / "run", progress=False)
-    finally:
-        tr.distance_loss = original
+    monkeypatch.setattr(tr, "distance_loss", spy)
+    final = train(cfg, tmp_path / "run", progress=False)
     assert shapes == [(2, 1, 32, 64)] * 2
     state = load_checkpoint(final)
     assert (state["model_config"]["height"], state["model_config"]["width"]) == (64, 128)
@@ -583,7 +579,8 @@ def test_config_errors_name_the_key(tiny_data, tmp_path):
     with pytest.raises(ConfigError, match=r"canonical_scale must be finite and > 0"):
         compose("small", overrides=["train.canonical_scale=0"])
     # the scaled size keeps the stride and the aspect: 256x512 -> 192x384, paper-erp 384x1024 -> 288x768
-    assert (compose("small").training_model().height, compose("small").training_model().width) == (192, 384)
+    small = compose("small").training_model()
+    assert (small.height, small.width) == (192, 384)
     paper = compose("paper-erp", overrides=["train.canonical_scale=0.75"]).training_model()
     assert (paper.height, paper.width) == (288, 768)
     assert compose("paper-erp").training_model() == compose("paper-erp").model
