@@ -167,8 +167,8 @@ class GraphedInference:
 
 
 class GraphedTrainStep:
-    """One training step (forward, `distance_loss`, backward, optional clipping, optimiser step)
-    as one CUDA graph.
+    """One training step (forward, `distance_loss` with its `hypothesis_ce` weight, backward,
+    optional clipping, optimiser step) as one CUDA graph.
 
     optimizer: built over `model.parameters()` with `capturable=True` (e.g.
     `torch.optim.AdamW(..., capturable=True)`); its learning rates become CUDA tensors so that a
@@ -190,6 +190,7 @@ class GraphedTrainStep:
         *,
         autocast_dtype: torch.dtype | None = torch.bfloat16,
         grad_clip: float | None = None,
+        hypothesis_ce: float = 0.0,
         warmup: int = 3,
     ) -> None:
         if autocast_dtype not in (None, torch.bfloat16):
@@ -213,7 +214,7 @@ class GraphedTrainStep:
         def step():
             with torch.autocast("cuda", dtype=torch.bfloat16, enabled=autocast_dtype is not None, cache_enabled=False):
                 out = model(self.static["images"], self.static["valid"], self.static["canon_to_world"])
-                loss, parts = distance_loss(out, self.static["gt"])
+                loss, parts = distance_loss(out, self.static["gt"], hypothesis_ce=hypothesis_ce)
             loss.backward()
             grads = [p.grad for p in params if p.grad is not None]
             norm = torch.nn.utils.get_total_norm(grads)

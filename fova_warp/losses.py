@@ -1,4 +1,5 @@
-"""Training loss of FovaDepth: L1 on log distance, for the coarse and the refined prediction."""
+"""Training loss of FovaDepth: L1 on log distance, for the coarse and the refined prediction, and
+optionally a cross-entropy on the probability volume (`hypothesis_cross_entropy`)."""
 
 from __future__ import annotations
 
@@ -50,8 +51,46 @@ def log_l1(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
     return (per_sample * has).sum() / has.sum().clamp(min=1)
 
 
+def hypothesis_cross_entropy(logits: torch.Tensor, distances: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """Mean over samples of the cross-entropy of softmax(logits) toward the two hypotheses that
+    bracket the ground truth, split linearly in log distance (the target's geometric mean is
+    the ground truth; beyond the range, all of it on the end hypothesis).
+
+    logits `(B, ..., D, h, w)`, distances `(D,)` increasing, gt `(B, ..., 1, h, w)` at the logits'
+    resolution. Pixels whose GT is not finite and positive, or whose logits are not finite (outside
+    a training window), are masked as in `log_l1`. The log-L1 of the volume's expectation moves
+    probability only along the distance axis; this term also sharpens the volume at the right
+    hypothesis, a direct signal while the network is still learning to match.
+    """
+    if (
+        logits.dim() < 4
+        or gt.shape[:-3] != logits.shape[:-3]
+        or gt.shape[-3] != 1
+        or gt.shape[-2:] != logits.shape[-2:]
+    ):
+        raise ValueError(
+            f"logits {tuple(logits.shape)} and gt {tuple(gt.shape)}: expected (B, ..., D, h, w) and (B, ..., 1, h, w)"
+        )
+    if distances.shape != logits.shape[-3:-2]:
+        raise ValueError(f"distances {tuple(distances.shape)} must be ({logits.shape[-3]},), one per hypothesis")
+    lg = logits.float()
+    g = gt.float()
+    mask = torch.isfinite(g) & (g > 0) & torch.isfinite(lg).all(dim=-3, keepdim=True)
+    log_d = torch.log(distances.float())
+    log_g = torch.log(torch.where(mask, g, 1.0)).clamp(log_d[0], log_d[-1])
+    hi = torch.searchsorted(log_d, log_g.contiguous()).clamp(1, log_d.numel() - 1)
+    lo_d, hi_d = log_d[hi - 1], log_d[hi]
+    frac = ((log_g - lo_d) / (hi_d - lo_d)).clamp(0.0, 1.0)
+    log_p = torch.log_softmax(torch.where(mask, lg, 0.0), dim=-3)
+    ce = -((1.0 - frac) * log_p.gather(-3, hi - 1) + frac * log_p.gather(-3, hi)) * mask
+    count = mask.flatten(1).sum(1)
+    per_sample = ce.flatten(1).sum(1) / count.clamp(min=1)
+    has = count > 0
+    return (per_sample * has).sum() / has.sum().clamp(min=1)
+
+
 def distance_loss(
-    outputs: dict[str, torch.Tensor | None], gt: torch.Tensor
+    outputs: dict[str, torch.Tensor | None], gt: torch.Tensor, *, hypothesis_ce: float = 0.0
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """FovaDepth's training loss: log-L1 of the coarse and of the refined distance, summed.
 
@@ -60,8 +99,10 @@ def distance_loss(
       and ending with `coarse`, adds a `stage{k}` term for each earlier stage).
     gt: reference canonical distance at full resolution, ERP `(B, 1, H, W)` / cube
       `(B, 6, 1, W, W)`, NaN (or <= 0) where unknown; nearest-downsampled for the coarse term.
+    hypothesis_ce: the weight of a `hypothesis_cross_entropy` term on the coarse probability volume (the
+      `logits` and `distances` of a FovaDepth's training forward); 0: the paper's loss alone.
     Returns `(loss, parts)`: the scalar float32 loss and the detached terms `{"coarse", "refined"}`
-    (+ `stage{k}`).
+    (+ `stage{k}`, + `hypothesis_ce`, weighted).
     """
     if not isinstance(outputs, dict) or "coarse" not in outputs:
         raise TypeError("outputs must be FovaDepth's output dict (with 'coarse')")
@@ -78,5 +119,11 @@ def distance_loss(
         if refined.shape != gt.shape:
             raise ValueError(f"refined {tuple(refined.shape)} must have gt's shape {tuple(gt.shape)}")
         parts["refined"] = log_l1(refined, gt)
+    if hypothesis_ce:
+        if outputs.get("logits") is None:
+            raise ValueError("hypothesis_ce needs the volume's logits: a FovaDepth model in training mode")
+        logits = outputs["logits"]
+        target = downsample_nearest(gt, gt.shape[-1] // logits.shape[-1])
+        parts["hypothesis_ce"] = hypothesis_ce * hypothesis_cross_entropy(logits, outputs["distances"], target)
     loss = sum(parts.values())
     return loss, {k: v.detach() for k, v in parts.items()}

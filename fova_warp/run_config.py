@@ -143,6 +143,14 @@ class TrainConfig:
     measured rate (never above `steps`) and the learning-rate milestones move with it; training
     stops with a checkpoint at that count, or when the time is up. A resumed run keeps the plan
     of the run it continues (the clock restarts with it)."""
+    hypothesis_ce: float = 0.0
+    """Weight of a cross-entropy term on the coarse probability volume toward the two hypotheses
+    that bracket the ground truth (`fova_warp.losses.hypothesis_cross_entropy`), beside the paper's
+    log-L1; FovaDepth models only. 0: the paper's loss alone."""
+    min_steps: int | None = None
+    """With `max_minutes`: the fewest steps the budget may be fitted to. A machine too slow to fit
+    them in `max_minutes` trains this many instead, says so when it plans (with the minutes that
+    takes at its rate), and the clock stops it no earlier. None: the budget alone decides."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """'auto' (CUDA when present), 'cpu' or 'cuda'."""
     ema: float | None = None
@@ -160,6 +168,10 @@ class TrainConfig:
         _positive("canonical_scale", self.canonical_scale)
         if self.max_minutes is not None and not self.max_minutes > 0:
             raise ValueError(f"max_minutes must be > 0 or null (no budget), got {self.max_minutes}")
+        if not self.hypothesis_ce >= 0:
+            raise ValueError(f"hypothesis_ce must be >= 0 (0: off), got {self.hypothesis_ce}")
+        if self.min_steps is not None and not 1 <= self.min_steps <= self.steps:
+            raise ValueError(f"min_steps must lie in [1, steps={self.steps}] or be null, got {self.min_steps}")
         if self.ema is not None and not 0 < self.ema < 1:
             raise ValueError(f"ema must lie in (0, 1) or be null (no average), got {self.ema}")
 

@@ -69,19 +69,24 @@ def _milestones(cfg: RunConfig, total: int) -> list[int]:
 
 def _fit_budget(
     cfg: RunConfig, step: int, rate_from: tuple[int, float], started: float, world: int, device: torch.device
-) -> int:
-    """The step count that fits train.max_minutes at the rate measured since `rate_from`.
+) -> tuple[int, int, float]:
+    """`(planned, fits, minutes)`: the steps to train, the steps that fit train.max_minutes at the
+    rate measured since `rate_from`, and the minutes the plan takes at that rate.
 
     A run cut by the clock before its learning-rate milestones never anneals, so the schedule is
-    fitted to the budget instead (rank 0 decides for every process). At most `train.steps`.
+    fitted to the budget instead (rank 0 decides for every process): at most `train.steps`, and
+    at least `train.min_steps`, which a slow machine then takes longer than the budget to train.
     """
     now = time.monotonic()
     rate = (step - rate_from[0]) / max(now - rate_from[1], 1e-9)
     remaining = 60.0 * cfg.train.max_minutes - (now - started)
-    fit = torch.tensor([min(cfg.train.steps, step + max(1, int(0.97 * remaining * rate)))], device=device)
+    fits = min(cfg.train.steps, step + max(1, int(0.97 * remaining * rate)))
+    planned = max(fits, cfg.train.min_steps or 0)
+    plan = torch.tensor([planned, fits], device=device)
     if world > 1:
-        dist.broadcast(fit, src=0)
-    return int(fit)
+        dist.broadcast(plan, src=0)
+    planned, fits = (int(n) for n in plan)
+    return planned, fits, ((now - started) + (planned - step) / max(rate, 1e-9)) / 60.0
 
 
 # ------------------------------------------------------------------------------ data order
@@ -180,12 +185,14 @@ def step_loss(
     freeze_bn: bool,
     amp_dtype: torch.dtype | None,
     crop: bool = False,
+    hypothesis_ce: float = 0.0,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """The training forward of one batch and its loss `(loss, parts)` (`distance_loss`).
 
     `net` runs in training mode, its batch-norm layers in eval mode under `freeze_bn`, inside
     autocast to `amp_dtype` (None: the inputs' dtype), on footprint windows with `crop`
-    (`FovaDepth.forward`). The caller runs the backward pass.
+    (`FovaDepth.forward`), with a `hypothesis_ce`-weighted cross-entropy on the volume. The caller
+    runs the backward pass.
     """
     net.train()
     if freeze_bn:
@@ -196,7 +203,7 @@ def step_loss(
     with torch.autocast(device_type, dtype=amp_dtype or torch.float32, enabled=amp_dtype is not None):
         kwargs = {"crop": True} if crop else {}
         out = net(canon.images, canon.valid, canon.canon_to_world, **kwargs)
-        return distance_loss(out, canon.gt)
+        return distance_loss(out, canon.gt, hypothesis_ce=hypothesis_ce)
 
 
 # ------------------------------------------------------------------------------ the loop
@@ -405,6 +412,11 @@ def train(
             f"to step); got {m.architecture!r}, {m.canonical!r}, release_compat {m.release_compat}, "
             f"cuda_graphs {graphs}: set train.crop=false"
         )
+    if cfg.train.hypothesis_ce and m.architecture != "fova":
+        raise ConfigError(
+            f"train.hypothesis_ce={cfg.train.hypothesis_ce:g} needs a FovaDepth model (model.architecture: fova), "
+            f"whose training forward returns its volume's logits; got {m.architecture!r}: set train.hypothesis_ce=0"
+        )
     ckpt_dir = run_dir / "checkpoints"
 
     torch.manual_seed(cfg.train.seed)
@@ -548,6 +560,7 @@ def train(
                             canon.gt,
                             autocast_dtype=torch.bfloat16 if cfg.train.amp else None,
                             grad_clip=cfg.optim.grad_clip,
+                            hypothesis_ce=cfg.train.hypothesis_ce,
                         )
                     # the step (update included) has run when the loss is seen: a non-finite one
                     # stops the run before the next checkpoint, so the last good one is kept
@@ -555,7 +568,12 @@ def train(
                     _stop_if_non_finite(loss, grad_norm, step, hint, bar)
                 else:
                     loss, parts = step_loss(
-                        net, canon, freeze_bn=cfg.train.freeze_bn, amp_dtype=amp_dtype, crop=cfg.train.crop
+                        net,
+                        canon,
+                        freeze_bn=cfg.train.freeze_bn,
+                        amp_dtype=amp_dtype,
+                        crop=cfg.train.crop,
+                        hypothesis_ce=cfg.train.hypothesis_ce,
                     )
                     _stop_if_non_finite(loss, None, step, hint, bar)
                     opt.zero_grad(set_to_none=True)
@@ -589,8 +607,10 @@ def train(
                     scalars.update({f"train/{k}": float(v) for k, v in parts.items()})
                     for tag, value in scalars.items():
                         writer.add_scalar(tag, value, step)
-                out_of_time = cfg.train.max_minutes is not None and (
-                    time.monotonic() - started > 60.0 * cfg.train.max_minutes
+                out_of_time = (
+                    cfg.train.max_minutes is not None
+                    and time.monotonic() - started > 60.0 * cfg.train.max_minutes
+                    and step >= (cfg.train.min_steps or 0)
                 )
                 if world > 1 and cfg.train.max_minutes is not None:  # every rank stops on the same step
                     flag = torch.tensor([float(out_of_time)], device=device)
@@ -601,18 +621,23 @@ def train(
                     rate_from = (step, time.monotonic())
                 # re-fit while no milestone has fired (a slow start must not lock in a short plan)
                 if rate_from is not None and _is_plan_point(done) and step < min(sched.milestones, default=total):
-                    new_total = _fit_budget(cfg, step, rate_from, started, world, device)
+                    new_total, fits, minutes = _fit_budget(cfg, step, rate_from, started, world, device)
                     if new_total != total:
                         total = new_total
                         # a milestone already passed would never fire: it moves to the next step
                         sched.milestones = Counter(max(m, step + 1) for m in _milestones(cfg, total))
                         bar.total = total
                         if rank == 0:
-                            bar.write(
-                                f"train.max_minutes={cfg.train.max_minutes:g}: {total} of {cfg.train.steps} steps "
-                                "fit at this machine's rate; learning-rate milestones moved to "
-                                f"{sorted(sched.milestones)}"
-                            )
+                            budget = f"train.max_minutes={cfg.train.max_minutes:g}: {fits} of {cfg.train.steps} steps"
+                            if fits < total:
+                                budget = (
+                                    f"{budget} fit at this machine's rate, fewer than train.min_steps={total}, "
+                                    f"the steps this configuration needs to learn: training takes {total} steps, "
+                                    f"about {minutes:.1f} minutes at this rate"
+                                )
+                            else:
+                                budget += " fit at this machine's rate"
+                            bar.write(f"{budget}; learning-rate milestones moved to {sorted(sched.milestones)}")
                 if step % cfg.train.checkpoint_every == 0 or step == total or stop.signal or out_of_time:
                     last_path = checkpoint(step)
                 if stop.signal is not None:

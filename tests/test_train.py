@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -72,8 +73,8 @@ def test_short_training_run_lowers_the_loss(tiny_data, tmp_path):
 
     original = tr.distance_loss
 
-    def spy(out, gt):
-        loss, parts = original(out, gt)
+    def spy(out, gt, **kw):
+        loss, parts = original(out, gt, **kw)
         losses.append(loss.item())
         return loss, parts
 
@@ -128,8 +129,8 @@ def test_training_on_footprint_windows_lowers_the_loss(tiny_data, tmp_path):
     original, around = tr.distance_loss, fova.FootprintCrop.around
     sizes = []
 
-    def spy(out, gt):
-        loss, parts = original(out, gt)
+    def spy(out, gt, **kw):
+        loss, parts = original(out, gt, **kw)
         losses.append(loss.item())
         return loss, parts
 
@@ -147,6 +148,38 @@ def test_training_on_footprint_windows_lowers_the_loss(tiny_data, tmp_path):
     assert np.mean(losses[-8:]) < 0.7 * np.mean(losses[:8]), losses
 
 
+def test_the_hypothesis_cross_entropy_trains_on_windows_beside_the_log_l1(tiny_data, tmp_path, monkeypatch):
+    import fova_warp.training as tr
+
+    cfg = _cfg(tiny_data, tmp_path, steps=2, checkpoint_every=2, era="false", crop="true", hypothesis_ce=0.5)
+    cfg = replace(cfg, model=replace(cfg.model, height=64, width=128))
+    original, seen = tr.distance_loss, []
+
+    def spy(out, gt, **kw):
+        loss, parts = original(out, gt, **kw)
+        seen.append((out, kw, loss.detach(), parts))
+        return loss, parts
+
+    monkeypatch.setattr(tr, "distance_loss", spy)
+    train(cfg, tmp_path / "run", progress=False)
+    assert len(seen) == 2
+    for out, kw, loss, parts in seen:
+        assert kw == {"hypothesis_ce": 0.5} and set(parts) == {"coarse", "hypothesis_ce"}
+        assert out["logits"].shape == (2, 8, 16, 32)
+        outside = torch.isnan(out["coarse"])  # the window: logits are NaN exactly where coarse is
+        assert 0 < outside.sum() < outside.numel()
+        assert torch.equal(torch.isnan(out["logits"]), outside.expand_as(out["logits"]))
+        assert 0 < parts["hypothesis_ce"] and loss == pytest.approx(parts["coarse"] + parts["hypothesis_ce"])
+    assert "train/hypothesis_ce" in _scalars(tmp_path / "run")
+
+
+def test_the_hypothesis_cross_entropy_needs_a_fova_model(tiny_data, tmp_path):
+    cfg = _cfg(tiny_data, tmp_path, steps=1, crop="false", hypothesis_ce=0.1)
+    cfg = replace(cfg, model=replace(cfg.model, architecture="cascade", estimate="mean", height=128, width=256))
+    with pytest.raises(ConfigError, match="train.hypothesis_ce=0.1 needs a FovaDepth model"):
+        train(cfg, tmp_path / "run", progress=False)
+
+
 def test_a_model_trains_at_its_scaled_canonical_size_and_is_read_at_its_own(tiny_data, tmp_path, monkeypatch):
     import fova_warp.training as tr
     from fova_warp.evaluation import load_model_from
@@ -156,9 +189,9 @@ def test_a_model_trains_at_its_scaled_canonical_size_and_is_read_at_its_own(tiny
     cfg = replace(cfg, model=replace(cfg.model, height=64, width=128))
     original, shapes = tr.distance_loss, []
 
-    def spy(out, gt):
+    def spy(out, gt, **kw):
         shapes.append(tuple(gt.shape))
-        return original(out, gt)
+        return original(out, gt, **kw)
 
     monkeypatch.setattr(tr, "distance_loss", spy)
     final = train(cfg, tmp_path / "run", progress=False)
@@ -280,9 +313,9 @@ def test_a_time_budget_fits_the_schedule_to_the_steps_it_allows(tiny_data, tmp_p
     steps = [0]
     original = tr.distance_loss
 
-    def counting_loss(out, gt):
+    def counting_loss(out, gt, **kw):
         steps[0] += 1
-        return original(out, gt)
+        return original(out, gt, **kw)
 
     clock = lambda: 0.05 * steps[0] + 0.5 * min(steps[0], 3)  # noqa: E731
     monkeypatch.setattr(tr, "distance_loss", counting_loss)
@@ -298,6 +331,40 @@ def test_a_time_budget_fits_the_schedule_to_the_steps_it_allows(tiny_data, tmp_p
     lr = _scalars(tmp_path / "run")["train/lr"]  # after step k: the rate of step k + 1
     half = round(0.5 * planned)
     assert lr[half - 1] == pytest.approx(3e-4) and lr[half] == pytest.approx(3e-4 * cfg.optim.gamma)
+
+
+def test_a_slow_machine_trains_the_minimum_steps_and_says_how_long_that_takes(tiny_data, tmp_path, monkeypatch, capsys):
+    import types
+
+    import fova_warp.training as tr
+
+    steps = [0]
+    original = tr.distance_loss
+
+    def counting_loss(out, gt, **kw):
+        steps[0] += 1
+        return original(out, gt, **kw)
+
+    clock = lambda: 0.05 * steps[0] + 0.5 * min(steps[0], 3)  # noqa: E731  (20 steps/s, as above)
+    monkeypatch.setattr(tr, "distance_loss", counting_loss)
+    monkeypatch.setattr(tr, "time", types.SimpleNamespace(monotonic=clock, strftime=time.strftime))
+    cfg = _cfg(tiny_data, tmp_path, steps=10_000, checkpoint_every=10_000, log_every=1)
+    budget = replace(cfg.train, max_minutes=0.1, min_steps=150)
+    cfg = replace(cfg, train=budget, optim=replace(cfg.optim, milestones=(0.5,)))
+    state = load_checkpoint(train(cfg, tmp_path / "run", progress=False))
+    # 88 steps fit the 6 s (the test above); the plan is 150, and the clock, past 6 s from step
+    # 90 on, does not cut it: at step 13, 2.15 s gone, 137 more steps at 20/s end at 9.0 s
+    assert state["planned_steps"] == state["step"] == steps[0] == 150
+    out = capsys.readouterr()
+    assert "87 of 10000 steps fit at this machine's rate, fewer than train.min_steps=150" in out.out + out.err
+    assert re.search(r"training takes 150 steps, about 0\.[12] minutes at this rate", out.out + out.err)
+    lr = _scalars(tmp_path / "run")["train/lr"]
+    assert lr[74] == pytest.approx(3e-4) and lr[75] == pytest.approx(3e-4 * cfg.optim.gamma)
+
+
+def test_min_steps_must_lie_within_the_steps():
+    with pytest.raises(ConfigError, match=r"config.train: min_steps must lie in \[1, steps=100\]"):
+        compose("small", overrides=["train.steps=100", "train.min_steps=200"])
 
 
 def test_an_ablation_gives_every_run_the_steps_its_first_run_fitted_to_the_budget(tiny_data, tmp_path):
@@ -323,8 +390,8 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tiny_data, tmp
     good = _weights(tmp_path / "run" / "checkpoints" / "last.pt")
     original = tr.distance_loss
 
-    def poisoned(out, gt):  # a NaN in the ground truth of one batch, as a corrupt file would give
-        loss, parts = original(out, gt)
+    def poisoned(out, gt, **kw):  # a NaN in the ground truth of one batch, as a corrupt file would give
+        loss, parts = original(out, gt, **kw)
         return loss * float("nan"), parts
 
     monkeypatch.setattr(tr, "distance_loss", poisoned)

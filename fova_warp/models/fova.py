@@ -52,6 +52,8 @@ class FovaDepth(nn.Module):
       coarse: ERP `(B, 1, H/4, W/4)` / cube `(B, 6, 1, W/4, W/4)`, float32, soft-argmin distance.
       refined: ERP `(B, 1, H, W)` / cube `(B, 6, 1, W, W)` float32, or None without refinement.
       distances: `(D,)` the hypotheses.
+      logits (training mode only): the regulariser's output, ERP `(B, D, H/4, W/4)` / cube
+        `(B, 6, D, W/4, W/4)`, NaN where `coarse` is.
     Distances are in the units of `canon_to_world`'s translations (baseline units when the
     pipeline normalises them). The refinement sees the coarse prediction detached, as released.
 
@@ -169,12 +171,19 @@ class FovaDepth(nn.Module):
             residual = self.refinement(torch.cat([inv0.to(rgb.dtype), rgb], dim=1), pad)
             inv = self.config.refine_scale * residual.to(inv0.dtype) + inv0
             refined = 1.0 / clamp_min_straight_through(inv, 1.0 / self.config.d_max)
+        # training also returns the volume's logits, for the loss's `hypothesis_cross_entropy`
+        volume_logits = logits[:, 0] if self.training else None  # (N, D, h, w) / cube (B, 6, D, w, w)
         if to_dense is not None:
             coarse = to_dense(coarse, float("nan"))
             refined = None if refined is None else to_dense_full(refined, float("nan"))
+            volume_logits = None if volume_logits is None else to_dense(volume_logits, float("nan"))
         if flip:
             coarse, refined = coarse.flip(-2), None if refined is None else refined.flip(-2)
-        return {"coarse": coarse, "refined": refined, "distances": self.hypotheses}
+            volume_logits = None if volume_logits is None else volume_logits.flip(-2)
+        out = {"coarse": coarse, "refined": refined, "distances": self.hypotheses}
+        if volume_logits is not None:
+            out["logits"] = volume_logits
+        return out
 
     # --------------------------------------------------------------------------- inference
 
