@@ -56,8 +56,8 @@ METHODS: dict[str, Method] = {
     "360mvsnet-resnet-era": Method("360mvsnet", (), (("360MVSNet-ResNet-ERA", "coarse", 0),)),
     "ours-cube": Method("small-cube", (), (("Ours Cube", "coarse", 1), ("Ours Cube+R", "refined", 2))),
     # the small run preset trains metric without refinement over [0.25, 20] m, coarser than it is
-    # read; the comparison keeps the paper's model, distances in baseline units, hypotheses and
-    # estimate, and trains every method at the shared size
+    # read; the comparison keeps the paper's model, distances in baseline units, hypotheses,
+    # estimate and loss, and trains every method at the shared size
     "ours-erp": Method(
         "small",
         (
@@ -67,6 +67,7 @@ METHODS: dict[str, Method] = {
             "model.d_min=0.1",
             "model.d_max=1000.0",
             "model.estimate=mean",
+            "train.hypothesis_ce=0",
         ),
         (("Ours ERP", "coarse", 1), ("Ours ERP+R", "refined", 2)),
     ),

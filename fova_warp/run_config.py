@@ -148,9 +148,10 @@ class TrainConfig:
     that bracket the ground truth (`fova_warp.losses.hypothesis_cross_entropy`), beside the paper's
     log-L1; FovaDepth models only. 0: the paper's loss alone."""
     min_steps: int | None = None
-    """With `max_minutes`: the fewest steps the budget may be fitted to. A machine too slow to fit
-    them in `max_minutes` trains this many instead, says so when it plans (with the minutes that
-    takes at its rate), and the clock stops it no earlier. None: the budget alone decides."""
+    """With `max_minutes`: the fewest steps the budget may be fitted to (at most `steps`). A
+    machine too slow to fit them in `max_minutes` trains this many instead, says so when it plans
+    (with the minutes that takes at its rate), and the clock stops it no earlier. None: the budget
+    alone decides."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """'auto' (CUDA when present), 'cpu' or 'cuda'."""
     ema: float | None = None
@@ -170,8 +171,8 @@ class TrainConfig:
             raise ValueError(f"max_minutes must be > 0 or null (no budget), got {self.max_minutes}")
         if not self.hypothesis_ce >= 0:
             raise ValueError(f"hypothesis_ce must be >= 0 (0: off), got {self.hypothesis_ce}")
-        if self.min_steps is not None and not 1 <= self.min_steps <= self.steps:
-            raise ValueError(f"min_steps must lie in [1, steps={self.steps}] or be null, got {self.min_steps}")
+        if self.min_steps is not None and self.min_steps < 1:
+            raise ValueError(f"min_steps must be >= 1 or null, got {self.min_steps}")
         if self.ema is not None and not 0 < self.ema < 1:
             raise ValueError(f"ema must lie in (0, 1) or be null (no average), got {self.ema}")
 

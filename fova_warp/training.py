@@ -81,7 +81,7 @@ def _fit_budget(
     rate = (step - rate_from[0]) / max(now - rate_from[1], 1e-9)
     remaining = 60.0 * cfg.train.max_minutes - (now - started)
     fits = min(cfg.train.steps, step + max(1, int(0.97 * remaining * rate)))
-    planned = max(fits, cfg.train.min_steps or 0)
+    planned = max(fits, min(cfg.train.min_steps or 0, cfg.train.steps))
     plan = torch.tensor([planned, fits], device=device)
     if world > 1:
         dist.broadcast(plan, src=0)
@@ -610,7 +610,7 @@ def train(
                 out_of_time = (
                     cfg.train.max_minutes is not None
                     and time.monotonic() - started > 60.0 * cfg.train.max_minutes
-                    and step >= (cfg.train.min_steps or 0)
+                    and step >= min(cfg.train.min_steps or 0, cfg.train.steps)
                 )
                 if world > 1 and cfg.train.max_minutes is not None:  # every rank stops on the same step
                     flag = torch.tensor([float(out_of_time)], device=device)

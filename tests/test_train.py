@@ -47,6 +47,7 @@ def _cfg(data: Path, run_root: Path, **train):
         "optim.lr=3.0e-4",
         f"runs_dir={run_root}",
         "train.max_minutes=null",
+        "train.min_steps=null",
     ]
     overrides += [f"train.{k}={v}" for k, v in train.items()]
     return compose("small", overrides=overrides)
@@ -362,9 +363,10 @@ def test_a_slow_machine_trains_the_minimum_steps_and_says_how_long_that_takes(ti
     assert lr[74] == pytest.approx(3e-4) and lr[75] == pytest.approx(3e-4 * cfg.optim.gamma)
 
 
-def test_min_steps_must_lie_within_the_steps():
-    with pytest.raises(ConfigError, match=r"config.train: min_steps must lie in \[1, steps=100\]"):
-        compose("small", overrides=["train.steps=100", "train.min_steps=200"])
+def test_min_steps_must_be_positive_and_is_capped_by_the_steps():
+    with pytest.raises(ConfigError, match=r"config.train: min_steps must be >= 1 or null, got 0"):
+        compose("small", overrides=["train.min_steps=0"])
+    assert compose("small", overrides=["train.steps=100"]).train.min_steps == 800  # plans 100 at most
 
 
 def test_an_ablation_gives_every_run_the_steps_its_first_run_fitted_to_the_budget(tiny_data, tmp_path):

@@ -16,6 +16,9 @@
 # 0.04 AbsRel on 30 held-out pinhole pairs against milestones at 60 % and 85 % (0.213 and 0.216
 # against 0.258 and 0.257) and 0.01-0.06 on both test sets; a lower or higher rate, D=24 and a
 # coarser training canonical did not (a GPU sweep at the CPU's step counts, bench/RESULTS.md).
+# train.min_steps: a slow machine that fits fewer than 800 steps into max_minutes trains 800 and
+# says so, with the minutes that takes, when it plans: the model is still learning to match at
+# 500-800 steps (a GPU sweep at 500 steps: AbsRel 0.31-0.42 on ERP against 0.28-0.33 at 900).
 # Metric distances: the synthetic data is metric throughout, and a model that has not yet learned
 # to match cannot recover metric scale from baseline-normalised distances. Hypotheses over
 # [0.25, 20] m, the synthetic rooms' range (0.29-13.8 m), not the release's [0.1, 1000] planes for
@@ -55,6 +58,7 @@ train:
   canonical_scale: 0.75
   crop: true
   era_shared: true
+  min_steps: 800
 optim:
   lr: 3.0e-4
   milestones: [0.8, 0.95]
