@@ -631,9 +631,9 @@ def train(
                             budget = f"train.max_minutes={cfg.train.max_minutes:g}: {fits} of {cfg.train.steps} steps"
                             if fits < total:
                                 budget = (
-                                    f"{budget} fit at this machine's rate, fewer than train.min_steps={total}, "
-                                    f"the steps this configuration needs to learn: training takes {total} steps, "
-                                    f"about {minutes:.1f} minutes at this rate"
+                                    f"{budget} fit at this machine's rate, fewer than "
+                                    f"train.min_steps={cfg.train.min_steps}, the steps this configuration needs "
+                                    f"to learn: training takes {total} steps, about {minutes:.1f} minutes at this rate"
                                 )
                             else:
                                 budget += " fit at this machine's rate"

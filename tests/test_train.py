@@ -363,6 +363,27 @@ def test_a_slow_machine_trains_the_minimum_steps_and_says_how_long_that_takes(ti
     assert lr[74] == pytest.approx(3e-4) and lr[75] == pytest.approx(3e-4 * cfg.optim.gamma)
 
 
+def test_the_fitted_plan_lies_between_min_steps_and_steps(monkeypatch):
+    import types
+
+    import fova_warp.training as tr
+
+    # 10 steps/s measured from step 3 at t=1 to step 13 at t=2; 60 s budget, 58 s left
+    monkeypatch.setattr(tr, "time", types.SimpleNamespace(monotonic=lambda: 2.0))
+    fit = lambda **train: tr._fit_budget(  # noqa: E731
+        compose("small", overrides=[f"train.{k}={v}" for k, v in {"max_minutes": 1, **train}.items()]),
+        13,
+        (3, 1.0),
+        0.0,
+        1,
+        torch.device("cpu"),
+    )
+    assert fit(min_steps="null") == (575, 575, pytest.approx((2.0 + 562 / 10) / 60))  # 13 + int(0.97 * 58 * 10)
+    assert fit(min_steps=800) == (800, 575, pytest.approx((2.0 + 787 / 10) / 60))
+    assert fit(min_steps=800, steps=700) == (700, 575, pytest.approx((2.0 + 687 / 10) / 60))
+    assert fit(min_steps=800, steps=500) == (500, 500, pytest.approx((2.0 + 487 / 10) / 60))
+
+
 def test_min_steps_must_be_positive_and_is_capped_by_the_steps():
     with pytest.raises(ConfigError, match=r"config.train: min_steps must be >= 1 or null, got 0"):
         compose("small", overrides=["train.min_steps=0"])
