@@ -213,7 +213,8 @@ class GraphedTrainStep:
 
         def step():
             with torch.autocast("cuda", dtype=torch.bfloat16, enabled=autocast_dtype is not None, cache_enabled=False):
-                out = model(self.static["images"], self.static["valid"], self.static["canon_to_world"])
+                kwargs = {"logits": True} if hypothesis_ce else {}
+                out = model(self.static["images"], self.static["valid"], self.static["canon_to_world"], **kwargs)
                 loss, parts = distance_loss(out, self.static["gt"], hypothesis_ce=hypothesis_ce)
             loss.backward()
             grads = [p.grad for p in params if p.grad is not None]

@@ -44,7 +44,13 @@ def log_l1(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
     # that a prediction driven below it is pulled back up rather than left without a gradient.
     p = clamp_min_straight_through(torch.where(mask, pred.float(), 1.0), EPS)
     g = torch.where(mask, gt.float(), 1.0).clamp(min=EPS)
-    err = (torch.log(p) - torch.log(g)).abs() * mask
+    return _mean_per_sample((torch.log(p) - torch.log(g)).abs(), mask)
+
+
+def _mean_per_sample(err: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean over samples (axis 0) of each sample's mean `err` where `mask`; samples without a
+    masked-in pixel are left out, and with none at all the mean is 0 (still a graph)."""
+    err = err * mask
     count = mask.flatten(1).sum(1)
     per_sample = err.flatten(1).sum(1) / count.clamp(min=1)
     has = count > 0
@@ -82,11 +88,7 @@ def hypothesis_cross_entropy(logits: torch.Tensor, distances: torch.Tensor, gt: 
     lo_d, hi_d = log_d[hi - 1], log_d[hi]
     frac = ((log_g - lo_d) / (hi_d - lo_d)).clamp(0.0, 1.0)
     log_p = torch.log_softmax(torch.where(mask, lg, 0.0), dim=-3)
-    ce = -((1.0 - frac) * log_p.gather(-3, hi - 1) + frac * log_p.gather(-3, hi)) * mask
-    count = mask.flatten(1).sum(1)
-    per_sample = ce.flatten(1).sum(1) / count.clamp(min=1)
-    has = count > 0
-    return (per_sample * has).sum() / has.sum().clamp(min=1)
+    return _mean_per_sample(-((1.0 - frac) * log_p.gather(-3, hi - 1) + frac * log_p.gather(-3, hi)), mask)
 
 
 def distance_loss(
@@ -100,7 +102,7 @@ def distance_loss(
     gt: reference canonical distance at full resolution, ERP `(B, 1, H, W)` / cube
       `(B, 6, 1, W, W)`, NaN (or <= 0) where unknown; nearest-downsampled for the coarse term.
     hypothesis_ce: the weight of a `hypothesis_cross_entropy` term on the coarse probability volume (the
-      `logits` and `distances` of a FovaDepth's training forward); 0: the paper's loss alone.
+      `logits` and `distances` of a FovaDepth forward with `logits=True`); 0: the paper's loss alone.
     Returns `(loss, parts)`: the scalar float32 loss and the detached terms `{"coarse", "refined"}`
     (+ `stage{k}`, + `hypothesis_ce`, weighted).
     """
@@ -121,7 +123,7 @@ def distance_loss(
         parts["refined"] = log_l1(refined, gt)
     if hypothesis_ce:
         if outputs.get("logits") is None:
-            raise ValueError("hypothesis_ce needs the volume's logits: a FovaDepth model in training mode")
+            raise ValueError("hypothesis_ce needs the volume's logits: a FovaDepth forward with logits=True")
         logits = outputs["logits"]
         target = downsample_nearest(gt, gt.shape[-1] // logits.shape[-1])
         parts["hypothesis_ce"] = hypothesis_ce * hypothesis_cross_entropy(logits, outputs["distances"], target)

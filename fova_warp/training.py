@@ -67,6 +67,11 @@ def _milestones(cfg: RunConfig, total: int) -> list[int]:
     return sorted({max(1, int(round(m * total))) for m in cfg.optim.milestones})
 
 
+def _min_steps(cfg: RunConfig) -> int:
+    """The fewest steps a budgeted run trains: train.min_steps, capped by train.steps (0: none)."""
+    return min(cfg.train.min_steps or 0, cfg.train.steps)
+
+
 def _fit_budget(
     cfg: RunConfig, step: int, rate_from: tuple[int, float], started: float, world: int, device: torch.device
 ) -> tuple[int, int, float]:
@@ -81,7 +86,7 @@ def _fit_budget(
     rate = (step - rate_from[0]) / max(now - rate_from[1], 1e-9)
     remaining = 60.0 * cfg.train.max_minutes - (now - started)
     fits = min(cfg.train.steps, step + max(1, int(0.97 * remaining * rate)))
-    planned = max(fits, min(cfg.train.min_steps or 0, cfg.train.steps))
+    planned = max(fits, _min_steps(cfg))
     plan = torch.tensor([planned, fits], device=device)
     if world > 1:
         dist.broadcast(plan, src=0)
@@ -202,6 +207,8 @@ def step_loss(
     device_type = canon.images.device.type
     with torch.autocast(device_type, dtype=amp_dtype or torch.float32, enabled=amp_dtype is not None):
         kwargs = {"crop": True} if crop else {}
+        if hypothesis_ce:
+            kwargs["logits"] = True
         out = net(canon.images, canon.valid, canon.canon_to_world, **kwargs)
         return distance_loss(out, canon.gt, hypothesis_ce=hypothesis_ce)
 
@@ -610,7 +617,7 @@ def train(
                 out_of_time = (
                     cfg.train.max_minutes is not None
                     and time.monotonic() - started > 60.0 * cfg.train.max_minutes
-                    and step >= min(cfg.train.min_steps or 0, cfg.train.steps)
+                    and step >= _min_steps(cfg)
                 )
                 if world > 1 and cfg.train.max_minutes is not None:  # every rank stops on the same step
                     flag = torch.tensor([float(out_of_time)], device=device)

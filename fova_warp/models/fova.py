@@ -52,8 +52,8 @@ class FovaDepth(nn.Module):
       coarse: ERP `(B, 1, H/4, W/4)` / cube `(B, 6, 1, W/4, W/4)`, float32, soft-argmin distance.
       refined: ERP `(B, 1, H, W)` / cube `(B, 6, 1, W, W)` float32, or None without refinement.
       distances: `(D,)` the hypotheses.
-      logits (training mode only): the regulariser's output, ERP `(B, D, H/4, W/4)` / cube
-        `(B, 6, D, W/4, W/4)`, NaN where `coarse` is.
+      logits (with `logits=True`): the regulariser's output, ERP `(B, D, H/4, W/4)` / cube
+        `(B, 6, D, W/4, W/4)`, NaN where `coarse` is (for the loss's `hypothesis_cross_entropy`).
     Distances are in the units of `canon_to_world`'s translations (baseline units when the
     pipeline normalises them). The refinement sees the coarse prediction detached, as released.
 
@@ -95,7 +95,13 @@ class FovaDepth(nn.Module):
     # ----------------------------------------------------------------------------- forward
 
     def forward(
-        self, images: torch.Tensor, valid: torch.Tensor, canon_to_world: torch.Tensor, *, crop: bool = False
+        self,
+        images: torch.Tensor,
+        valid: torch.Tensor,
+        canon_to_world: torch.Tensor,
+        *,
+        crop: bool = False,
+        logits: bool = False,
     ) -> dict[str, torch.Tensor | None]:
         check_inputs(images, valid, canon_to_world, canonical=self.config.canonical)
         if crop and (self.is_cube or self.config.release_compat):
@@ -160,10 +166,10 @@ class FovaDepth(nn.Module):
             volume = self.view_weighting(volume, seen, group_dim=3 if self.is_cube else 2)
         if to_sparse is not None:
             volume = to_sparse(volume)
-        logits = self.regulariser(volume, pad)  # (N, 1, D, h, w)
+        volume_logits = self.regulariser(volume, pad)  # (N, 1, D, h, w)
         # training regresses the expectation (the paper's loss); eval reads `config.estimate`
         geometric = not self.training and self.config.estimate == "geometric_mean"
-        coarse = soft_argmin(logits[:, 0], self.hypotheses, log=geometric)  # (N, 1, h, w)
+        coarse = soft_argmin(volume_logits[:, 0], self.hypotheses, log=geometric)  # (N, 1, h, w)
 
         refined = None
         if self.refinement is not None:
@@ -171,8 +177,7 @@ class FovaDepth(nn.Module):
             residual = self.refinement(torch.cat([inv0.to(rgb.dtype), rgb], dim=1), pad)
             inv = self.config.refine_scale * residual.to(inv0.dtype) + inv0
             refined = 1.0 / clamp_min_straight_through(inv, 1.0 / self.config.d_max)
-        # training also returns the volume's logits, for the loss's `hypothesis_cross_entropy`
-        volume_logits = logits[:, 0] if self.training else None  # (N, D, h, w) / cube (B, 6, D, w, w)
+        volume_logits = volume_logits[:, 0] if logits else None  # (N, D, h, w) / cube (B, 6, D, w, w)
         if to_dense is not None:
             coarse = to_dense(coarse, float("nan"))
             refined = None if refined is None else to_dense_full(refined, float("nan"))
